@@ -1,0 +1,6 @@
+"""Blender glue of doasido: properties, preferences, panels, the bpy⇄numpy bridge and scene building.
+
+Everything that touches bpy lives here or in ``operators/``; the numerical work is in ``solvers/``.
+Blender world space is Z up, metres; a body's armature object carries ``T_world_from_body``
+(a +90° turn about X, so body-space Y up becomes world Z up, plus the placement on the floor).
+"""

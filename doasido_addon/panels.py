@@ -1,0 +1,61 @@
+"""The "Do As I Do" tab in the 3D viewport sidebar."""
+
+import bpy
+
+from .. import ids
+from . import body
+from .props import SHAPE_SLIDERS
+
+
+class DOASIDO_PT_main(bpy.types.Panel):
+    """Top-level doasido panel."""
+
+    bl_idname = ids.PT_MAIN
+    bl_label = "Do As I Do"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+
+    def draw(self, context):
+        """Show what is selected."""
+        arm = body.body_of(context.active_object)
+        self.layout.label(text=f"Body: {arm.name}" if arm else "No body selected", icon="ARMATURE_DATA")
+
+
+class DOASIDO_PT_body(bpy.types.Panel):
+    """Add a body, edit its shape, pose it."""
+
+    bl_idname = ids.PT_BODY
+    bl_label = "Body"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+    bl_parent_id = ids.PT_MAIN
+
+    def draw(self, context):
+        """New-body settings, then the active body's sliders and actions."""
+        layout = self.layout
+        settings = context.scene.doasido
+        col = layout.column(align=True)
+        col.prop(settings, "new_gender")
+        col.prop(settings, "new_height")
+        col.operator(ids.OP_ADD_BODY, icon="OUTLINER_OB_ARMATURE")
+        arm = body.body_of(context.active_object)
+        if arm is None:
+            return
+        box = layout.box()
+        box.label(text=f"Shape of '{arm.name}'")
+        col = box.column(align=True)
+        for name, _label, _desc in SHAPE_SLIDERS:
+            col.prop(arm.doasido, name, slider=True)
+        box.label(text=f"Standing height: {arm.doasido.standing_height:.3f} m")
+        row = box.row(align=True)
+        row.operator(ids.OP_SET_BODY_HEIGHT)
+        row.operator(ids.OP_RESET_BODY_SHAPE)
+        box.operator(ids.OP_APPLY_DEMO_POSE, icon="ACTION")
+        if arm.doasido.status:
+            box.label(text=arm.doasido.status, icon="INFO")
+
+
+CLASSES = (DOASIDO_PT_main, DOASIDO_PT_body)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,0 +1,16 @@
+"""Every ``bl_idname`` of doasido, in one place.
+
+Operators are ``doasido.<verb>``; Python class names are ``DOASIDO_OT_<verb>``.
+"""
+
+OP_ADD_BODY = "doasido.add_body"
+OP_SET_BODY_HEIGHT = "doasido.set_body_height"
+OP_RESET_BODY_SHAPE = "doasido.reset_body_shape"
+OP_APPLY_DEMO_POSE = "doasido.apply_demo_pose"
+
+PT_MAIN = "DOASIDO_PT_main"
+PT_BODY = "DOASIDO_PT_body"
+PT_SETUP = "DOASIDO_PT_setup"
+
+#: Sidebar tab of the 3D viewport.
+PANEL_CATEGORY = "Do As I Do"

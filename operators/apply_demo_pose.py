@@ -1,0 +1,45 @@
+"""Apply Demo Motion: key the built-in greeting motion onto the active body."""
+
+import bpy
+from bpy.props import IntProperty
+
+from .. import ids
+from ..doasido_addon import body
+from ..solvers.errors import DoAsIDoError
+from ..solvers.poses import demo_motion
+
+
+class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
+    """Key the built-in demo motion (arms down, wave, knee bend) onto the active body as a new Action"""
+
+    bl_idname = ids.OP_APPLY_DEMO_POSE
+    bl_label = "Apply Demo Motion"
+    bl_options = {"REGISTER", "UNDO"}
+
+    frames: IntProperty(name="Frames", default=48, min=2, max=100000)
+
+    @classmethod
+    def poll(cls, context):
+        """Needs a body as the active object."""
+        if body.body_of(context.active_object) is None:
+            cls.poll_message_set("Select a doasido body (its armature or mesh)")
+            return False
+        return True
+
+    def execute(self, context):
+        """Write the keys and set the scene's frame range."""
+        arm = body.body_of(context.active_object)
+        scene = context.scene
+        try:
+            motion = demo_motion(self.frames, fps=scene.render.fps / scene.render.fps_base)
+            act = body.apply_motion(arm, motion, frame_start=scene.frame_start)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        scene.frame_end = scene.frame_start + motion.n_frames - 1
+        self.report({"INFO"}, f"Keyed '{act.name}': {motion.n_frames} frames × 24 bones on '{arm.name}'")
+        return {"FINISHED"}
+
+
+CLASSES = (DOASIDO_OT_apply_demo_pose,)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -207,7 +207,9 @@ def read_rest_joints(arm_obj, names):
 
 
 # ------------------------------------------------------------------------------------- animation
-def write_motion(arm_obj, names, quaternions, root_translation, *, frame_start=1, action_name=None, root=None):
+def write_motion(
+    arm_obj, names, quaternions, root_translation, *, frame_start=1, action_name=None, root=None
+):
     """Key a pose sequence onto an armature as a new Blender 5 layered Action (one key per frame).
 
     Args:

@@ -17,7 +17,9 @@ class DOASIDO_OT_add_body(bpy.types.Operator):
     bl_label = "Add Body"
     bl_options = {"REGISTER", "UNDO"}
 
-    gender: FloatProperty(name="Gender", default=-1.0, min=-1.0, max=1.0, description="-1: the scene's setting")
+    gender: FloatProperty(
+        name="Gender", default=-1.0, min=-1.0, max=1.0, description="-1: the scene's setting"
+    )
     height: FloatProperty(
         name="Height",
         description="Standing height, metres; 0 keeps the height macro at 0.5; -1: the scene's setting",

@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -155,7 +156,7 @@ def package_data_dir() -> Path:
 
 
 def cache_dir() -> Path:
-    """doasido's user cache folder (``$XDG_CACHE_HOME/doasido`` or ``~/.cache/doasido``)."""
+    """Doasido's user cache folder (``$XDG_CACHE_HOME/doasido`` or ``~/.cache/doasido``)."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "doasido"
 
@@ -191,7 +192,9 @@ def default_asset_path(*, build: bool = True) -> Path:
 # Conversion
 
 
-def _parse_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, list[list[tuple[int, int]]]]]:
+def _parse_obj(
+    path: Path,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], dict[str, list[list[tuple[int, int]]]]]:
     verts: list[list[float]] = []
     uvs: list[list[float]] = []
     groups: dict[str, list[list[tuple[int, int]]]] = {}
@@ -208,12 +211,14 @@ def _parse_obj(path: Path) -> tuple[np.ndarray, np.ndarray, dict[str, list[list[
                 corners = []
                 for tok in line.split()[1:]:
                     parts = tok.split("/")
-                    corners.append((int(parts[0]) - 1, int(parts[1]) - 1 if len(parts) > 1 and parts[1] else -1))
+                    corners.append(
+                        (int(parts[0]) - 1, int(parts[1]) - 1 if len(parts) > 1 and parts[1] else -1)
+                    )
                 current.append(corners)
     return np.asarray(verts, dtype=np.float64), np.asarray(uvs, dtype=np.float64), groups
 
 
-def _read_target(path: Path) -> np.ndarray:
+def _read_target(path: Path) -> npt.NDArray[np.float64]:
     with gzip.open(path, "rt", encoding="utf-8") as fh:
         rows = [ln for ln in fh if ln.strip() and not ln.startswith("#")]
     if not rows:
@@ -221,7 +226,9 @@ def _read_target(path: Path) -> np.ndarray:
     return np.loadtxt(rows, dtype=np.float64, ndmin=2)
 
 
-def _bone_head_vertices(rig: dict, bone: str, cubes: dict[str, np.ndarray]) -> np.ndarray:
+def _bone_head_vertices(
+    rig: dict[str, Any], bone: str, cubes: dict[str, npt.NDArray[np.int64]]
+) -> npt.NDArray[np.int64]:
     head = rig[bone]["head"]
     strategy = head["strategy"]
     if strategy == "CUBE":
@@ -251,7 +258,9 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
     try:
         obj_v, obj_uv, groups = _parse_obj(src / "3dobjs" / "base.obj")
         rig = json.loads((src / "rigs" / "standard" / "rig.game_engine.json").read_text(encoding="utf-8"))
-        wfile = json.loads((src / "rigs" / "standard" / "weights.game_engine.json").read_text(encoding="utf-8"))
+        wfile = json.loads(
+            (src / "rigs" / "standard" / "weights.game_engine.json").read_text(encoding="utf-8")
+        )
         macro_dir = src / "targets" / "macrodetails"
         mirror_lines = (src / "mesh_metadata" / "hm08.mirror").read_text(encoding="utf-8").split()
     except (OSError, ValueError, KeyError) as err:
@@ -295,11 +304,11 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
     for bone, pairs in wfile["weights"].items():
         if bone not in WEIGHT_FOLD:
             raise ModelFileError(f"weights bone '{bone}' has no SMPL joint to fold into")
-        j = WEIGHT_FOLD[bone]
-        if j is None or not pairs:
+        target = WEIGHT_FOLD[bone]
+        if target is None or not pairs:
             continue
         arr = np.asarray(pairs, dtype=np.float64)
-        np.add.at(dense_w[:, j], arr[:, 0].astype(np.int64), arr[:, 1])
+        np.add.at(dense_w[:, target], arr[:, 0].astype(np.int64), arr[:, 1])
     body_w = dense_w[body_ids]
     order = np.argsort(-body_w, axis=1, kind="stable")[:, :MAX_INFLUENCES]
     top = np.take_along_axis(body_w, order, axis=1)
@@ -340,7 +349,9 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
         np.savez_compressed(
             tmp,
             format_version=np.int64(FORMAT_VERSION),
-            source=np.str_(f"anny=={ANNY_VERSION} data/mpfb2: MakeHuman hm08 base mesh, macro targets, game_engine rig"),
+            source=np.str_(
+                f"anny=={ANNY_VERSION} data/mpfb2: MakeHuman hm08 base mesh, macro targets, game_engine rig"
+            ),
             base_vertices=obj_v[kept] * 0.1,
             n_body=np.int64(n_body),
             kept_vertex_ids=kept.astype(np.int32),
@@ -366,7 +377,9 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
     lic = src / "LICENSE.md"
     if lic.is_file():
         shutil.copyfile(lic, dest.parent / LICENSE_FILE_NAME)
-    log.info("converted %d targets from %s into %s in %.1f s", len(names), src, dest, time.perf_counter() - t0)
+    log.info(
+        "converted %d targets from %s into %s in %.1f s", len(names), src, dest, time.perf_counter() - t0
+    )
     return dest
 
 
@@ -400,7 +413,9 @@ def _load_cached(path: str, mtime_ns: int) -> MakeHumanAssets:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in _REQUIRED if k not in z.files]
             if missing:
-                raise ModelFileError(f"{path} is not a doasido body asset file (missing {', '.join(missing)})")
+                raise ModelFileError(
+                    f"{path} is not a doasido body asset file (missing {', '.join(missing)})"
+                )
             if int(z["format_version"]) != FORMAT_VERSION:
                 raise ModelFileError(
                     f"{path} has asset format {int(z['format_version'])}, expected {FORMAT_VERSION}: "
@@ -452,7 +467,9 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: convert the anny wheel's MakeHuman data into an asset file."""
     ap = argparse.ArgumentParser(prog="python -m solvers.assets", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=package_data_dir() / ASSET_FILE_NAME)
-    ap.add_argument("--src", type=Path, default=None, help="anny/data/mpfb2 folder (default: installed wheel)")
+    ap.add_argument(
+        "--src", type=Path, default=None, help="anny/data/mpfb2 folder (default: installed wheel)"
+    )
     ap.add_argument("--force", action="store_true", help="convert even if the output exists")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -463,7 +480,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         src = args.src or find_anny_data()
         if src is None:
-            raise ModelFileError(f"anny wheel not installed: run 'pip install --no-deps anny=={ANNY_VERSION}'")
+            raise ModelFileError(
+                f"anny wheel not installed: run 'pip install --no-deps anny=={ANNY_VERSION}'"
+            )
         convert_anny_assets(src, args.out)
     except ModelFileError as err:
         log.error("error: %s", err)

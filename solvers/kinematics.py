@@ -36,7 +36,7 @@ def rotvec_to_matrix(rotvec: npt.ArrayLike) -> FloatArray:
     r = np.asarray(rotvec, dtype=np.float64)
     if r.shape[-1] != 3:
         raise SolverInputError(f"axis-angle arrays need a last axis of 3, got shape {r.shape}")
-    flat = Rotation.from_rotvec(r.reshape(-1, 3)).as_matrix()
+    flat = np.asarray(Rotation.from_rotvec(r.reshape(-1, 3)).as_matrix(), dtype=np.float64)
     return flat.reshape(*r.shape[:-1], 3, 3)
 
 
@@ -53,7 +53,8 @@ def rotvec_to_quaternion(rotvec: npt.ArrayLike) -> FloatArray:
         (..., 4) float64 quaternions (w, x, y, z), w >= 0 at the first frame.
     """
     r = np.asarray(rotvec, dtype=np.float64)
-    q = Rotation.from_rotvec(r.reshape(-1, 3)).as_quat(scalar_first=True).reshape(*r.shape[:-1], 4)
+    q = np.asarray(Rotation.from_rotvec(r.reshape(-1, 3)).as_quat(scalar_first=True), dtype=np.float64)
+    q = q.reshape(*r.shape[:-1], 4)
     if q.ndim >= 3 and q.shape[-3] > 1:
         # Flip each frame's quaternion into the hemisphere of the previous frame's.
         dots = np.sum(q[..., 1:, :, :] * q[..., :-1, :, :], axis=-1)
@@ -74,7 +75,7 @@ def quaternion_to_rotvec(quat: npt.ArrayLike) -> FloatArray:
     q = np.asarray(quat, dtype=np.float64)
     if q.shape[-1] != 4:
         raise SolverInputError(f"quaternion arrays need a last axis of 4, got shape {q.shape}")
-    flat = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_rotvec()
+    flat = np.asarray(Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_rotvec(), dtype=np.float64)
     return flat.reshape(*q.shape[:-1], 3)
 
 
@@ -94,7 +95,9 @@ class FKResult:
     skinning: FloatArray
 
 
-def _as_pose(pose: npt.ArrayLike, trans: npt.ArrayLike | None, n_joints: int) -> tuple[FloatArray, FloatArray]:
+def _as_pose(
+    pose: npt.ArrayLike, trans: npt.ArrayLike | None, n_joints: int
+) -> tuple[FloatArray, FloatArray]:
     p = np.asarray(pose, dtype=np.float64)
     if p.ndim == 2:
         p = p[None]
@@ -200,7 +203,9 @@ def linear_blend_skinning(
     a = np.asarray(skinning, dtype=np.float64)
     if a.ndim != 4 or a.shape[2:] != (3, 4):
         raise SolverInputError(f"skinning transforms must have shape (F, J, 3, 4), got {a.shape}")
-    w = weights if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
+    w: sp.csr_matrix | FloatArray = (
+        sp.csr_matrix(weights) if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
+    )
     if w.shape != (v.shape[0], a.shape[1]):
         raise SolverInputError(f"weights must have shape ({v.shape[0]}, {a.shape[1]}), got {w.shape}")
     n_frames, n_joints = a.shape[:2]

@@ -79,7 +79,9 @@ def _two(v: float, names: tuple[str, str]) -> dict[str, float]:
     return {names[0]: max(0.0, 1.0 - 2.0 * v), names[1]: max(0.0, 2.0 * v - 1.0)}
 
 
-def macro_target_weights(shape: npt.ArrayLike, race: npt.ArrayLike = (1 / 3, 1 / 3, 1 / 3)) -> dict[str, float]:
+def macro_target_weights(
+    shape: npt.ArrayLike, race: npt.ArrayLike = (1 / 3, 1 / 3, 1 / 3)
+) -> dict[str, float]:
     """Weights of the macro targets for a shape vector (MakeHuman 1.x rule).
 
     Args:
@@ -96,10 +98,10 @@ def macro_target_weights(shape: npt.ArrayLike, race: npt.ArrayLike = (1 / 3, 1 /
     r = r / r.sum()
     gender = {"female": 1.0 - g, "male": g}
     age = _age_components(a)
-    muscle = _three(m, _MUSCLES)  # type: ignore[arg-type]
-    weight = _three(w, _WEIGHTS)  # type: ignore[arg-type]
-    height = _two(h, _HEIGHTS)  # type: ignore[arg-type]
-    prop = _two(p, _PROPORTIONS)  # type: ignore[arg-type]
+    muscle = _three(m, _MUSCLES)
+    weight = _three(w, _WEIGHTS)
+    height = _two(h, _HEIGHTS)
+    prop = _two(p, _PROPORTIONS)
     out: dict[str, float] = {}
     for ri, rn in enumerate(RACES):
         for gn, an in product(_GENDERS, _AGES):
@@ -128,7 +130,8 @@ def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
         return np.eye(3)
     k = axis / s
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1 - c) * (kx @ kx)
+    out: FloatArray = np.eye(3) + s * kx + (1 - c) * (kx @ kx)
+    return out
 
 
 def a_to_t_pose(joints_a: npt.ArrayLike) -> FloatArray:
@@ -206,7 +209,9 @@ class MakeHumanBody(BodyModel):
         self._target_row = a.target_index()
         nb = a.n_body
         q = a.quads
-        self._faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]).astype(np.int32)
+        self._faces: npt.NDArray[np.int32] = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]]).astype(
+            np.int32
+        )
         self._weights = skinning_matrix(a.skin_indices, a.skin_weights, N_JOINTS)
         self._body = slice(0, nb)
 
@@ -273,7 +278,9 @@ class MakeHumanBody(BodyModel):
         body = linear_blend_skinning(verts_a[self._body], self._weights, fk.skinning)[0]
         return RestBody(shape=s, vertices=body, joints=fk.joints[0])
 
-    def solve_height(self, height_m: float, shape: npt.ArrayLike | None = None, *, tol_m: float = 1e-4) -> HeightSolution:
+    def solve_height(
+        self, height_m: float, shape: npt.ArrayLike | None = None, *, tol_m: float = 1e-4
+    ) -> HeightSolution:
         """Solve the height macro so the rest body stands ``height_m`` tall (top of head to sole).
 
         Args:

@@ -49,12 +49,14 @@ class SmplBody(BodyModel):
                 missing = [k for k in SMPL_KEYS if k not in z.files]
                 if missing:
                     raise ModelFileError(
-                        f"{p.name} is not an SMPL .npz: missing {', '.join(missing)} (needs {', '.join(SMPL_KEYS)})"
+                        f"{p.name} is not an SMPL .npz: missing {', '.join(missing)} "
+                        f"(needs {', '.join(SMPL_KEYS)})"
                     )
                 d = {k: np.asarray(z[k]) for k in SMPL_KEYS}
         except (OSError, ValueError, EOFError) as err:
             raise ModelFileError(
-                f"cannot read {p.name} as a plain .npz ({err}); convert pickled or sparse arrays to dense first"
+                f"cannot read {p.name} as a plain .npz ({err}); "
+                "convert pickled or sparse arrays to dense first"
             ) from err
         v = d["v_template"].astype(np.float64)
         n = v.shape[0]
@@ -69,7 +71,9 @@ class SmplBody(BodyModel):
             if d[key].shape != shape:
                 raise ModelFileError(f"{p.name}: '{key}' has shape {d[key].shape}, expected {shape}")
         if d["shapedirs"].ndim != 3 or d["shapedirs"].shape[:2] != (n, 3):
-            raise ModelFileError(f"{p.name}: 'shapedirs' has shape {d['shapedirs'].shape}, expected ({n}, 3, S)")
+            raise ModelFileError(
+                f"{p.name}: 'shapedirs' has shape {d['shapedirs'].shape}, expected ({n}, 3, S)"
+            )
         if d["f"].ndim != 2 or d["f"].shape[1] != 3 or d["f"].min() < 0 or d["f"].max() >= n:
             raise ModelFileError(f"{p.name}: 'f' must be (T, 3) vertex indices below {n}")
         parents = d["kintree_table"][0].astype(np.int64)

@@ -130,7 +130,9 @@ def test_quaternions_round_trip_and_are_sign_continuous():
     assert np.all(np.sum(q[1:, 5] * q[:-1, 5], axis=-1) > 0.0)
     np.testing.assert_allclose(rotvec_to_matrix(quaternion_to_rotvec(q)), rotvec_to_matrix(rv), atol=1e-10)
     # Blender order: w first.
-    np.testing.assert_allclose(rotvec_to_quaternion(np.array([0.0, 0.0, np.pi / 2])), [np.sqrt(0.5), 0, 0, np.sqrt(0.5)])
+    np.testing.assert_allclose(
+        rotvec_to_quaternion(np.array([0.0, 0.0, np.pi / 2])), [np.sqrt(0.5), 0, 0, np.sqrt(0.5)]
+    )
 
 
 def test_bad_input_is_a_solver_input_error():

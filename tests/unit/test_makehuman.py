@@ -1,5 +1,6 @@
 """The MakeHuman SMPL-24 body: assets, macro rule, T-pose rest, height solve (known answers)."""
 
+import itertools
 import json
 
 import numpy as np
@@ -87,7 +88,7 @@ def test_rest_is_a_t_pose_with_a_pose_bone_lengths(makehuman, shape):
     j = rest.joints
     for side, sign in (("left", 1.0), ("right", -1.0)):
         chain = [joint_index(f"{side}_{n}") for n in ("shoulder", "elbow", "wrist", "hand")]
-        for a, b in zip(chain, chain[1:], strict=False):
+        for a, b in itertools.pairwise(chain):
             d = (j[b] - j[a]) / np.linalg.norm(j[b] - j[a])
             np.testing.assert_allclose(d, [sign, 0.0, 0.0], atol=1e-9)
         for a, b in ((f"{side}_hip", f"{side}_knee"), (f"{side}_knee", f"{side}_ankle")):

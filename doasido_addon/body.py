@@ -90,7 +90,6 @@ def set_shape(arm, shape, *, rebuild=True):
 
 def _skin_material(name, color):
     mat = bpy.data.materials.new(name)
-    mat.use_nodes = True  # always True in 5.0; needed in 4.2
     bsdf = mat.node_tree.nodes.get("Principled BSDF")
     if bsdf is not None:
         bsdf.inputs["Base Color"].default_value = (*color, 1.0)

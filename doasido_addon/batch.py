@@ -1,0 +1,257 @@
+"""doasido batch entry point, for pipelines.
+
+Runs unchanged in both ways::
+
+    blender -b --factory-startup --python-exit-code 1 -P doasido_addon/batch.py -- <command> [args]
+    .venv/bin/python doasido_addon/batch.py <command> [args]        # the bpy module
+
+Commands:
+    body   build one MakeHuman body in a new scene, save it, optionally render a still.
+    demo   two bodies of different shape posed by the built-in motion; saves demo.blend + demo.png.
+
+Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
+and no output file written or changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+from pathlib import Path
+
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+
+
+class _Usage(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _Usage(f"{message} (see '{self.prog} --help')")
+
+
+def script_args(argv):
+    """Arguments meant for this script, under Blender (after ``--``) or the bpy module (argv[1:])."""
+    if "--" in argv:
+        return argv[argv.index("--") + 1 :]
+    import bpy
+
+    return argv[1:] if not bpy.app.binary_path else []
+
+
+def load_package():
+    """Return the doasido package: the enabled extension if it is this checkout, else load it by path.
+
+    Loaded by path it is registered under the fixed name ``doasido`` and its classes are registered.
+    """
+    import addon_utils
+
+    for mod in addon_utils.modules():
+        if Path(mod.__file__).resolve().parent == PACKAGE_ROOT and getattr(mod, "__addon_enabled__", False):
+            return mod
+    if "doasido" in sys.modules:
+        return sys.modules["doasido"]
+    spec = importlib.util.spec_from_file_location(
+        "doasido", PACKAGE_ROOT / "__init__.py", submodule_search_locations=[str(PACKAGE_ROOT)]
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["doasido"] = mod
+    spec.loader.exec_module(mod)
+    mod.register()
+    return mod
+
+
+def _shape_args(p):
+    p.add_argument("--gender", type=float, default=0.5, help="0 female … 1 male (default 0.5)")
+    p.add_argument("--age", type=float, default=0.5, help="0 = 1 y, 0.5 = 25 y, 1 = 90 y (default 0.5)")
+    p.add_argument("--muscle", type=float, default=0.5, help="0 … 1 (default 0.5)")
+    p.add_argument("--weight", type=float, default=0.5, help="0 … 1 (default 0.5)")
+    p.add_argument("--proportions", type=float, default=0.5, help="0 uncommon … 1 ideal (default 0.5)")
+    p.add_argument("--height", type=float, default=None, help="standing height in metres (solves the macro)")
+
+
+def build_parser():
+    """The command-line interface."""
+    ap = _Parser(prog="batch.py", description="doasido batch commands")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    b = sub.add_parser("body", help="build a body in a new scene and save it")
+    _shape_args(b)
+    b.add_argument("--out", required=True, type=Path, help="output .blend")
+    b.add_argument("--render", type=Path, default=None, help="also render a still PNG here (Cycles CPU)")
+    b.add_argument("--samples", type=int, default=32)
+    b.add_argument("--resolution", default="640x480", help="WxH of the still (default 640x480)")
+    b.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    d = sub.add_parser("demo", help="two bodies posed by the built-in motion: demo.blend + demo.png")
+    d.add_argument("--out-dir", type=Path, default=Path("out/demo"))
+    d.add_argument("--frames", type=int, default=48)
+    d.add_argument("--samples", type=int, default=32)
+    d.add_argument("--resolution", default="800x600")
+    d.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    return ap
+
+
+def _resolution(pkg, text):
+    SolverInputError = sub(pkg, "solvers.errors").SolverInputError  # noqa: N806
+
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise SolverInputError(f"resolution '{text}' must look like 640x480") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise SolverInputError(f"resolution {w}x{h} must be between 16 and 8192 pixels per side")
+    return w, h
+
+
+def sub(pkg, name):
+    """Import a submodule of the loaded package, e.g. ``sub(pkg, "doasido_addon.render")``."""
+    return importlib.import_module(f"{pkg.__name__}.{name}")
+
+
+def _new_scene():
+    """An empty scene from factory startup, keeping preferences (and so the enabled extension)."""
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+
+
+def _shape(pkg, args):
+    model = sub(pkg, "doasido_addon.body").get_model()
+    shape = model.check_shape([args.gender, args.age, args.muscle, args.weight, 0.5, args.proportions])
+    if args.height is not None:
+        shape = model.solve_height(args.height, shape).shape
+    return shape
+
+
+def cmd_body(pkg, args):
+    """Build one body in a new empty scene; save; optionally render."""
+    import bpy
+
+    render = sub(pkg, "doasido_addon.render")
+    body = sub(pkg, "doasido_addon.body")
+    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
+    if args.render is not None:
+        render.check_output(args.render, overwrite=args.overwrite, suffixes=(".png",))
+    size = _resolution(pkg, args.resolution)
+    shape = _shape(pkg, args)
+    _new_scene()
+    t0 = time.perf_counter()
+    objs = body.add_body(bpy.context, shape, name="Body")
+    report = {
+        "command": "body",
+        "blend": str(args.out),
+        "standing_height_m": round(objs.armature.doasido.standing_height, 5),
+        "shape": dict(
+            zip(sub(pkg, "solvers.makehuman").SHAPE_NAMES, (round(float(x), 5) for x in shape), strict=True)
+        ),
+        "vertices": len(objs.mesh.data.vertices),
+        "bones": len(objs.armature.data.bones),
+        "build_s": round(time.perf_counter() - t0, 3),
+    }
+    if args.render is not None:
+        render.setup_stage(bpy.context.scene, [objs.mesh], resolution=size, samples=args.samples)
+        t1 = time.perf_counter()
+        render.render_still(bpy.context.scene, args.render)
+        report.update(png=str(args.render), render_s=round(time.perf_counter() - t1, 2))
+    render.save_blend(args.out)
+    return report
+
+
+def cmd_demo(pkg, args):
+    """Two bodies of clearly different shape, posed by the built-in motion, rendered at mid-motion."""
+    import bpy
+    import numpy as np
+
+    render = sub(pkg, "doasido_addon.render")
+    body = sub(pkg, "doasido_addon.body")
+    poses = sub(pkg, "solvers.poses")
+    out_blend, out_png = args.out_dir / "demo.blend", args.out_dir / "demo.png"
+    render.check_output(out_blend, overwrite=args.overwrite, suffixes=(".blend",))
+    render.check_output(out_png, overwrite=args.overwrite, suffixes=(".png",))
+    size = _resolution(pkg, args.resolution)
+    motion = poses.demo_motion(args.frames)
+    _new_scene()
+    scene = bpy.context.scene
+    scene.render.fps = int(motion.fps)
+    scene.frame_start, scene.frame_end = 1, motion.n_frames
+    model = body.get_model()
+    specs = (
+        ("Slim", [0.0, 0.5, 0.3, 0.2, 0.5, 0.8], 1.58, (-0.45, 0.0, 0.0), (0.85, 0.62, 0.5), 0),
+        (
+            "Broad",
+            [1.0, 0.6, 0.8, 0.9, 0.5, 0.5],
+            1.92,
+            (0.5, 0.0, 0.0),
+            (0.55, 0.38, 0.28),
+            motion.n_frames // 6,
+        ),
+    )
+    t0 = time.perf_counter()
+    bodies = []
+    for name, shape, height, loc, color, lag in specs:
+        sol = model.solve_height(height, shape)
+        objs = body.add_body(bpy.context, sol.shape, name=name, location=loc, color=color)
+        # The second body runs the same motion a little later, so the still shows two poses.
+        lagged = poses.Motion(
+            np.roll(motion.pose, lag, axis=0), np.roll(motion.trans, lag, axis=0), motion.fps
+        )
+        body.apply_motion(objs.armature, lagged, frame_start=1)
+        bodies.append((objs, sol))
+    build_s = time.perf_counter() - t0
+    still = motion.n_frames // 3
+    scene.frame_set(still)
+    render.setup_stage(scene, [o.mesh for o, _ in bodies], resolution=size, samples=args.samples)
+    t1 = time.perf_counter()
+    render.render_still(scene, out_png)
+    render_s = time.perf_counter() - t1
+    scene.frame_set(1)
+    render.save_blend(out_blend)
+    return {
+        "command": "demo",
+        "blend": str(out_blend),
+        "png": str(out_png),
+        "frames": motion.n_frames,
+        "still_frame": still,
+        "bodies": {
+            o.armature.name: {
+                "height_m": round(s.height_m, 4),
+                "shape": [round(float(x), 4) for x in s.shape],
+            }
+            for o, s in bodies
+        },
+        "build_and_key_s": round(build_s, 3),
+        "render_s": round(render_s, 2),
+    }
+
+
+COMMANDS = {"body": cmd_body, "demo": cmd_demo}
+
+
+def main(argv=None):
+    """Parse, run, report JSON on stdout; one-line error and exit 2 on expected failures."""
+    argv = sys.argv if argv is None else argv
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        sys.stderr.write("doasido: error: run inside Blender (-b -P) or with the bpy module installed\n")
+        return 2
+    try:
+        args = build_parser().parse_args(script_args(argv))
+    except _Usage as err:
+        sys.stderr.write(f"doasido: error: {err}\n")
+        return 2
+    pkg = load_package()
+    try:
+        report = COMMANDS[args.command](pkg, args)
+    except sub(pkg, "solvers.errors").DoAsIDoError as err:
+        sys.stderr.write(f"doasido: error: {err}\n")
+        return 2
+    sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

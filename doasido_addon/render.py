@@ -1,0 +1,154 @@
+"""Still renders of bodies: a floor, a camera that frames them, a key light, Cycles CPU.
+
+World space: Z up, metres. Bodies face world −Y, so the camera looks at them from −Y.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+from ..solvers.errors import OutputError
+
+
+def world_bounds(objects, depsgraph=None):
+    """Axis-aligned world bounds of evaluated (deformed) objects: ((3,) min, (3,) max), metres."""
+    depsgraph = depsgraph or bpy.context.evaluated_depsgraph_get()
+    pts = []
+    for ob in objects:
+        ev = ob.evaluated_get(depsgraph)
+        mw = np.array(ev.matrix_world, dtype=np.float64)
+        corners = np.array([list(c) for c in ev.bound_box], dtype=np.float64)
+        pts.append(corners @ mw[:3, :3].T + mw[:3, 3])
+    allp = np.concatenate(pts)
+    return allp.min(axis=0), allp.max(axis=0)
+
+
+def setup_stage(scene, objects, *, resolution=(640, 480), samples=32, lens_mm=50.0, margin=1.15):
+    """Add a floor, a framing camera and lights for ``objects``; set Cycles CPU render settings.
+
+    Args:
+        scene: the scene to render.
+        objects: mesh objects to frame.
+        resolution: (width, height) in pixels.
+        samples: Cycles samples per pixel.
+        lens_mm: camera focal length (36 mm sensor width).
+        margin: how much wider than the objects the view is.
+
+    Returns:
+        the camera object.
+    """
+    lo, hi = world_bounds(objects)
+    centre = (lo + hi) / 2.0
+    size = hi - lo
+    coll = scene.collection
+    floor_me = bpy.data.meshes.new("doasido floor")
+    s = float(max(size[0], size[1], 2.0)) * 3.0
+    floor_me.from_pydata([(-s, -s, 0.0), (s, -s, 0.0), (s, s, 0.0), (-s, s, 0.0)], [], [(0, 1, 2, 3)])
+    floor = bpy.data.objects.new("doasido floor", floor_me)
+    coll.objects.link(floor)
+    mat = bpy.data.materials.new("doasido floor")
+    mat.diffuse_color = (0.35, 0.35, 0.37, 1.0)
+    bsdf = mat.node_tree.nodes.get("Principled BSDF") if mat.node_tree else None
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (0.35, 0.35, 0.37, 1.0)
+    floor_me.materials.append(mat)
+
+    cam_data = bpy.data.cameras.new("doasido camera")
+    cam_data.lens = lens_mm
+    cam_data.sensor_width = 36.0
+    cam = bpy.data.objects.new("doasido camera", cam_data)
+    coll.objects.link(cam)
+    w, h = resolution
+    aspect = w / h
+    half_fov_x = math.atan(cam_data.sensor_width / (2.0 * lens_mm))
+    half_fov_y = math.atan(math.tan(half_fov_x) / aspect)
+    need = max(size[0] / 2.0 / math.tan(half_fov_x), size[2] / 2.0 / math.tan(half_fov_y)) * margin
+    dist = need + size[1] / 2.0
+    tilt = math.radians(8.0)
+    target = Vector(centre)
+    cam.location = target + Vector((0.0, -dist * math.cos(tilt), dist * math.sin(tilt)))
+    cam.rotation_euler = (target - cam.location).to_track_quat("-Z", "Y").to_euler()
+    scene.camera = cam
+
+    sun_data = bpy.data.lights.new("doasido key", "SUN")
+    sun_data.energy = 3.0
+    sun_data.angle = math.radians(5.0)
+    sun = bpy.data.objects.new("doasido key", sun_data)
+    sun.rotation_euler = (math.radians(50.0), 0.0, math.radians(-35.0))
+    coll.objects.link(sun)
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("doasido world")
+    scene.world.color = (0.25, 0.27, 0.3)
+    bg = scene.world.node_tree.nodes.get("Background") if scene.world.node_tree else None
+    if bg is not None:
+        bg.inputs["Color"].default_value = (0.25, 0.27, 0.3, 1.0)
+        bg.inputs["Strength"].default_value = 0.8
+
+    r = scene.render
+    r.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = int(samples)
+    scene.cycles.use_denoising = False
+    scene.cycles.seed = 0
+    r.resolution_x, r.resolution_y = int(w), int(h)
+    r.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    return cam
+
+
+def check_output(path, *, overwrite, suffixes):
+    """Validate an output path before any work: right extension, writable folder, no silent overwrite.
+
+    Raises:
+        OutputError: with the fix (``--overwrite``, another folder, another extension).
+    """
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise OutputError(f"{p}: use a {' or '.join(suffixes)} file name")
+    if p.exists() and not overwrite:
+        raise OutputError(f"{p} exists: pass --overwrite to replace it")
+    parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not os.access(parent, os.W_OK):
+        raise OutputError(f"cannot write into {parent}: choose another output folder")
+    if parent.exists() and not parent.is_dir():
+        raise OutputError(f"{parent} is not a folder")
+    return p
+
+
+def render_still(scene, path):
+    """Render the scene's current frame to a PNG, atomically (a temporary file, then a rename)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.stem}.part.png")
+    scene.render.image_settings.media_type = "IMAGE"
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.color_mode = "RGBA" if scene.render.film_transparent else "RGB"
+    scene.render.image_settings.color_depth = "8"
+    scene.render.filepath = str(tmp)
+    try:
+        bpy.ops.render.render(write_still=True)
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return p
+
+
+def save_blend(path):
+    """Save the open file as ``path`` atomically (a temporary .blend, then a rename)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.stem}.part.blend")
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, compress=True)
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return p

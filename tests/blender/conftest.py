@@ -1,0 +1,54 @@
+"""Tier (b): the bpy module. The checkout is loaded once as package ``doasido`` and registered."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+bpy = pytest.importorskip("bpy")
+
+
+def _load():
+    if "doasido" in sys.modules:
+        return sys.modules["doasido"]
+    spec = importlib.util.spec_from_file_location(
+        "doasido", REPO_ROOT / "__init__.py", submodule_search_locations=[str(REPO_ROOT)]
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["doasido"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def doasido():
+    """The registered add-on package (skips if the MakeHuman body data is not available)."""
+    pkg = _load()
+    from doasido.solvers.assets import default_asset_path
+    from doasido.solvers.errors import ModelFileError
+
+    try:
+        default_asset_path()
+    except ModelFileError as err:
+        pytest.skip(str(err))
+    pkg.register()
+    yield pkg
+    pkg.unregister()
+
+
+@pytest.fixture(autouse=True)
+def factory_reset(doasido):
+    """Each test starts from an empty factory scene (classes stay registered)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    yield
+
+
+@pytest.fixture()
+def model(doasido):
+    """The MakeHuman model the add-on uses."""
+    from doasido.doasido_addon import body
+
+    return body.get_model()

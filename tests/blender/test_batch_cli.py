@@ -1,0 +1,60 @@
+"""The batch entry point as pipelines run it: a subprocess, exit codes, one-line errors, no overwrites."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("bpy")
+BATCH = Path(__file__).resolve().parents[2] / "doasido_addon" / "batch.py"
+
+
+def run(*args, cwd=None):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run(
+        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=300, cwd=cwd, env=env
+    )
+
+
+@pytest.mark.slow
+def test_body_command_saves_renders_and_refuses_to_overwrite(tmp_path, doasido):
+    out, png = tmp_path / "dir with space é" / "scene.blend", tmp_path / "dir with space é" / "still.png"
+    r = run("body", "--height", "1.80", "--gender", "1.0", "--out", str(out), "--render", str(png),
+            "--samples", "2", "--resolution", "96x72")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout[r.stdout.index("{") :])
+    assert abs(report["standing_height_m"] - 1.80) <= 0.005
+    assert report["bones"] == 24 and report["vertices"] == 13380
+    assert out.stat().st_size > 100_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary files left
+    stamp = out.stat().st_mtime_ns
+    again = run("body", "--height", "1.70", "--out", str(out))
+    assert again.returncode == 2
+    assert again.stderr.strip().count("\n") == 0 and "--overwrite" in again.stderr
+    assert out.stat().st_mtime_ns == stamp
+    # The Blender form `-- <command>` parses the same way.
+    r = run("--", "body", "--out", str(out), "--overwrite")
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["body", "--out", "x.blend", "--height", "3.5"], "outside the range"),
+        (["body", "--out", "x.blend", "--age", "1.5"], r"'age' = 1.5 is outside [0, 1]"),
+        (["body", "--out", "x.txt"], "use a .blend file name"),
+        (["body", "--out", "x.blend", "--resolution", "big"], "must look like 640x480"),
+        (["body"], "required: --out"),
+        (["fly"], "invalid choice"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message, doasido):
+    r = run(*args, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
+    assert message in lines[0]
+    assert list(tmp_path.iterdir()) == []

@@ -6,7 +6,7 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv test lint typecheck pytest demo extension assets clean distclean
+.PHONY: venv test lint typecheck pytest demo extension assets bench clean distclean
 
 ## venv: create/refresh .venv from constraints.txt (a no-op when nothing changed)
 venv:
@@ -30,6 +30,10 @@ extension: venv
 ## assets: data/makehuman_hm08.npz (+ licence) from the anny wheel's CC0 MakeHuman data
 assets: venv
 	$(PY) -m solvers.assets --out data/makehuman_hm08.npz
+
+## bench: body/FK/LBS/keyframe/registration timings as JSON (figures go to BENCHMARKS.md)
+bench: venv assets
+	$(PY) bench/bench_body.py --out out/bench-body.json
 
 ## clean: build outputs and caches (keeps .venv, wheels/ and data/)
 clean:

@@ -25,13 +25,13 @@ from pathlib import Path
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 
 
-class _Usage(Exception):
+class _UsageError(Exception):
     pass
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
-        raise _Usage(f"{message} (see '{self.prog} --help')")
+        raise _UsageError(f"{message} (see '{self.prog} --help')")
 
 
 def script_args(argv):
@@ -240,7 +240,7 @@ def main(argv=None):
         return 2
     try:
         args = build_parser().parse_args(script_args(argv))
-    except _Usage as err:
+    except _UsageError as err:
         sys.stderr.write(f"doasido: error: {err}\n")
         return 2
     pkg = load_package()

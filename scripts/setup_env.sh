@@ -4,7 +4,7 @@
 #   1. Checks the X11/GL client libraries that bpy loads; installs them with apt-get when root.
 #   2. Finds python3.11 (or $PYTHON) and creates .venv when it is missing or broken.
 #   3. Installs requirements/runtime.txt + requirements/dev.txt with -c constraints.txt, then anny
-#      with --no-deps (only its CC0 data files are read).
+#      from requirements/data.txt with --no-deps --require-hashes (only its CC0 data files are read).
 #   4. Writes .venv/.doasido-stamp (sha256 of the inputs); a later run with the same inputs skips pip.
 #
 # Quiet unless it does something. Usage: bash scripts/setup_env.sh   (or: make venv)
@@ -15,7 +15,7 @@ cd "$ROOT"
 
 VENV=.venv
 STAMP="$VENV/.doasido-stamp"
-INPUTS=(constraints.txt requirements/runtime.txt requirements/dev.txt scripts/setup_env.sh)
+INPUTS=(constraints.txt requirements/runtime.txt requirements/dev.txt requirements/data.txt scripts/setup_env.sh)
 
 die() {
     echo "setup_env: error: $*" >&2
@@ -111,7 +111,7 @@ fi
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 say "installing packages into $VENV (constraints.txt)"
 "${PIP[@]}" install --progress-bar off -c constraints.txt -r requirements/runtime.txt -r requirements/dev.txt
-"${PIP[@]}" install --progress-bar off --no-deps -c constraints.txt anny
+"${PIP[@]}" install --progress-bar off --no-deps --require-hashes -r requirements/data.txt
 "$VENV/bin/python" -c 'import bpy, numpy, cv2, onnxruntime, scipy, trimesh' >/dev/null 2>&1 ||
     die "$VENV installed but 'import bpy, numpy, cv2, onnxruntime, scipy, trimesh' fails; run: $VENV/bin/python -c 'import bpy'"
 echo "$WANT" >"$STAMP"

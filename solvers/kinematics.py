@@ -184,7 +184,7 @@ def linear_blend_skinning(
     skinning: npt.ArrayLike,
     *,
     offsets: npt.ArrayLike | None = None,
-    chunk: int = 64,
+    chunk: int = 8,
 ) -> FloatArray:
     """Deform rest vertices by blended joint transforms: ``v' = Σ_j w_vj A_j (v + offset_v)``.
 
@@ -203,9 +203,8 @@ def linear_blend_skinning(
     a = np.asarray(skinning, dtype=np.float64)
     if a.ndim != 4 or a.shape[2:] != (3, 4):
         raise SolverInputError(f"skinning transforms must have shape (F, J, 3, 4), got {a.shape}")
-    w: sp.csr_matrix | FloatArray = (
-        sp.csr_matrix(weights) if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
-    )
+    # Dense weights: BLAS blends all joints for a block of frames at once, far faster than a sparse product.
+    w: FloatArray = weights.toarray() if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
     if w.shape != (v.shape[0], a.shape[1]):
         raise SolverInputError(f"weights must have shape ({v.shape[0]}, {a.shape[1]}), got {w.shape}")
     n_frames, n_joints = a.shape[:2]
@@ -213,10 +212,13 @@ def linear_blend_skinning(
     off = None if offsets is None else np.asarray(offsets, dtype=np.float64)
     for s in range(0, n_frames, chunk):
         e = min(s + chunk, n_frames)
-        # (J, f*12) -> (V, f*12): one sparse-dense product blends every frame of the block.
+        # (V, J) @ (J, f*12): one matrix product blends every joint transform of the block.
         flat = a[s:e].transpose(1, 0, 2, 3).reshape(n_joints, -1)
-        blended = np.asarray(w @ flat).reshape(v.shape[0], e - s, 3, 4).transpose(1, 0, 2, 3)
-        pts = v[None] if off is None else v[None] + off[s:e]
-        out[s:e] = np.einsum("fvab,fvb->fva", blended[..., :3], np.broadcast_to(pts, (e - s, *v.shape)))
-        out[s:e] += blended[..., 3]
+        blended = (w @ flat).reshape(v.shape[0], e - s, 3, 4)  # (V, f, 3, 4)
+        # (V, f, 3, 1) points: the rest vertex, plus this frame's corrective offset if any.
+        pts = v[:, None, :] if off is None else v[:, None, :] + off[s:e].transpose(1, 0, 2)
+        res = blended[..., 3].copy()
+        for c in range(3):
+            res += blended[..., c] * pts[:, :, None, c]
+        out[s:e] = res.transpose(1, 0, 2)
     return out

@@ -12,6 +12,7 @@ Blender's ``pose_bone.rotation_quaternion`` when every bone points +Y with roll 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -178,6 +179,11 @@ def skinning_matrix(indices: npt.ArrayLike, weights: npt.ArrayLike, n_joints: in
     return out
 
 
+def _dense(weights: Any) -> FloatArray:
+    """(V, J) float64 dense copy of sparse or array-like weights."""
+    return np.asarray(weights.toarray() if sp.issparse(weights) else weights, dtype=np.float64)
+
+
 def linear_blend_skinning(
     rest_vertices: npt.ArrayLike,
     weights: sp.csr_matrix | npt.ArrayLike,
@@ -204,7 +210,7 @@ def linear_blend_skinning(
     if a.ndim != 4 or a.shape[2:] != (3, 4):
         raise SolverInputError(f"skinning transforms must have shape (F, J, 3, 4), got {a.shape}")
     # Dense weights: BLAS blends all joints for a block of frames at once, far faster than a sparse product.
-    w: FloatArray = weights.toarray() if sp.issparse(weights) else np.asarray(weights, dtype=np.float64)
+    w = _dense(weights)
     if w.shape != (v.shape[0], a.shape[1]):
         raise SolverInputError(f"weights must have shape ({v.shape[0]}, {a.shape[1]}), got {w.shape}")
     n_frames, n_joints = a.shape[:2]

@@ -17,14 +17,18 @@ import numpy as np
 from mathutils import Vector
 
 from ..solvers.errors import SceneError
-from ..solvers.kinematics import rotvec_to_quaternion
-from ..solvers.makehuman import SHAPE_NAMES, MakeHumanBody
-from ..solvers.poses import Motion
 from ..solvers.skeleton import JOINT_NAMES, PARENTS
 from . import bridge, prefs
+from .props import SHAPE_SLIDERS
+
+# scipy-backed solvers are imported inside the functions that use them, so that enabling the add-on
+# (Blender start-up) stays fast; see BENCHMARKS.md "import to registered".
+
+#: Slider names, in the order of solvers.makehuman.SHAPE_NAMES (a test checks they agree).
+SHAPE_NAMES = tuple(name for name, _label, _desc in SHAPE_SLIDERS)
 
 _suspended = 0
-_models: dict[str, MakeHumanBody] = {}
+_models: dict = {}
 
 
 @contextmanager
@@ -50,6 +54,7 @@ def get_model(context=None):
     model = _models.get(path)
     if model is None:
         from ..solvers.assets import load_assets
+        from ..solvers.makehuman import MakeHumanBody
 
         model = MakeHumanBody(load_assets(path or None))
         _models[path] = model
@@ -210,8 +215,10 @@ def set_height(arm, height_m, context=None):
     return sol
 
 
-def apply_motion(arm, motion: Motion, *, frame_start=1, action_name=None):
-    """Key a Motion onto a body armature through the foreach_set bridge; returns the Action."""
+def apply_motion(arm, motion, *, frame_start=1, action_name=None):
+    """Key a solvers.poses.Motion onto a body armature through the foreach_set bridge; returns the Action."""
+    from ..solvers.kinematics import rotvec_to_quaternion
+
     quats = rotvec_to_quaternion(motion.pose)
     return bridge.write_motion(
         arm, JOINT_NAMES, quats, motion.trans, frame_start=frame_start, action_name=action_name

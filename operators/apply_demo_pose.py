@@ -6,7 +6,6 @@ from bpy.props import IntProperty
 from .. import ids
 from ..doasido_addon import body
 from ..solvers.errors import DoAsIDoError
-from ..solvers.poses import demo_motion
 
 
 class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
@@ -30,6 +29,8 @@ class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
         """Write the keys and set the scene's frame range."""
         arm = body.body_of(context.active_object)
         scene = context.scene
+        from ..solvers.poses import demo_motion
+
         try:
             motion = demo_motion(self.frames, fps=scene.render.fps / scene.render.fps_base)
             act = body.apply_motion(arm, motion, frame_start=scene.frame_start)

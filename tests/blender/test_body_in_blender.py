@@ -204,3 +204,10 @@ def test_registration_is_reversible(doasido):
     finally:
         doasido.register()
     assert hasattr(bpy.types.Object, "doasido") and bpy.ops.doasido.add_body.poll()
+
+
+def test_slider_names_follow_the_solver_shape_order(doasido):
+    from doasido.doasido_addon import body
+    from doasido.solvers.makehuman import SHAPE_NAMES
+
+    assert body.SHAPE_NAMES == SHAPE_NAMES

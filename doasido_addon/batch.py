@@ -142,7 +142,7 @@ def cmd_body(pkg, args):
     objs = body.add_body(bpy.context, shape, name="Body")
     report = {
         "command": "body",
-        "blend": str(args.out),
+        "blend": str(args.out.resolve()),
         "standing_height_m": round(objs.armature.doasido.standing_height, 5),
         "shape": dict(
             zip(sub(pkg, "solvers.makehuman").SHAPE_NAMES, (round(float(x), 5) for x in shape), strict=True)
@@ -155,7 +155,7 @@ def cmd_body(pkg, args):
         render.setup_stage(bpy.context.scene, [objs.mesh], resolution=size, samples=args.samples)
         t1 = time.perf_counter()
         render.render_still(bpy.context.scene, args.render)
-        report.update(png=str(args.render), render_s=round(time.perf_counter() - t1, 2))
+        report.update(png=str(args.render.resolve()), render_s=round(time.perf_counter() - t1, 2))
     render.save_blend(args.out)
     return report
 
@@ -211,8 +211,8 @@ def cmd_demo(pkg, args):
     render.save_blend(out_blend)
     return {
         "command": "demo",
-        "blend": str(out_blend),
-        "png": str(out_png),
+        "blend": str(out_blend.resolve()),
+        "png": str(out_png.resolve()),
         "frames": motion.n_frames,
         "still_frame": still,
         "bodies": {

@@ -179,9 +179,9 @@ def skinning_matrix(indices: npt.ArrayLike, weights: npt.ArrayLike, n_joints: in
     return out
 
 
-def _dense(weights: Any) -> FloatArray:
-    """(V, J) float64 dense copy of sparse or array-like weights."""
-    return np.asarray(weights.toarray() if sp.issparse(weights) else weights, dtype=np.float64)
+def _weights_coo(weights: Any) -> sp.coo_matrix:
+    """Sparse (V, J) COO copy of sparse or array-like weights."""
+    return sp.coo_matrix(weights if sp.issparse(weights) else np.asarray(weights, dtype=np.float64))
 
 
 def linear_blend_skinning(
@@ -190,9 +190,13 @@ def linear_blend_skinning(
     skinning: npt.ArrayLike,
     *,
     offsets: npt.ArrayLike | None = None,
-    chunk: int = 8,
+    chunk: int = 32,
 ) -> FloatArray:
     """Deform rest vertices by blended joint transforms: ``v' = Σ_j w_vj A_j (v + offset_v)``.
+
+    Computed as one sparse product per block of frames, ``(V, 4J) @ (4J, 3f)``, whose left factor
+    holds each influence's weight times the homogeneous rest vertex: about as many multiply-adds as
+    there are influences (4 per vertex here), not joints (24).
 
     Args:
         rest_vertices: (V, 3) float, metres, body space, rest pose.
@@ -200,7 +204,7 @@ def linear_blend_skinning(
         skinning: (F, J, 3, 4) float, per-frame LBS transforms (:attr:`FKResult.skinning`).
         offsets: (F, V, 3) float, metres, optional per-frame rest-space corrective offsets (SMPL's pose
             blend shapes), added before skinning.
-        chunk: frames per block; bounds memory at about ``chunk * V * 12`` doubles.
+        chunk: frames per block; bounds memory at about ``chunk * V * 3`` doubles.
 
     Returns:
         (F, V, 3) float64, metres, body space, posed vertices.
@@ -209,22 +213,35 @@ def linear_blend_skinning(
     a = np.asarray(skinning, dtype=np.float64)
     if a.ndim != 4 or a.shape[2:] != (3, 4):
         raise SolverInputError(f"skinning transforms must have shape (F, J, 3, 4), got {a.shape}")
-    # Dense weights: BLAS blends all joints for a block of frames at once, far faster than a sparse product.
-    w = _dense(weights)
-    if w.shape != (v.shape[0], a.shape[1]):
-        raise SolverInputError(f"weights must have shape ({v.shape[0]}, {a.shape[1]}), got {w.shape}")
+    w = _weights_coo(weights)
+    n_verts = v.shape[0]
+    if w.shape != (n_verts, a.shape[1]):
+        raise SolverInputError(f"weights must have shape ({n_verts}, {a.shape[1]}), got {w.shape}")
     n_frames, n_joints = a.shape[:2]
-    out = np.empty((n_frames, v.shape[0], 3))
     off = None if offsets is None else np.asarray(offsets, dtype=np.float64)
+    if off is not None and off.shape != (n_frames, n_verts, 3):
+        raise SolverInputError(f"offsets must have shape ({n_frames}, {n_verts}, 3), got {off.shape}")
+    # S[v, 4j + c] = w_vj * (v_x, v_y, v_z, 1)[c]
+    homog = np.concatenate([v, np.ones((n_verts, 1))], axis=1)
+    s_mat = sp.csr_matrix(
+        (
+            (w.data[:, None] * homog[w.row]).ravel(),
+            (np.repeat(w.row, 4), (w.col[:, None] * 4 + np.arange(4)).ravel()),
+        ),
+        shape=(n_verts, 4 * n_joints),
+    )
+    # Offsets only need the blended rotation: Σ_j w_vj R_j off_v, with S_rot[v, 3j + c] = w_vj off_v[c].
+    out = np.empty((n_frames, n_verts, 3))
     for s in range(0, n_frames, chunk):
         e = min(s + chunk, n_frames)
-        # (V, J) @ (J, f*12): one matrix product blends every joint transform of the block.
-        flat = a[s:e].transpose(1, 0, 2, 3).reshape(n_joints, -1)
-        blended = (w @ flat).reshape(v.shape[0], e - s, 3, 4)  # (V, f, 3, 4)
-        # (V, f, 3, 1) points: the rest vertex, plus this frame's corrective offset if any.
-        pts = v[:, None, :] if off is None else v[:, None, :] + off[s:e].transpose(1, 0, 2)
-        res = blended[..., 3].copy()
-        for c in range(3):
-            res += blended[..., c] * pts[:, :, None, c]
-        out[s:e] = res.transpose(1, 0, 2)
+        # (4J, 3f): row 4j + c, column 3f' + r holds A[f', j, r, c].
+        z = a[s:e].transpose(1, 3, 0, 2).reshape(4 * n_joints, 3 * (e - s))
+        out[s:e] = (s_mat @ z).reshape(n_verts, e - s, 3).transpose(1, 0, 2)
+        if off is not None:
+            rot = a[s:e, :, :, :3]  # (f, J, 3, 3)
+            for k, f in enumerate(range(s, e)):
+                vals = (w.data[:, None] * off[f][w.row]).ravel()
+                cols = (w.col[:, None] * 3 + np.arange(3)).ravel()
+                s_rot = sp.csr_matrix((vals, (np.repeat(w.row, 3), cols)), shape=(n_verts, 3 * n_joints))
+                out[f] += s_rot @ rot[k].transpose(0, 2, 1).reshape(3 * n_joints, 3)
     return out

@@ -7,10 +7,10 @@ Run from the repository root: ``.venv/bin/python bench/bench_body.py [--out benc
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
+import runpy
 import subprocess
 import sys
 import time
@@ -44,26 +44,17 @@ def repeat(fn, n, warmup=1):
 
 
 def load_package():
-    """The checkout as package ``doasido`` (relative imports work), registered."""
-    spec = importlib.util.spec_from_file_location(
-        "doasido", ROOT / "__init__.py", submodule_search_locations=[str(ROOT)]
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["doasido"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    """The checkout as package ``doasido``, through batch.py's loader (not registered)."""
+    return runpy.run_path(str(ROOT / "doasido_addon" / "batch.py"))["load_checkout"]()
 
 
 IMPORT_PROBE = """
-import time, sys, importlib.util, json, pathlib
+import time, sys, json, runpy
 t0 = time.perf_counter()
 import bpy
+load_checkout = runpy.run_path(sys.argv[1] + "/doasido_addon/batch.py")["load_checkout"]
 t1 = time.perf_counter()
-root = pathlib.Path(sys.argv[1])
-spec = importlib.util.spec_from_file_location(
-    "doasido", root / "__init__.py", submodule_search_locations=[str(root)]
-)
-mod = importlib.util.module_from_spec(spec); sys.modules["doasido"] = mod; spec.loader.exec_module(mod)
+mod = load_checkout()
 mod.register()
 t2 = time.perf_counter()
 print(json.dumps({"bpy_import_s": t1 - t0, "import_to_registered_s": t2 - t1}))

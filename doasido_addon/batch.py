@@ -43,25 +43,33 @@ def script_args(argv):
     return argv[1:] if not bpy.app.binary_path else []
 
 
-def load_package():
-    """Return the doasido package: the enabled extension if it is this checkout, else load it by path.
+def load_checkout():
+    """Import this checkout as the package ``doasido`` (not registered); reuses an earlier import.
 
-    Loaded by path it is registered under the fixed name ``doasido`` and its classes are registered.
+    Tests and benchmarks use this too: ``runpy.run_path(".../batch.py")["load_checkout"]()``.
     """
+    if "doasido" not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            "doasido", PACKAGE_ROOT / "__init__.py", submodule_search_locations=[str(PACKAGE_ROOT)]
+        )
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["doasido"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["doasido"]
+
+
+def load_package():
+    """The registered doasido package: the enabled extension if it is this folder, else this checkout."""
     import addon_utils
 
     for mod in addon_utils.modules():
-        if Path(mod.__file__).resolve().parent == PACKAGE_ROOT and getattr(mod, "__addon_enabled__", False):
+        path = getattr(mod, "__file__", None)
+        if path and Path(path).resolve().parent == PACKAGE_ROOT and getattr(mod, "__addon_enabled__", False):
             return mod
-    if "doasido" in sys.modules:
-        return sys.modules["doasido"]
-    spec = importlib.util.spec_from_file_location(
-        "doasido", PACKAGE_ROOT / "__init__.py", submodule_search_locations=[str(PACKAGE_ROOT)]
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["doasido"] = mod
-    spec.loader.exec_module(mod)
-    mod.register()
+    fresh = "doasido" not in sys.modules
+    mod = load_checkout()
+    if fresh:
+        mod.register()
     return mod
 
 

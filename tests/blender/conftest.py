@@ -1,7 +1,6 @@
 """Tier (b): the bpy module. The checkout is loaded once as package ``doasido`` and registered."""
 
-import importlib.util
-import sys
+import runpy
 from pathlib import Path
 
 import pytest
@@ -11,16 +10,8 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 bpy = pytest.importorskip("bpy")
 
 
-def _load():
-    if "doasido" in sys.modules:
-        return sys.modules["doasido"]
-    spec = importlib.util.spec_from_file_location(
-        "doasido", REPO_ROOT / "__init__.py", submodule_search_locations=[str(REPO_ROOT)]
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["doasido"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+#: batch.py's loader: imports the checkout under the fixed name ``doasido`` (relative imports work).
+_load = runpy.run_path(str(REPO_ROOT / "doasido_addon" / "batch.py"))["load_checkout"]
 
 
 @pytest.fixture(scope="session")

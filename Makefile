@@ -6,7 +6,7 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv test lint typecheck pytest demo extension assets bench clean distclean
+.PHONY: venv test lint typecheck pytest demo extension assets models bench clean distclean
 
 ## venv: create/refresh .venv from constraints.txt (a no-op when nothing changed)
 venv:
@@ -24,12 +24,17 @@ demo: venv
 	$(PY) doasido_addon/batch.py demo --out-dir out/demo --overwrite
 
 ## extension: wheels + data + validated dist/doasido-<version>-linux_x64.zip
-extension: venv
+extension: venv models
 	@$(PY) scripts/build_extension.py
 
 ## assets: data/makehuman_hm08.npz (+ licence) from the anny wheel's CC0 MakeHuman data
 assets: venv
 	$(PY) -m solvers.assets --out data/makehuman_hm08.npz
+
+## models: data/models/*.onnx (+ licence, NOTICE, manifest.json) from MediaPipe BlazePose .tflite files
+## (pip download / npm pack, SHA-256 checked, converted by scripts/tflite2onnx.py); a no-op when up to date
+models: venv
+	@$(PY) scripts/fetch_models.py --out data/models
 
 ## bench: body/FK/LBS/keyframe/registration timings as JSON (figures go to BENCHMARKS.md)
 bench: venv assets

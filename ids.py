@@ -7,10 +7,12 @@ OP_ADD_BODY = "doasido.add_body"
 OP_SET_BODY_HEIGHT = "doasido.set_body_height"
 OP_RESET_BODY_SHAPE = "doasido.reset_body_shape"
 OP_APPLY_DEMO_POSE = "doasido.apply_demo_pose"
+OP_IMPORT_SOURCE_VIDEO = "doasido.import_source_video"
 
 PT_MAIN = "DOASIDO_PT_main"
 PT_BODY = "DOASIDO_PT_body"
 PT_SETUP = "DOASIDO_PT_setup"
+PT_SOURCE = "DOASIDO_PT_source"
 
 #: Sidebar tab of the 3D viewport.
 PANEL_CATEGORY = "Do As I Do"

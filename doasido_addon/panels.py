@@ -57,5 +57,32 @@ class DOASIDO_PT_body(bpy.types.Panel):
             box.label(text=arm.doasido.status, icon="INFO")
 
 
-CLASSES = (DOASIDO_PT_main, DOASIDO_PT_body)
+class DOASIDO_PT_source(bpy.types.Panel):
+    """Import the source video; show its numbers."""
+
+    bl_idname = ids.PT_SOURCE
+    bl_label = "Source"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+    bl_parent_id = ids.PT_MAIN
+
+    def draw(self, context):
+        """The Import button, then the imported footage's size, frames, rate and focal length."""
+        layout = self.layout
+        layout.operator(ids.OP_IMPORT_SOURCE_VIDEO, icon="FILE_MOVIE")
+        d = context.scene.doasido
+        if not d.source_path:
+            return
+        box = layout.box()
+        box.label(text=bpy.path.basename(d.source_path), icon="SEQUENCE")
+        box.label(text=f"{d.source_width}×{d.source_height}, {d.source_frames} frames")
+        seconds = d.source_frames / d.source_fps if d.source_fps > 0 else 0.0
+        box.label(text=f"{d.source_fps:.4g} fps, {seconds:.2f} s")
+        box.prop(d, "source_focal_mm")
+        if d.source_status:
+            box.label(text=d.source_status, icon="ERROR")
+
+
+CLASSES = (DOASIDO_PT_main, DOASIDO_PT_source, DOASIDO_PT_body)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

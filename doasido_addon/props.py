@@ -7,7 +7,7 @@ mesh (role ``BODY_MESH``, which points back). Moving a slider rebuilds mesh and 
 import logging
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, PointerProperty, StringProperty
+from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,12 @@ def _shape_prop(name, label, description):
     )
 
 
+def _on_source_focal_change(self, context):
+    from . import footage
+
+    footage.apply_focal_length(self.id_data)
+
+
 class DOASIDO_ObjectProps(bpy.types.PropertyGroup):
     """Per-object doasido state."""
 
@@ -90,6 +96,34 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
         max=2.6,
         unit="LENGTH",
     )
+    # Source footage (set by Import Source Video, see doasido_addon/footage.py).
+    source_path: StringProperty(
+        name="Source Video", subtype="FILE_PATH", description="The imported video file"
+    )
+    source_hash: StringProperty(
+        name="Cache Key", description="SHA-256 of the video's bytes (its cache folder)"
+    )
+    source_frames_dir: StringProperty(
+        name="Frames", subtype="DIR_PATH", description="Cache folder of the decoded frames"
+    )
+    source_fps: FloatProperty(
+        name="Video FPS", default=0.0, min=0.0, precision=3, description="Frame rate used"
+    )
+    source_frames: IntProperty(name="Video Frames", default=0, min=0, description="Decoded frame count")
+    source_width: IntProperty(name="Video Width", default=0, min=0, subtype="PIXEL")
+    source_height: IntProperty(name="Video Height", default=0, min=0, subtype="PIXEL")
+    source_focal_mm: FloatProperty(
+        name="Focal Length",
+        description="35 mm-equivalent focal length of the source camera (on the image's long side); "
+        "changes the Source Camera's lens",
+        default=28.0,
+        min=1.0,
+        max=500.0,
+        unit="CAMERA",
+        update=_on_source_focal_change,
+    )
+    source_camera: PointerProperty(name="Source Camera", type=bpy.types.Object)
+    source_status: StringProperty(name="Source Status", default="", description="Warnings of the last import")
 
 
 CLASSES = (DOASIDO_ObjectProps, DOASIDO_SceneProps)

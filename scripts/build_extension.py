@@ -36,6 +36,11 @@ LOCK = ROOT / "requirements" / "extension-wheels.txt"
 WHEELS = ROOT / "wheels"
 DIST = ROOT / "dist"
 ASSET = Path("data") / "makehuman_hm08.npz"
+#: Pose models that must be in the zip (made by `make models`, scripts/fetch_models.py).
+MODELS = tuple(
+    f"data/models/{n}"
+    for n in ("pose_detection.onnx", "pose_landmark_full.onnx", "LICENSE-Apache-2.0.txt", "NOTICE")
+)
 
 #: Blender's Python and the platforms of the linux-x64 build.
 PIP_TARGET = [
@@ -266,13 +271,15 @@ def check_zip(zip_path: Path, wheels: list[str]) -> list[str]:
     """Step 4b: the zip holds the package, the data and the wheels, and no dev files."""
     with zipfile.ZipFile(zip_path) as zf:
         names = zf.namelist()
-    required = ["blender_manifest.toml", "__init__.py", ASSET.as_posix(), *(f"wheels/{w}" for w in wheels)]
+    required = ["blender_manifest.toml", "__init__.py", ASSET.as_posix(), *MODELS]
+    required += [f"wheels/{w}" for w in wheels]
     absent = [n for n in required if n not in names]
     bad = [n for n in names if n.startswith(FORBIDDEN_PREFIXES) or "__pycache__/" in n or n.endswith(".pyc")]
     extra_wheels = [n for n in names if n.startswith("wheels/") and n[len("wheels/") :] not in wheels]
     if absent or bad or extra_wheels:
+        hint = "; run: make models" if set(absent) & set(MODELS) else ""
         raise BuildError(
-            f"{zip_path.relative_to(ROOT)}: missing {absent}, dev files {bad[:20]}, "
+            f"{zip_path.relative_to(ROOT)}: missing {absent}{hint}, dev files {bad[:20]}, "
             f"unlisted wheels {extra_wheels}"
         )
     return names

@@ -22,6 +22,10 @@ class TrackingError(DoAsIDoError):
     """The person could not be followed through the footage."""
 
 
+class FootageError(DoAsIDoError):
+    """A source video is missing, empty, unreadable, or too short to use."""
+
+
 class SceneError(DoAsIDoError):
     """The Blender scene lacks what an action needs (an object, a body, a camera)."""
 

@@ -48,6 +48,15 @@ def test_zip_listing(zip_path: Path) -> None:
         assert top not in names
     for needed in ("blender_manifest.toml", "__init__.py", "data/makehuman_hm08.npz"):
         assert needed in names
+    # Pose models (make models): the detector and full landmark model, with their licence and notice.
+    for needed in (
+        "data/models/pose_detection.onnx",
+        "data/models/pose_landmark_full.onnx",
+        "data/models/LICENSE-Apache-2.0.txt",
+        "data/models/NOTICE",
+        "data/models/manifest.json",
+    ):
+        assert needed in names, f"{needed} is not in the zip: run `make models`"
     wheels = _manifest_wheels()
     assert wheels, "the manifest bundles no wheels"
     assert sorted(n for n in names if n.startswith("wheels/")) == sorted(wheels)

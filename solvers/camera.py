@@ -15,6 +15,9 @@ import numpy.typing as npt
 from .errors import SolverInputError
 from .kinematics import FloatArray
 
+#: Points closer than this (or behind the camera) project as if at this depth, so residuals stay finite.
+MIN_DEPTH_M = 1e-3
+
 #: Body space (Y up, facing +Z) to camera frame (y down, z forward): a half turn about X.
 R_CAM_FROM_BODY: FloatArray = np.diag([1.0, -1.0, -1.0])
 
@@ -49,7 +52,7 @@ def project(k_matrix: npt.ArrayLike, points_cam: npt.ArrayLike) -> FloatArray:
     """
     k = np.asarray(k_matrix, dtype=np.float64)
     p = np.asarray(points_cam, dtype=np.float64)
-    z = p[..., 2:3]
+    z = np.maximum(p[..., 2:3], MIN_DEPTH_M)
     uv = p[..., :2] / z
     return np.stack(
         [k[0, 0] * uv[..., 0] + k[0, 1] * uv[..., 1] + k[0, 2], k[1, 1] * uv[..., 1] + k[1, 2]], axis=-1
@@ -68,7 +71,7 @@ def project_jacobian(k_matrix: npt.ArrayLike, points_cam: npt.ArrayLike) -> Floa
     """
     k = np.asarray(k_matrix, dtype=np.float64)
     p = np.asarray(points_cam, dtype=np.float64)
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    x, y, z = p[..., 0], p[..., 1], np.maximum(p[..., 2], MIN_DEPTH_M)
     iz = 1.0 / z
     out = np.zeros((*p.shape[:-1], 2, 3))
     out[..., 0, 0] = k[0, 0] * iz

@@ -1,0 +1,394 @@
+"""Motion estimation in one camera (paper §3.2, eq. 1): a window of frames fitted to 2D keypoints.
+
+No bpy. Unknowns per frame k: ``x_k = (t_k (3), ω_k,0 … ω_k,23 (72))``, D = 75 — the root translation
+in body space (metres) and 24 SMPL axis-angle vectors (radians); the shape is fixed for the clip
+(its rest joints are given). A body point p (body space, from FK) is seen in the camera frame
+(x right, y down, z forward, metres) at ``R_CAM_FROM_BODY @ p``.
+
+Residual blocks, in this order (R rows in all):
+    1. reprojection, (F, P, 2): ``sqrt(w_kp · λ_reproj) (π(K q_kp) − x_kp) / σ_px`` — visibility- and
+       robustness-weighted (IRLS weights), pixels over σ_px;
+    2. 3D directions, (F, B, 3): ``sqrt(w_kb · λ_dir) (R (p_b − p_a) / L_ab − d_kb)`` — the per-frame 3D
+       initialisation from BlazePose's world landmarks (unit directions in the camera frame);
+    3. temporal smoothness, (F − 2, P, 3): ``sqrt(λ_acc) (p_{k+1} − 2 p_k + p_{k−1}) / σ_acc``;
+    4. pose prior, (F, 69): ``sqrt(λ_prior) (ω_k,j − ω̄_k,j)`` for j ≥ 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+
+from .camera import R_CAM_FROM_BODY, project, project_jacobian
+from .errors import SolverInputError
+from .kinematic_jacobian import AttachedPoints, ancestors, attached_positions, point_jacobian
+from .kinematics import FloatArray, forward_kinematics
+from .skeleton import N_JOINTS, PARENTS
+
+D = 3 + 3 * N_JOINTS
+
+
+class SolveStatus(StrEnum):
+    """How a window's solve ended."""
+
+    CONVERGED = "CONVERGED"
+    MAX_ITERATIONS = "MAX_ITERATIONS"
+    FAILED = "FAILED"
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Term weights of eq. 1 (λ's) and the scales that make residuals unitless."""
+
+    reprojection: float = 1.0
+    direction: float = 4.0
+    smoothness: float = 1.0
+    pose_prior: float = 0.01
+    sigma_px: float = 4.0  # pixels: the keypoint noise a unit residual stands for
+    sigma_acc: float = 0.01  # metres per frame²
+
+
+@dataclass(frozen=True)
+class WindowProblem:
+    """One window of F frames to fit.
+
+    Attributes:
+        rest_joints: (24, 3) float64, metres, body space, the clip's shape at θ = 0.
+        points: P attached points matched to keypoints.
+        k_matrix: (3, 3) intrinsics, pixels.
+        keypoints: (F, P, 2) float64 observed pixels (anything where the weight is 0).
+        keypoint_weights: (F, P) float64 >= 0 (visibility; 0 = unseen).
+        bones: (B, 2) int64 point index pairs (a, b) with 3D direction targets.
+        directions: (F, B, 3) float64 unit vectors, camera frame, direction from point a to b.
+        direction_weights: (F, B) float64 >= 0.
+        prior_pose: (F, 24, 3) float64 radians, the pose prior's centre ω̄.
+        weights: term weights.
+        robust: (F, P) float64 IRLS weights on the reprojection term (1 = plain least squares).
+    """
+
+    rest_joints: FloatArray
+    points: AttachedPoints
+    k_matrix: FloatArray
+    keypoints: FloatArray
+    keypoint_weights: FloatArray
+    bones: npt.NDArray[np.int64]
+    directions: FloatArray
+    direction_weights: FloatArray
+    prior_pose: FloatArray
+    weights: FitWeights = field(default_factory=FitWeights)
+    robust: FloatArray | None = None
+
+    @property
+    def n_frames(self) -> int:
+        """F."""
+        return int(self.keypoints.shape[0])
+
+    def check(self) -> None:
+        """Validate shapes and values.
+
+        Raises:
+            SolverInputError: names the array and the expected shape.
+        """
+        f, p = self.keypoints.shape[:2]
+        b = self.bones.shape[0]
+        expect = {
+            "rest_joints": (self.rest_joints, (N_JOINTS, 3)),
+            "keypoints": (self.keypoints, (f, p, 2)),
+            "keypoint_weights": (self.keypoint_weights, (f, p)),
+            "directions": (self.directions, (f, b, 3)),
+            "direction_weights": (self.direction_weights, (f, b)),
+            "prior_pose": (self.prior_pose, (f, N_JOINTS, 3)),
+        }
+        for name, (arr, shape) in expect.items():
+            if arr.shape != shape:
+                raise SolverInputError(f"{name} has shape {arr.shape}, expected {shape}")
+        if self.points.joints.size != p:
+            raise SolverInputError(f"{self.points.joints.size} attached points for {p} keypoint columns")
+        if f < 1:
+            raise SolverInputError("a window needs at least one frame")
+        if np.any(self.keypoint_weights < 0) or np.any(self.direction_weights < 0):
+            raise SolverInputError("weights must be non-negative")
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """A solved window.
+
+    Attributes:
+        start: first frame of the window in the clip.
+        pose: (F, 24, 3) float64 radians.
+        trans: (F, 3) float64 metres, body space.
+        reprojection_rms_px: RMS reprojection error over weighted keypoints, pixels.
+        status: how the solve ended.
+        n_evaluations: residual evaluations.
+    """
+
+    start: int
+    pose: FloatArray
+    trans: FloatArray
+    reprojection_rms_px: float
+    status: SolveStatus
+    n_evaluations: int
+
+
+def pack(pose: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
+    """(F, 24, 3) pose and (F, 3) translation -> (F * 75,) parameter vector."""
+    p = np.asarray(pose, dtype=np.float64)
+    t = np.asarray(trans, dtype=np.float64)
+    return np.concatenate([t, p.reshape(p.shape[0], -1)], axis=1).ravel()
+
+
+def unpack(x: npt.ArrayLike, n_frames: int) -> tuple[FloatArray, FloatArray]:
+    """(F * 75,) parameter vector -> (F, 24, 3) pose, (F, 3) translation."""
+    a = np.asarray(x, dtype=np.float64).reshape(n_frames, D)
+    return a[:, 3:].reshape(n_frames, N_JOINTS, 3), a[:, :3]
+
+
+def _term_scales(problem: WindowProblem) -> tuple[FloatArray, FloatArray, float, float]:
+    w = problem.weights
+    robust = problem.robust if problem.robust is not None else np.ones_like(problem.keypoint_weights)
+    s_rep = np.sqrt(problem.keypoint_weights * robust * w.reprojection) / w.sigma_px  # (F, P)
+    s_dir = np.sqrt(problem.direction_weights * w.direction)  # (F, B)
+    return s_rep, s_dir, float(np.sqrt(w.smoothness) / w.sigma_acc), float(np.sqrt(w.pose_prior))
+
+
+def _bone_lengths(problem: WindowProblem) -> FloatArray:
+    rest_fk = forward_kinematics(PARENTS, problem.rest_joints, np.zeros((1, N_JOINTS, 3)))
+    rest_pts = attached_positions(rest_fk, problem.points)[0]
+    lengths: FloatArray = np.linalg.norm(rest_pts[problem.bones[:, 1]] - rest_pts[problem.bones[:, 0]], axis=1)
+    if np.any(lengths < 1e-6):
+        raise SolverInputError("a direction pair joins two points at the same rest position")
+    return lengths
+
+
+def residuals(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:
+    """Stacked residuals of eq. 1 for one window (see the module docstring for the blocks).
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window.
+
+    Returns:
+        (R,) float64.
+    """
+    f = problem.n_frames
+    pose, trans = unpack(x, f)
+    fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
+    pts = attached_positions(fk, problem.points)  # (F, P, 3) body
+    cam = pts @ R_CAM_FROM_BODY.T
+    s_rep, s_dir, s_acc, s_pri = _term_scales(problem)
+    r_rep = (project(problem.k_matrix, cam) - problem.keypoints) * s_rep[..., None]
+    a, b = problem.bones[:, 0], problem.bones[:, 1]
+    r_dir = ((cam[:, b] - cam[:, a]) / _bone_lengths(problem)[:, None] - problem.directions) * s_dir[
+        ..., None
+    ]
+    r_acc = (pts[2:] - 2.0 * pts[1:-1] + pts[:-2]) * s_acc
+    r_pri = (pose[:, 1:] - problem.prior_pose[:, 1:]).reshape(f, -1) * s_pri
+    return np.concatenate([r_rep.ravel(), r_dir.ravel(), r_acc.ravel(), r_pri.ravel()])
+
+
+def _point_mask(problem: WindowProblem) -> npt.NDArray[np.bool_]:
+    """(P, 75) bool: which parameters of its frame each attached point depends on."""
+    anc = ancestors(PARENTS)[problem.points.joints]  # (P, J)
+    return np.concatenate([np.ones((anc.shape[0], 3), dtype=bool), np.repeat(anc, 3, axis=1)], axis=1)
+
+
+def _assemble(
+    problem: WindowProblem, blocks: tuple[FloatArray, FloatArray, FloatArray] | None
+) -> sp.csr_matrix:
+    """Sparse Jacobian from dense per-frame blocks (or the sparsity pattern when ``blocks`` is None)."""
+    f = problem.n_frames
+    n_p = problem.points.joints.size
+    n_b = problem.bones.shape[0]
+    pmask = _point_mask(problem)  # (P, D)
+    rows, cols, vals = [], [], []
+    frame_cols = np.arange(f)[:, None, None] * D + np.arange(D)[None, None, :]  # (F, 1, D)
+
+    # 1. reprojection (F, P, 2, D)
+    m = np.broadcast_to(pmask[None, :, None, :], (f, n_p, 2, D))
+    r_idx = np.arange(f * n_p * 2).reshape(f, n_p, 2)
+    rr = np.broadcast_to(r_idx[..., None], m.shape)[m]
+    cc = np.broadcast_to(frame_cols[:, :, None, :], m.shape)[m]
+    rows.append(rr)
+    cols.append(cc)
+    vals.append(blocks[0][m] if blocks is not None else np.ones(rr.size))
+    offset = f * n_p * 2
+
+    # 2. directions (F, B, 3, D)
+    bmask = pmask[problem.bones[:, 0]] | pmask[problem.bones[:, 1]]
+    m = np.broadcast_to(bmask[None, :, None, :], (f, n_b, 3, D))
+    r_idx = offset + np.arange(f * n_b * 3).reshape(f, n_b, 3)
+    rr = np.broadcast_to(r_idx[..., None], m.shape)[m]
+    cc = np.broadcast_to(frame_cols[:, :, None, :], m.shape)[m]
+    rows.append(rr)
+    cols.append(cc)
+    vals.append(blocks[1][m] if blocks is not None else np.ones(rr.size))
+    offset += f * n_b * 3
+
+    # 3. smoothness: rows (F-2, P, 3), each touching frames k, k+1, k+2 with coefficients 1, -2, 1
+    if f > 2:
+        m = np.broadcast_to(pmask[None, :, None, :], (f - 2, n_p, 3, D))
+        r_idx = offset + np.arange((f - 2) * n_p * 3).reshape(f - 2, n_p, 3)
+        rr = np.broadcast_to(r_idx[..., None], m.shape)[m]
+        for shift, coef in ((0, 1.0), (1, -2.0), (2, 1.0)):
+            cc = np.broadcast_to(frame_cols[shift : shift + f - 2, :, None, :], m.shape)[m]
+            rows.append(rr)
+            cols.append(cc)
+            vals.append(
+                coef * blocks[2][shift : shift + f - 2][m] if blocks is not None else np.ones(rr.size)
+            )
+        offset += (f - 2) * n_p * 3
+
+    # 4. pose prior: identity on ω_1..ω_23
+    n_pri = f * 3 * (N_JOINTS - 1)
+    rr = offset + np.arange(n_pri)
+    cc = (np.arange(f)[:, None] * D + 6 + np.arange(3 * (N_JOINTS - 1))[None, :]).ravel()
+    rows.append(rr)
+    cols.append(cc)
+    s_pri = _term_scales(problem)[3]
+    vals.append(np.full(n_pri, s_pri) if blocks is not None else np.ones(n_pri))
+    offset += n_pri
+    return sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(offset, f * D)
+    )
+
+
+def jacobian(x: npt.ArrayLike, problem: WindowProblem) -> sp.csr_matrix:
+    """Exact sparse Jacobian of :func:`residuals`.
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window.
+
+    Returns:
+        (R, F * 75) float64 CSR.
+    """
+    f = problem.n_frames
+    pose, trans = unpack(x, f)
+    fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
+    dpts = point_jacobian(PARENTS, pose, fk, problem.points)  # (F, P, 3, D) body
+    cam = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
+    dcam = np.einsum("ab,fpbd->fpad", R_CAM_FROM_BODY, dpts)
+    s_rep, s_dir, s_acc, _ = _term_scales(problem)
+    j_rep = (
+        np.einsum("fpab,fpbd->fpad", project_jacobian(problem.k_matrix, cam), dcam) * s_rep[..., None, None]
+    )
+    a, b = problem.bones[:, 0], problem.bones[:, 1]
+    j_dir = (dcam[:, b] - dcam[:, a]) / _bone_lengths(problem)[None, :, None, None] * s_dir[..., None, None]
+    return _assemble(problem, (j_rep, j_dir, dpts * s_acc))
+
+
+def jacobian_sparsity(problem: WindowProblem) -> sp.csr_matrix:
+    """(R, F * 75) pattern of :func:`jacobian` (ones where an entry may be nonzero)."""
+    return _assemble(problem, None)
+
+
+def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArray:
+    """Per-frame root translation that best reprojects the keypoints for a given pose (linear).
+
+    With q = R (p + t) and u = f_x q_x / q_z + c_x, each weighted keypoint gives two equations linear in t.
+
+    Args:
+        problem: the window (its keypoints and weights are used).
+        pose: (F, 24, 3) radians.
+
+    Returns:
+        (F, 3) float64 metres, body space; frames with fewer than 2 weighted keypoints get the mean
+        of the others.
+    """
+    k = problem.k_matrix
+    f = problem.n_frames
+    fk = forward_kinematics(PARENTS, problem.rest_joints, pose)
+    cam0 = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T  # q with t = 0
+    out = np.full((f, 3), np.nan)
+    rc = R_CAM_FROM_BODY
+    for i in range(f):
+        w = problem.keypoint_weights[i]
+        ok = w > 0
+        if ok.sum() < 2:
+            continue
+        u = (problem.keypoints[i, ok, 0] - k[0, 2]) / k[0, 0]
+        v = (problem.keypoints[i, ok, 1] - k[1, 2]) / k[1, 1]
+        q = cam0[i, ok]
+        # (q + R t)_x - u (q + R t)_z = 0 ;  (q + R t)_y - v (q + R t)_z = 0
+        a_x = rc[0][None, :] - u[:, None] * rc[2][None, :]
+        a_y = rc[1][None, :] - v[:, None] * rc[2][None, :]
+        rhs = np.concatenate([u * q[:, 2] - q[:, 0], v * q[:, 2] - q[:, 1]])
+        sw = np.sqrt(np.concatenate([w[ok], w[ok]]))
+        out[i] = np.linalg.lstsq(np.concatenate([a_x, a_y]) * sw[:, None], rhs * sw, rcond=None)[0]
+    bad = np.isnan(out[:, 0])
+    if bad.all():
+        raise SolverInputError("no frame of the window has two or more weighted keypoints")
+    out[bad] = np.nanmean(out, axis=0)
+    return out
+
+
+def fit_window(
+    problem: WindowProblem,
+    pose0: npt.ArrayLike,
+    trans0: npt.ArrayLike,
+    *,
+    start: int = 0,
+    irls_rounds: int = 2,
+    robust_scale_px: float = 12.0,
+    max_nfev: int = 50,
+) -> WindowResult:
+    """Solve one window with scipy's trust-region least squares and the exact sparse Jacobian.
+
+    The reprojection term is made robust by iteratively reweighted least squares with Cauchy weights
+    ``1 / (1 + (e / robust_scale_px)²)`` on each keypoint's pixel error e.
+
+    Args:
+        problem: the window.
+        pose0: (F, 24, 3) initial pose, radians.
+        trans0: (F, 3) initial translation, metres.
+        start: first frame of the window in the clip (reported back).
+        irls_rounds: reweighting rounds after the first solve.
+        robust_scale_px: Cauchy scale, pixels.
+        max_nfev: residual evaluations per round.
+
+    Returns:
+        WindowResult.
+    """
+    problem.check()
+    x = pack(pose0, trans0)
+    n_eval = 0
+    status = SolveStatus.FAILED
+    prob = problem
+    for _ in range(irls_rounds + 1):
+        sol = least_squares(
+            residuals,
+            x,
+            jac=jacobian,
+            args=(prob,),
+            method="trf",
+            tr_solver="lsmr",
+            max_nfev=max_nfev,
+            xtol=1e-8,
+            ftol=1e-8,
+        )
+        x = sol.x
+        n_eval += int(sol.nfev)
+        status = SolveStatus.CONVERGED if sol.status > 0 else SolveStatus.MAX_ITERATIONS
+        err = _pixel_errors(x, problem)
+        prob = replace(problem, robust=1.0 / (1.0 + (err / robust_scale_px) ** 2))
+    pose, trans = unpack(x, problem.n_frames)
+    err = _pixel_errors(x, problem)
+    w = problem.keypoint_weights
+    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
+    return WindowResult(start, pose, trans, rms, status, n_eval)
+
+
+def _pixel_errors(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:
+    """(F, P) reprojection error of each keypoint, pixels."""
+    pose, trans = unpack(x, problem.n_frames)
+    fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
+    cam = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
+    return np.asarray(
+        np.linalg.norm(project(problem.k_matrix, cam) - problem.keypoints, axis=-1), dtype=np.float64
+    )

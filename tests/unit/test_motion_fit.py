@@ -1,0 +1,128 @@
+"""Eq. 1 window fit: Jacobian vs finite differences, sparsity, and a known-answer recovery."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.errors import SolverInputError
+from solvers.kinematic_jacobian import AttachedPoints, attached_positions
+from solvers.kinematics import forward_kinematics
+from solvers.motion_fit import (
+    FitWeights,
+    WindowProblem,
+    fit_window,
+    initial_translation,
+    jacobian,
+    jacobian_sparsity,
+    pack,
+    residuals,
+)
+from solvers.skeleton import JOINT_NAMES, PARENTS
+
+BONES = np.array([[PARENTS[j], j] for j in range(1, 24)])
+
+
+def _rest():
+    """A plausible T-pose skeleton (metres): SMPL-like proportions, built from the parent table."""
+    rng = np.random.default_rng(100)
+    rest = np.zeros((24, 3))
+    for j in range(1, 24):
+        name = JOINT_NAMES[j]
+        side = 1.0 if name.startswith("left") else -1.0 if name.startswith("right") else 0.0
+        if "hip" in name:
+            d = (0.09 * side, -0.08, 0.0)
+        elif any(k in name for k in ("knee", "ankle")):
+            d = (0.0, -0.4, 0.0)
+        elif "foot" in name:
+            d = (0.0, -0.05, 0.12)
+        elif any(k in name for k in ("collar",)):
+            d = (0.07 * side, 0.12, 0.0)
+        elif any(k in name for k in ("shoulder", "elbow", "wrist", "hand")):
+            d = (0.25 * side if "hand" not in name else 0.09 * side, 0.0, 0.0)
+        else:  # spine, neck, head
+            d = (0.0, 0.13, 0.0)
+        rest[j] = rest[PARENTS[j]] + np.asarray(d) + rng.normal(0, 0.003, 3)
+    return rest
+
+
+def _scene(n_frames=12, seed=0, noise_px=0.0):
+    rng = np.random.default_rng(seed)
+    rest = _rest()
+    t = np.linspace(0, 1, n_frames)[:, None]
+    amp = rng.normal(0.0, 0.35, (1, 24, 3))
+    phase = rng.uniform(0, 2 * np.pi, (1, 24, 3))
+    pose = amp * np.sin(0.5 * np.pi * t[..., None] + phase)  # a quarter period over the window
+    pose[:, 0] = [0.1, 0.4, 0.05] + 0.2 * t  # root orientation, turning slowly
+    trans = np.concatenate([0.3 * t, 0.05 * np.sin(4 * t), -4.0 + 0.5 * t], axis=1)  # ~4 m in front
+    pts = AttachedPoints.joint_centres(np.arange(24), JOINT_NAMES)
+    fk = forward_kinematics(PARENTS, rest, pose, trans)
+    cam = attached_positions(fk, pts) @ R_CAM_FROM_BODY.T
+    k = intrinsics(1280, 720, 1000.0)
+    kp = project(k, cam) + rng.normal(0, noise_px, (n_frames, 24, 2))
+    dirs = cam[:, BONES[:, 1]] - cam[:, BONES[:, 0]]
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    vis = np.ones((n_frames, 24))
+    vis[n_frames // 2, 5] = 0.0  # one unseen keypoint
+    problem = WindowProblem(
+        rest_joints=rest,
+        points=pts,
+        k_matrix=k,
+        keypoints=kp,
+        keypoint_weights=vis,
+        bones=BONES,
+        directions=dirs,
+        direction_weights=np.ones((n_frames, 23)),
+        prior_pose=np.zeros((n_frames, 24, 3)),
+        weights=FitWeights(smoothness=0.01, pose_prior=1e-4),
+    )
+    return problem, pose, trans, cam
+
+
+def test_jacobian_matches_finite_differences_and_sparsity():
+    problem, pose, trans, _ = _scene(n_frames=4, seed=1)
+    rng = np.random.default_rng(2)
+    x = pack(pose + rng.normal(0, 0.1, pose.shape), trans + rng.normal(0, 0.05, trans.shape))
+    jac = jacobian(x, problem).toarray()
+    assert jac.shape == (residuals(x, problem).size, x.size)
+    h = 1e-6
+    num = np.empty_like(jac)
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        num[:, i] = (residuals(x + e, problem) - residuals(x - e, problem)) / (2 * h)
+    np.testing.assert_allclose(jac, num, atol=1e-5 * max(1.0, np.abs(num).max()))
+    pattern = jacobian_sparsity(problem).toarray() != 0
+    assert not np.any((np.abs(num) > 1e-9) & ~pattern), "a nonzero derivative falls outside jac_sparsity"
+
+
+def test_linear_translation_init_is_exact_for_the_true_pose():
+    problem, pose, trans, _ = _scene(n_frames=5, seed=3)
+    np.testing.assert_allclose(initial_translation(problem, pose), trans, atol=1e-9)
+
+
+@pytest.mark.parametrize("noise_px", [0.0, 1.0])
+def test_window_fit_recovers_the_motion(noise_px):
+    problem, pose, _trans, cam = _scene(n_frames=12, seed=4, noise_px=noise_px)
+    if noise_px == 0.0:  # exact data: without the smoothness prior the truth is the unique optimum
+        problem = replace(problem, weights=FitWeights(smoothness=0.0, pose_prior=1e-6))
+    pose0 = np.zeros_like(pose)
+    pose0[:, 0] = pose[:, 0] + 0.2  # a rough facing direction, as a detector would give
+    result = fit_window(problem, pose0, initial_translation(problem, pose0))
+    fk = forward_kinematics(PARENTS, problem.rest_joints, result.pose, result.trans)
+    got = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
+    err_mm = np.linalg.norm(got - cam, axis=-1) * 1000
+    root_rel = np.linalg.norm((got - got[:, :1]) - (cam - cam[:, :1]), axis=-1) * 1000
+    if noise_px == 0.0:
+        assert err_mm.max() < 1.0 and result.reprojection_rms_px < 0.01
+    else:
+        assert np.median(root_rel) < 10.0 and result.reprojection_rms_px < 1.5
+    assert result.status.value in {"CONVERGED", "MAX_ITERATIONS"}
+
+
+def test_bad_shapes_are_named():
+    problem, pose, trans, _ = _scene(n_frames=3)
+    bad = replace(problem, keypoint_weights=np.ones((3, 5)))
+    with pytest.raises(SolverInputError, match="keypoint_weights has shape"):
+        fit_window(bad, pose, trans)

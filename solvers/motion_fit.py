@@ -160,22 +160,18 @@ def _term_scales(problem: WindowProblem) -> tuple[FloatArray, FloatArray, float,
 def _bone_lengths(problem: WindowProblem) -> FloatArray:
     rest_fk = forward_kinematics(PARENTS, problem.rest_joints, np.zeros((1, N_JOINTS, 3)))
     rest_pts = attached_positions(rest_fk, problem.points)[0]
-    lengths: FloatArray = np.linalg.norm(rest_pts[problem.bones[:, 1]] - rest_pts[problem.bones[:, 0]], axis=1)
+    lengths: FloatArray = np.linalg.norm(
+        rest_pts[problem.bones[:, 1]] - rest_pts[problem.bones[:, 0]], axis=1
+    )
     if np.any(lengths < 1e-6):
         raise SolverInputError("a direction pair joins two points at the same rest position")
     return lengths
 
 
-def residuals(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:
-    """Stacked residuals of eq. 1 for one window (see the module docstring for the blocks).
-
-    Args:
-        x: (F * 75,) parameters.
-        problem: the window.
-
-    Returns:
-        (R,) float64.
-    """
+def _residual_blocks(
+    x: npt.ArrayLike, problem: WindowProblem
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The four residual blocks: (F, P, 2), (F, B, 3), (F - 2, P, 3), (F, 69)."""
     f = problem.n_frames
     pose, trans = unpack(x, f)
     fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
@@ -189,7 +185,20 @@ def residuals(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:
     ]
     r_acc = (pts[2:] - 2.0 * pts[1:-1] + pts[:-2]) * s_acc
     r_pri = (pose[:, 1:] - problem.prior_pose[:, 1:]).reshape(f, -1) * s_pri
-    return np.concatenate([r_rep.ravel(), r_dir.ravel(), r_acc.ravel(), r_pri.ravel()])
+    return r_rep, r_dir, r_acc, r_pri
+
+
+def residuals(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:
+    """Stacked residuals of eq. 1 for one window (see the module docstring for the blocks).
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window.
+
+    Returns:
+        (R,) float64.
+    """
+    return np.concatenate([r.ravel() for r in _residual_blocks(x, problem)])
 
 
 def _point_mask(problem: WindowProblem) -> npt.NDArray[np.bool_]:
@@ -258,15 +267,12 @@ def _assemble(
     )
 
 
-def jacobian(x: npt.ArrayLike, problem: WindowProblem) -> sp.csr_matrix:
-    """Exact sparse Jacobian of :func:`residuals`.
-
-    Args:
-        x: (F * 75,) parameters.
-        problem: the window.
+def _jacobian_blocks(x: npt.ArrayLike, problem: WindowProblem) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Dense per-frame Jacobian blocks.
 
     Returns:
-        (R, F * 75) float64 CSR.
+        reprojection (F, P, 2, D), directions (F, B, 3, D), and the scaled point derivatives (F, P, 3, D)
+        that the smoothness rows combine with coefficients (1, -2, 1).
     """
     f = problem.n_frames
     pose, trans = unpack(x, f)
@@ -280,7 +286,20 @@ def jacobian(x: npt.ArrayLike, problem: WindowProblem) -> sp.csr_matrix:
     )
     a, b = problem.bones[:, 0], problem.bones[:, 1]
     j_dir = (dcam[:, b] - dcam[:, a]) / _bone_lengths(problem)[None, :, None, None] * s_dir[..., None, None]
-    return _assemble(problem, (j_rep, j_dir, dpts * s_acc))
+    return j_rep, j_dir, dpts * s_acc
+
+
+def jacobian(x: npt.ArrayLike, problem: WindowProblem) -> sp.csr_matrix:
+    """Exact sparse Jacobian of :func:`residuals`.
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window.
+
+    Returns:
+        (R, F * 75) float64 CSR.
+    """
+    return _assemble(problem, _jacobian_blocks(x, problem))
 
 
 def jacobian_sparsity(problem: WindowProblem) -> sp.csr_matrix:
@@ -338,7 +357,7 @@ def fit_window(
     robust_scale_px: float = 12.0,
     max_nfev: int = 50,
 ) -> WindowResult:
-    """Solve one window with scipy's trust-region least squares and the exact sparse Jacobian.
+    """Solve one window with scipy's trust-region least squares (LSMR) and the exact sparse Jacobian.
 
     The reprojection term is made robust by iteratively reweighted least squares with Cauchy weights
     ``1 / (1 + (e / robust_scale_px)²)`` on each keypoint's pixel error e.

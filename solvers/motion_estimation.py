@@ -1,0 +1,439 @@
+"""Source motion from a pose track: windowed eq. 1 fit, floor and world frame, eq. 3 smoothing.
+
+No bpy. Frames used here:
+    * camera frame: OpenCV's, x right, y down, z forward, metres;
+    * fit frame: the body space the fit runs in; ``q_cam = R_CAM_FROM_BODY @ p_fit`` (no offset);
+    * world frame: Z up, metres, the floor is z = 0; ``T_world_from_fit`` is found from the stance feet.
+    BlazePose world landmarks are camera-aligned (x right, y down, z forward), hip-centred, metres.
+Poses are SMPL axis-angle (F, 24, 3) radians; translations are the root translation in the fit frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial.transform import Rotation
+
+from .body_model import RestBody
+from .camera import R_CAM_FROM_BODY
+from .errors import SolverInputError, TrackingError
+from .kinematic_jacobian import AttachedPoints, attached_positions, orientation_jacobian, point_jacobian
+from .kinematics import FloatArray, forward_kinematics
+from .landmarks import Correspondence
+from .motion_fit import FitWeights, WindowProblem, WindowResult, fit_window, initial_translation
+from .skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Per-frame 2D/3D pose of the tracked person.
+
+    Attributes:
+        keypoints: (F, 33, 2) float64 image pixels.
+        visibility: (F, 33) float64 in [0, 1].
+        world: (F, 33, 3) float64 metres, BlazePose world frame (camera-aligned, hip-centred).
+        valid: (F,) bool, False where the person was lost (those frames are interpolated and down-weighted).
+        fps: frames per second.
+    """
+
+    keypoints: FloatArray
+    visibility: FloatArray
+    world: FloatArray
+    valid: npt.NDArray[np.bool_]
+    fps: float
+
+    @property
+    def n_frames(self) -> int:
+        """F."""
+        return int(self.keypoints.shape[0])
+
+
+@dataclass(frozen=True)
+class EstimateSettings:
+    """Settings of :func:`iter_estimate`."""
+
+    window: int = 30
+    overlap: int = 8
+    weights: FitWeights = field(default_factory=FitWeights)
+    smoothing_sigma_frames: float = 1.5
+    gamma: float = 10.0  # eq. 3: end-effector orientation weight
+    min_visibility: float = 0.3
+
+
+@dataclass(frozen=True)
+class FloorFit:
+    """The ground plane found from the stance feet.
+
+    Attributes:
+        normal_fit: (3,) unit normal (up) in the fit frame.
+        offset: plane ``normal · x = offset`` in the fit frame, metres.
+        stance_fraction: share of foot samples used as stance.
+        rms_m: RMS distance of the stance soles to the plane, metres.
+    """
+
+    normal_fit: FloatArray
+    offset: float
+    stance_fraction: float
+    rms_m: float
+
+
+@dataclass(frozen=True)
+class MotionEstimate:
+    """The estimated source motion.
+
+    Attributes:
+        pose: (F, 24, 3) float64 radians, smoothed (eq. 3).
+        trans: (F, 3) float64 metres, fit frame: root translation. A body armature whose object transform is
+            ``T_world_from_fit`` plays the motion in the world.
+        raw_pose: (F, 24, 3) eq. 1 result before smoothing.
+        raw_trans: (F, 3) the same, fit frame.
+        T_world_from_fit: (4, 4) rigid transform, fit frame -> world (Z up, floor z = 0).
+        T_world_from_cam: (4, 4) rigid transform of the OpenCV camera frame into the world.
+        floor: the ground plane fit.
+        windows: per-window results of the eq. 1 solve.
+        jitter_before: mean joint acceleration before smoothing, m/s².
+        jitter_after: the same after smoothing, m/s².
+        timings_s: seconds per stage.
+    """
+
+    pose: FloatArray
+    trans: FloatArray
+    raw_pose: FloatArray
+    raw_trans: FloatArray
+    T_world_from_fit: FloatArray
+    T_world_from_cam: FloatArray
+    floor: FloorFit
+    windows: tuple[WindowResult, ...]
+    jitter_before: float
+    jitter_after: float
+    timings_s: dict[str, float]
+
+
+def _window_problem(
+    obs: Observations,
+    corr: Correspondence,
+    rest: RestBody,
+    k_matrix: FloatArray,
+    s: int,
+    e: int,
+    st: EstimateSettings,
+) -> WindowProblem:
+    vis = np.where(obs.visibility[s:e] >= st.min_visibility, obs.visibility[s:e], 0.0)
+    valid = obs.valid[s:e].astype(np.float64)[:, None]
+    kw = vis * corr.trust[None, :] * (0.05 + 0.95 * valid)
+    w3 = obs.world[s:e]
+    a, b = corr.pairs[:, 0], corr.pairs[:, 1]
+    d = w3[:, b] - w3[:, a]
+    norm = np.linalg.norm(d, axis=-1, keepdims=True)
+    dirs = d / np.maximum(norm, 1e-9)
+    dw = np.minimum(vis[:, a], vis[:, b]) * (norm[..., 0] > 1e-6) * (0.05 + 0.95 * valid)
+    return WindowProblem(
+        rest_joints=rest.joints,
+        points=corr.points,
+        k_matrix=k_matrix,
+        keypoints=obs.keypoints[s:e],
+        keypoint_weights=kw,
+        bones=corr.pairs,
+        directions=dirs,
+        direction_weights=dw,
+        prior_pose=np.zeros((e - s, N_JOINTS, 3)),
+        weights=st.weights,
+    )
+
+
+def _facing_init(obs: Observations, s: int, e: int) -> FloatArray:
+    """(F, 3) root axis-angle from the world landmarks' hips and shoulders (fit frame)."""
+    w = obs.world[s:e]
+    out = np.zeros((e - s, 3))
+    r_bc = R_CAM_FROM_BODY.T
+    for i in range(e - s):
+        left = r_bc @ (0.5 * (w[i, 23] + w[i, 11]))
+        right = r_bc @ (0.5 * (w[i, 24] + w[i, 12]))
+        up = r_bc @ (0.5 * (w[i, 11] + w[i, 12]) - 0.5 * (w[i, 23] + w[i, 24]))
+        x = left - right
+        if np.linalg.norm(x) < 1e-6 or np.linalg.norm(up) < 1e-6:
+            continue
+        x /= np.linalg.norm(x)
+        y = up - x * (x @ up)
+        y /= np.linalg.norm(y)
+        z = np.cross(x, y)
+        out[i] = Rotation.from_matrix(np.stack([x, y, z], axis=1)).as_rotvec()
+    return out
+
+
+def iter_estimate(
+    obs: Observations,
+    corr: Correspondence,
+    rest: RestBody,
+    k_matrix: npt.ArrayLike,
+    settings: EstimateSettings | None = None,
+) -> Iterator[WindowResult]:
+    """Solve eq. 1 window by window (overlapping, warm-started), yielding each window's result.
+
+    Args:
+        obs: the tracked person's per-frame observations.
+        corr: landmark-to-body correspondence for the clip's shape.
+        rest: the clip's shaped rest body.
+        k_matrix: (3, 3) intrinsics, pixels.
+        settings: window size, overlap, weights.
+
+    Raises:
+        TrackingError: no frame has enough visible keypoints.
+        SolverInputError: bad settings.
+    """
+    st = settings or EstimateSettings()
+    k = np.asarray(k_matrix, dtype=np.float64)
+    n = obs.n_frames
+    if st.window < 3 or not 0 <= st.overlap < st.window:
+        raise SolverInputError(
+            f"window {st.window} / overlap {st.overlap}: need window >= 3 and 0 <= overlap < window"
+        )
+    if n < 2:
+        raise SolverInputError(f"a motion needs at least 2 frames, got {n}")
+    if not np.any(obs.valid):
+        raise TrackingError("the person was not tracked in any frame: nothing to fit")
+    step = st.window - st.overlap
+    prev: WindowResult | None = None
+    s = 0
+    while True:
+        e = min(s + st.window, n)
+        prob = _window_problem(obs, corr, rest, k, s, e, st)
+        pose0 = np.zeros((e - s, N_JOINTS, 3))
+        pose0[:, 0] = _facing_init(obs, s, e)
+        if prev is not None:
+            carried = prev.start + prev.pose.shape[0] - s
+            pose0[:carried] = prev.pose[s - prev.start :]
+            pose0[carried:] = prev.pose[-1]
+        trans0 = initial_translation(prob, pose0)
+        res = fit_window(prob, pose0, trans0, start=s)
+        yield res
+        prev = res
+        if e == n:
+            return
+        s += step
+
+
+def stitch(windows: list[WindowResult], n_frames: int) -> tuple[FloatArray, FloatArray]:
+    """Blend overlapping windows with linear cross-fades (rotations blended as quaternions).
+
+    Returns:
+        pose (F, 24, 3) radians and trans (F, 3) metres.
+    """
+    pose = np.zeros((n_frames, N_JOINTS, 3))
+    trans = np.zeros((n_frames, 3))
+    filled = np.zeros(n_frames, dtype=bool)
+    for w in windows:
+        f = w.pose.shape[0]
+        idx = np.arange(w.start, w.start + f)
+        over = filled[idx]
+        if over.any():
+            m = int(over.sum())
+            a = (np.arange(1, m + 1) / (m + 1))[:, None]
+            o = idx[:m]
+            trans[o] = (1 - a) * trans[o] + a * w.trans[:m]
+            q_old = Rotation.from_rotvec(pose[o].reshape(-1, 3)).as_quat().reshape(m, N_JOINTS, 4)
+            q_new = Rotation.from_rotvec(w.pose[:m].reshape(-1, 3)).as_quat().reshape(m, N_JOINTS, 4)
+            q_new *= np.sign(np.sum(q_old * q_new, axis=-1, keepdims=True) + 1e-12)
+            q = (1 - a[..., None]) * q_old + a[..., None] * q_new
+            pose[o] = Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(m, N_JOINTS, 3)
+            pose[idx[m:]] = w.pose[m:]
+            trans[idx[m:]] = w.trans[m:]
+        else:
+            pose[idx], trans[idx] = w.pose, w.trans
+        filled[idx] = True
+    return pose, trans
+
+
+def fit_floor(
+    points_fit: npt.ArrayLike,
+    fps: float,
+    *,
+    speed_mps: float = 0.25,
+    sole_offset_m: npt.ArrayLike | float = 0.0,
+) -> FloorFit:
+    """Ground plane through the feet where they stand still.
+
+    Args:
+        points_fit: (F, K, 3) float, metres, fit frame: foot points (heels, toe tips) per frame.
+        fps: frames per second (for speeds).
+        speed_mps: a foot point slower than this is in stance.
+        sole_offset_m: (K,) or scalar height of each point above the sole at rest, metres.
+
+    Returns:
+        FloorFit with the normal pointing to the body's up (+Y side of the fit frame).
+    """
+    p = np.asarray(points_fit, dtype=np.float64)
+    vel = np.zeros(p.shape[:2])
+    vel[1:] = np.linalg.norm(np.diff(p, axis=0), axis=-1) * fps
+    vel[0] = vel[1] if p.shape[0] > 1 else 0.0
+    stance = vel < speed_mps
+    if stance.sum() < 3:
+        stance = vel <= np.quantile(vel, 0.3)
+    # The lowest stance samples per frame carry the floor; start from "up = +Y".
+    pts = p[stance]
+    off = np.broadcast_to(np.asarray(sole_offset_m, dtype=np.float64), p.shape[1])[np.nonzero(stance)[1]]
+    normal = np.array([0.0, 1.0, 0.0])
+    for _ in range(5):
+        d = pts @ normal - off
+        h = float(np.median(d))
+        keep = np.abs(d - h) < max(0.03, 2.5 * float(np.median(np.abs(d - h))))
+        if keep.sum() < 3:
+            break
+        c = pts[keep].mean(axis=0)
+        _, _, vt = np.linalg.svd(pts[keep] - c, full_matrices=False)
+        n_new = vt[-1] * np.sign(vt[-1] @ normal)
+        if n_new @ np.array([0.0, 1.0, 0.0]) < 0.5:  # degenerate spread (e.g. feet on a line): keep up
+            break
+        normal = n_new
+    d = pts @ normal - off
+    h = float(np.median(d))
+    keep = np.abs(d - h) < 0.05
+    offset = float(np.mean(d[keep])) if keep.any() else h
+    rms = float(np.sqrt(np.mean((d[keep] - offset) ** 2))) if keep.any() else float("nan")
+    return FloorFit(normal_fit=normal, offset=offset, stance_fraction=float(stance.mean()), rms_m=rms)
+
+
+def world_from_fit(floor: FloorFit, origin_fit: npt.ArrayLike) -> FloatArray:
+    """(4, 4) T_world_from_fit: Z = floor normal, X = the camera's right projected on the floor.
+
+    Args:
+        floor: the plane.
+        origin_fit: (3,) point whose floor projection becomes the world origin.
+    """
+    z = floor.normal_fit
+    x_cam_in_fit = R_CAM_FROM_BODY.T @ np.array([1.0, 0.0, 0.0])
+    x = x_cam_in_fit - z * (x_cam_in_fit @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    r_fit_from_world = np.stack([x, y, z], axis=1)
+    o = np.asarray(origin_fit, dtype=np.float64)
+    o_floor = o - z * (o @ z - floor.offset)
+    t = np.eye(4)
+    t[:3, :3] = r_fit_from_world.T
+    t[:3, 3] = -r_fit_from_world.T @ o_floor
+    return t
+
+
+def jitter(points: npt.ArrayLike, fps: float) -> float:
+    """Mean magnitude of the second time difference, m/s² (points: (F, K, 3) metres)."""
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[0] < 3:
+        return 0.0
+    return float(np.mean(np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1)) * fps * fps)
+
+
+def smooth_motion(
+    rest: RestBody,
+    pose: npt.ArrayLike,
+    trans: npt.ArrayLike,
+    *,
+    sigma_frames: float = 1.5,
+    gamma: float = 10.0,
+    iterations: int = 6,
+) -> tuple[FloatArray, FloatArray]:
+    """Eq. 3: IK onto temporally filtered joint positions (all 24) and end-effector orientations (5).
+
+    Targets are Gaussian-filtered (σ in frames) positions and orientations (quaternions, sign-aligned) of the
+    input motion; each frame is then solved by batched Gauss-Newton from the input pose, with the exact
+    Jacobians, minimising ``Σ_j |p_j − p̃_j|² + γ Σ_e |R_e − R̃_e|²_F``.
+
+    Args:
+        rest: shaped rest body.
+        pose: (F, 24, 3) radians.
+        trans: (F, 3) metres.
+        sigma_frames: temporal filter width.
+        gamma: end-effector orientation weight (the paper's γ = 10).
+        iterations: Gauss-Newton steps.
+
+    Returns:
+        smoothed pose (F, 24, 3) and trans (F, 3).
+    """
+    p = np.asarray(pose, dtype=np.float64).copy()
+    t = np.asarray(trans, dtype=np.float64).copy()
+    n = p.shape[0]
+    fk = forward_kinematics(PARENTS, rest.joints, p, t)
+    target_p = gaussian_filter1d(fk.joints, sigma_frames, axis=0, mode="nearest")
+    ee = [joint_index(e) for e in END_EFFECTORS]
+    q = Rotation.from_matrix(fk.rotations[:, ee].reshape(-1, 3, 3)).as_quat().reshape(n, len(ee), 4)
+    for k in range(1, n):
+        q[k] *= np.sign(np.sum(q[k] * q[k - 1], axis=-1, keepdims=True) + 1e-12)
+    q = gaussian_filter1d(q, sigma_frames, axis=0, mode="nearest")
+    target_r = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(n, len(ee), 3, 3)
+    pts = AttachedPoints.joint_centres(np.arange(N_JOINTS), JOINT_NAMES)
+    sg = np.sqrt(gamma)
+    d = 3 + 3 * N_JOINTS
+    for _ in range(iterations):
+        fk = forward_kinematics(PARENTS, rest.joints, p, t)
+        r_pos = (fk.joints - target_p).reshape(n, -1)
+        j_pos = point_jacobian(PARENTS, p, fk, pts).reshape(n, -1, d)
+        r_ori = (sg * (fk.rotations[:, ee] - target_r)).reshape(n, -1)
+        j_ori = np.concatenate([sg * orientation_jacobian(PARENTS, p, fk, e) for e in ee], axis=1)
+        r = np.concatenate([r_pos, r_ori], axis=1)
+        jac = np.concatenate([j_pos, j_ori], axis=1)  # (F, R, D)
+        jtj = np.einsum("fri,frj->fij", jac, jac) + 1e-6 * np.eye(d)
+        step = np.linalg.solve(jtj, -np.einsum("fri,fr->fi", jac, r)[..., None])[..., 0]
+        t += step[:, :3]
+        p += step[:, 3:].reshape(n, N_JOINTS, 3)
+    return p, t
+
+
+def estimate_motion(
+    obs: Observations,
+    corr: Correspondence,
+    rest: RestBody,
+    k_matrix: npt.ArrayLike,
+    settings: EstimateSettings | None = None,
+    *,
+    sole_offsets_m: tuple[float, float] = (0.02, 0.012),
+) -> MotionEstimate:
+    """The whole source-motion estimate: eq. 1 windows, stitching, eq. 3 smoothing, floor, world frame.
+
+    Args:
+        obs: per-frame observations of the tracked person.
+        corr: correspondence (its heel and foot-index points define the soles).
+        rest: the clip's shaped rest body.
+        k_matrix: (3, 3) intrinsics.
+        settings: see EstimateSettings.
+        sole_offsets_m: rest height of the heel and toe-tip points above the sole, metres.
+
+    Returns:
+        MotionEstimate, world frame Z up with the floor at z = 0.
+    """
+    st = settings or EstimateSettings()
+    t0 = time.perf_counter()
+    windows = list(iter_estimate(obs, corr, rest, k_matrix, st))
+    t1 = time.perf_counter()
+    raw_pose, raw_trans = stitch(windows, obs.n_frames)
+    pose, trans = smooth_motion(
+        rest, raw_pose, raw_trans, sigma_frames=st.smoothing_sigma_frames, gamma=st.gamma
+    )
+    t2 = time.perf_counter()
+    fk_raw = forward_kinematics(PARENTS, rest.joints, raw_pose, raw_trans)
+    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
+    feet = [
+        corr.points.names.index(n) for n in ("left_heel", "right_heel", "left_foot_index", "right_foot_index")
+    ]
+    foot_pts = attached_positions(fk, corr.points)[:, feet]
+    floor = fit_floor(foot_pts, obs.fps, sole_offset_m=[sole_offsets_m[0]] * 2 + [sole_offsets_m[1]] * 2)
+    t_wf = world_from_fit(floor, fk.joints[0, 0])
+    t_fc = np.eye(4)
+    t_fc[:3, :3] = R_CAM_FROM_BODY.T
+    t3 = time.perf_counter()
+    return MotionEstimate(
+        pose=pose,
+        trans=trans,
+        raw_pose=raw_pose,
+        raw_trans=raw_trans,
+        T_world_from_fit=t_wf,
+        T_world_from_cam=t_wf @ t_fc,
+        floor=floor,
+        windows=tuple(windows),
+        jitter_before=jitter(fk_raw.joints, obs.fps),
+        jitter_after=jitter(fk.joints, obs.fps),
+        timings_s={"fit": t1 - t0, "smooth": t2 - t1, "floor": t3 - t2},
+    )

@@ -40,6 +40,7 @@ class DOASIDO_PT_body(bpy.types.Panel):
         col.prop(settings, "new_gender")
         col.prop(settings, "new_height")
         col.operator(ids.OP_ADD_BODY, icon="OUTLINER_OB_ARMATURE")
+        col.operator(ids.OP_IMPORT_BVH, icon="IMPORT")
         arm = body.body_of(context.active_object)
         if arm is None:
             return
@@ -53,6 +54,9 @@ class DOASIDO_PT_body(bpy.types.Panel):
         row.operator(ids.OP_SET_BODY_HEIGHT)
         row.operator(ids.OP_RESET_BODY_SHAPE)
         box.operator(ids.OP_APPLY_DEMO_POSE, icon="ACTION")
+        row = box.row(align=True)
+        row.operator(ids.OP_EXPORT_BVH, icon="EXPORT")
+        row.operator(ids.OP_EXPORT_FBX, icon="EXPORT")
         if arm.doasido.status:
             box.label(text=arm.doasido.status, icon="INFO")
 
@@ -82,6 +86,10 @@ class DOASIDO_PT_source(bpy.types.Panel):
         box.prop(d, "source_focal_mm")
         if d.source_status:
             box.label(text=d.source_status, icon="ERROR")
+        layout.operator(ids.OP_ESTIMATE_MOTION, icon="ARMATURE_DATA")
+        src = bpy.data.objects.get("Source")
+        if src is not None and src.doasido.role == "BODY" and src.doasido.status:
+            layout.label(text=src.doasido.status, icon="INFO")
 
 
 CLASSES = (DOASIDO_PT_main, DOASIDO_PT_source, DOASIDO_PT_body)

@@ -1,5 +1,23 @@
 """Thin operators, one user action each. Registered in this order, unregistered in reverse."""
 
-from . import add_body, apply_demo_pose, import_video, reset_body_shape, set_body_height
+from . import (
+    add_body,
+    apply_demo_pose,
+    estimate_motion,
+    export_motion,
+    import_bvh,
+    import_video,
+    reset_body_shape,
+    set_body_height,
+)
 
-MODULES = (add_body, set_body_height, reset_body_shape, apply_demo_pose, import_video)
+MODULES = (
+    add_body,
+    set_body_height,
+    reset_body_shape,
+    apply_demo_pose,
+    import_video,
+    estimate_motion,
+    import_bvh,
+    export_motion,
+)

@@ -11,7 +11,6 @@ from solvers.motion_estimation import EstimateSettings, Observations, estimate_m
 from solvers.poses import demo_motion
 from solvers.skeleton import PARENTS
 
-
 LEGS = [1, 2, 4, 5, 7, 8, 10, 11]
 
 

@@ -1,0 +1,192 @@
+"""Estimate the source motion from the imported footage and key it on a "Source" body.
+
+The numerical work (pose tracking, eq. 1 fit, eq. 3 smoothing) is :class:`SourceMotionJob`, which
+touches no bpy and can run in a worker thread; :func:`apply_estimate` then builds the Blender side on
+the main thread: a Source body whose armature carries ``T_world_from_fit`` (so its root motion plays
+in the world, Z up, floor at z = 0), and the Source Camera moved to ``T_world_from_cam``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..solvers.errors import FootageError, SceneError
+from . import body
+
+#: OpenCV camera axes (x right, y down, z forward) -> Blender camera axes (x right, y up, looking down -Z).
+_CV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0, 1.0])
+POSE_CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class FootageRef:
+    """The imported footage as Scene.doasido records it."""
+
+    frames_dir: Path
+    n_frames: int
+    width: int
+    height: int
+    fps: float
+    focal_mm: float
+    hash: str
+
+    @staticmethod
+    def from_scene(scene):
+        """Read it from ``scene.doasido``.
+
+        Raises:
+            SceneError: no footage was imported, or its cached frames are gone.
+        """
+        d = scene.doasido
+        if d.source_frames < 2 or not d.source_frames_dir:
+            raise SceneError("import a source video first (Source › Import Source Video)")
+        ref = FootageRef(
+            Path(d.source_frames_dir), d.source_frames, d.source_width, d.source_height, d.source_fps,
+            d.source_focal_mm, d.source_hash,
+        )  # fmt: skip
+        if not ref.frames_dir.is_dir():
+            raise FootageError(f"the decoded frames at {ref.frames_dir} are gone: import the video again")
+        return ref
+
+
+class SourceMotionJob:
+    """Pose tracking then motion estimation, as steps (no bpy: safe in a worker thread).
+
+    Args:
+        footage: the imported footage.
+        shape: (6,) body shape of the source actor.
+        pose_model: BlazePose landmark variant: "lite", "full" or "heavy".
+    """
+
+    def __init__(self, footage: FootageRef, shape, pose_model: str = "full"):
+        self.footage = footage
+        self.shape = np.asarray(shape, dtype=np.float64)
+        self.pose_model = pose_model
+        self.progress = 0.0
+        self.stage = "starting"
+        self.cancelled = threading.Event()
+        self.result = None
+        self.error: Exception | None = None
+        self.timings: dict[str, float] = {}
+
+    def _frames(self):
+        import cv2
+
+        from ..solvers.video import frame_name
+
+        for i in range(1, self.footage.n_frames + 1):
+            if self.cancelled.is_set():
+                return
+            img = cv2.imread(str(self.footage.frames_dir / frame_name(i)), cv2.IMREAD_COLOR)
+            if img is None:
+                raise FootageError(
+                    f"frame {i} of {self.footage.frames_dir} is unreadable: import the video again"
+                )
+            yield img
+
+    def _pose_track(self):
+        from ..solvers.assets import cache_dir
+        from ..solvers.blazepose import BlazePose
+        from ..solvers.pose_video import PoseVideoJob, load_pose_track
+
+        key = f"{self.footage.hash}:{self.pose_model}:v{POSE_CACHE_VERSION}"
+        path = cache_dir() / "pose" / f"{self.footage.hash[:32]}-{self.pose_model}-v{POSE_CACHE_VERSION}.npz"
+        track = load_pose_track(path, key) if path.is_file() else None
+        if track is not None:
+            return track
+        model = BlazePose.from_models(self.pose_model)
+        job = PoseVideoJob(self._frames(), model, fps=self.footage.fps, cache_key=key)
+        for step in job.steps():
+            self.progress = 0.7 * step.frames_read / self.footage.n_frames
+            if self.cancelled.is_set():
+                return None
+        track = job.result()
+        track.save(path)
+        return track
+
+    def steps(self):
+        """Run, yielding after each frame / window; sets :attr:`result` (or stops early when cancelled)."""
+        from ..solvers.landmarks import makehuman_correspondence
+        from ..solvers.motion_estimation import EstimateSettings, Observations, estimate_motion
+        from ..solvers.video import K_from_focal
+
+        t0 = time.perf_counter()
+        self.stage = "tracking the person"
+        track = self._pose_track()
+        yield self.progress
+        if track is None:
+            return
+        t1 = time.perf_counter()
+        self.stage = "fitting the motion"
+        model = body.get_model()
+        rest = model.rest(self.shape)
+        corr = makehuman_correspondence(model, rest)
+        obs = Observations(
+            keypoints=track.keypoints_2d, visibility=track.visibility, world=track.world,
+            valid=~track.lost, fps=self.footage.fps,
+        )  # fmt: skip
+        k = K_from_focal(self.footage.width, self.footage.height, self.footage.focal_mm)
+        est = estimate_motion(obs, corr, rest, k, EstimateSettings())
+        self.progress = 1.0
+        self.timings = {"pose_s": t1 - t0, "fit_s": time.perf_counter() - t1}
+        self.result = (track, est)
+        yield self.progress
+
+    def run_in_thread(self):
+        """Start :meth:`steps` in a daemon thread; errors land in :attr:`error`."""
+
+        def work():
+            try:
+                for _ in self.steps():
+                    if self.cancelled.is_set():
+                        return
+            except Exception as err:  # handed to the main thread, which reports or re-raises it
+                self.error = err
+
+        thread = threading.Thread(target=work, name="doasido-source-motion", daemon=True)
+        thread.start()
+        return thread
+
+
+def apply_estimate(context, job: SourceMotionJob):
+    """Build the Source body from a finished job: keyed motion, world placement, camera.
+
+    Returns:
+        (armature object, summary string).
+    """
+    from ..solvers.poses import Motion
+
+    track, est = job.result
+    scene = context.scene
+    old = bpy.data.objects.get("Source")
+    if old is not None and old.doasido.role == "BODY":
+        body.remove_body(old)
+    objs = body.add_body(context, job.shape, name="Source", color=(0.35, 0.55, 0.85))
+    arm = objs.armature
+    try:
+        arm.matrix_world = Matrix(est.T_world_from_fit.tolist())
+        body.apply_motion(
+            arm, Motion(est.pose, est.trans, job.footage.fps), frame_start=1, action_name="Source motion"
+        )
+        cam = scene.doasido.source_camera
+        if cam is not None:
+            cam.matrix_world = Matrix((est.T_world_from_cam @ _CV_TO_BLENDER_CAMERA).tolist())
+    except BaseException:
+        body.remove_body(arm)
+        raise
+    rms = float(np.median([w.reprojection_rms_px for w in est.windows]))
+    summary = (
+        f"Source motion: {est.pose.shape[0]} frames, {int(np.sum(~track.lost))} tracked, "
+        f"reprojection {rms:.1f} px (median window), "
+        f"jitter {est.jitter_before:.2f} -> {est.jitter_after:.2f} m/s², "
+        f"pose {job.timings.get('pose_s', 0):.1f} s, fit {job.timings.get('fit_s', 0):.1f} s"
+    )
+    arm.doasido.status = summary
+    return arm, summary

@@ -1,0 +1,121 @@
+"""Estimate Motion: track the person in the imported footage, fit eq. 1 + eq. 3, key a Source body."""
+
+import time
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty
+
+from .. import ids
+from ..doasido_addon import body, motion
+from ..solvers.errors import DoAsIDoError
+
+
+class DOASIDO_OT_estimate_motion(bpy.types.Operator):
+    """Track the person through the imported footage and key their motion on a Source body (Esc cancels)"""
+
+    bl_idname = ids.OP_ESTIMATE_MOTION
+    bl_label = "Estimate Motion"
+    bl_options = {"REGISTER"}
+
+    height: FloatProperty(
+        name="Actor Height",
+        description="Standing height of the person in the footage; 0 uses the default body (1.66 m)",
+        default=0.0,
+        min=0.0,
+        max=2.5,
+        unit="LENGTH",
+    )
+    model: EnumProperty(
+        name="Pose Model",
+        items=(
+            ("lite", "Lite", "Fastest BlazePose landmark model"),
+            ("full", "Full", "BlazePose full (default)"),
+            ("heavy", "Heavy", "Most accurate, about 3x slower"),
+        ),
+        default="full",
+    )
+
+    @classmethod
+    def poll(cls, context):
+        """Needs imported footage and Object Mode."""
+        if context.scene is None or context.scene.doasido.source_frames < 2:
+            cls.poll_message_set("Import a source video first")
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode")
+            return False
+        return True
+
+    def _job(self, context):
+        footage = motion.FootageRef.from_scene(context.scene)
+        model = body.get_model(context)
+        shape = model.shape_default.copy()
+        if self.height > 0:
+            shape = model.solve_height(self.height, shape).shape
+        return motion.SourceMotionJob(footage, shape, self.model)
+
+    def _finish(self, context):
+        arm, summary = motion.apply_estimate(context, self.job)
+        for ob in context.view_layer.objects.selected:
+            ob.select_set(False)
+        arm.select_set(True)
+        context.view_layer.objects.active = arm
+        self.report({"INFO"}, f"{summary} ({time.perf_counter() - self.t0:.1f} s)")
+        return {"FINISHED"}
+
+    def execute(self, context):
+        """Headless: run synchronously. In the UI: a worker thread, progress in the status bar."""
+        self.t0 = time.perf_counter()
+        try:
+            self.job = self._job(context)
+            if bpy.app.background or context.window is None:
+                for _ in self.job.steps():
+                    pass
+                return self._finish(context)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.thread = self.job.run_in_thread()
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.2, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        """Poll the worker; ESC cancels and leaves the scene unchanged."""
+        wm = context.window_manager
+        if event.type == "ESC":
+            self.job.cancelled.set()
+            self._end(context)
+            self.report({"WARNING"}, "Estimate Motion cancelled; the scene is unchanged")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        wm.progress_update(int(100 * self.job.progress))
+        context.workspace.status_text_set(
+            f"doasido: {self.job.stage} {100 * self.job.progress:.0f}% (Esc cancels)"
+        )
+        if self.thread.is_alive():
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        if self.job.error is not None:
+            if isinstance(self.job.error, DoAsIDoError):
+                self.report({"ERROR"}, str(self.job.error))
+                return {"CANCELLED"}
+            raise self.job.error
+        try:
+            return self._finish(context)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self.timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+
+CLASSES = (DOASIDO_OT_estimate_motion,)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

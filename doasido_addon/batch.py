@@ -8,6 +8,7 @@ Runs unchanged in both ways::
 Commands:
     body   build one MakeHuman body in a new scene, save it, optionally render a still.
     demo   two bodies of different shape posed by the built-in motion; saves demo.blend + demo.png.
+    bvh    retarget a BVH file onto a new body, key it (root motion too), save; optionally export BVH/FBX.
 
 Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
 and no output file written or changed.
@@ -99,6 +100,15 @@ def build_parser():
     d.add_argument("--samples", type=int, default=32)
     d.add_argument("--resolution", default="800x600")
     d.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    m = sub.add_parser("bvh", help="retarget a BVH motion onto a new body and save it")
+    m.add_argument("--motion", required=True, type=Path, help="input .bvh (CMU, Mixamo, SMPL names…)")
+    m.add_argument("--joint-map", default=None, help='JSON file or text {"smpl_joint": "bvh_joint"}')
+    m.add_argument("--fps", type=float, default=None, help="resample to this rate (default: the file's)")
+    _shape_args(m)
+    m.add_argument("--out", required=True, type=Path, help="output .blend")
+    m.add_argument("--export-bvh", type=Path, default=None, help="also write the body's motion as BVH")
+    m.add_argument("--export-fbx", type=Path, default=None, help="also write the body and motion as FBX")
+    m.add_argument("--overwrite", action="store_true", help="replace existing output files")
     return ap
 
 
@@ -235,7 +245,49 @@ def cmd_demo(pkg, args):
     }
 
 
-COMMANDS = {"body": cmd_body, "demo": cmd_demo}
+def cmd_bvh(pkg, args):
+    """Retarget a BVH onto a new body in an empty scene; save; optionally export BVH and FBX."""
+    import bpy
+
+    render = sub(pkg, "doasido_addon.render")
+    mocap = sub(pkg, "doasido_addon.mocap")
+    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
+    for path, ext in ((args.export_bvh, ".bvh"), (args.export_fbx, ".fbx")):
+        if path is not None:
+            render.check_output(path, overwrite=args.overwrite, suffixes=(ext,))
+    shape = _shape(pkg, args)
+    _new_scene()
+    done = mocap.import_bvh(bpy.context, args.motion, joint_map=args.joint_map, fps=args.fps, shape=shape)
+    res, arm = done.retarget, done.armature
+    report = {
+        "command": "bvh",
+        "motion": str(args.motion.resolve()),
+        "blend": str(args.out.resolve()),
+        "frames": done.frames,
+        "fps": round(done.fps, 4),
+        "duration_s": round(done.frames / done.fps, 4),
+        "root_travel_m": round(done.root_travel_m, 4),
+        "root_path_m": round(done.root_path_m, 4),
+        "name_table": res.mapping.table,
+        "joints_mapped": len(res.mapping.names),
+        "unit": res.unit,
+        "metres_per_unit": round(res.scale, 7),
+        "bvh_skeleton_height_m": round(res.bvh_height_m, 4),
+        "root_scale": round(res.root_scale, 4),
+        "body_height_m": round(arm.doasido.standing_height, 4),
+        "import_s": round(done.seconds, 3),
+    }
+    if args.export_bvh is not None:
+        path, _n = mocap.export_bvh(bpy.context, arm, args.export_bvh, overwrite=args.overwrite)
+        report["bvh"] = str(path.resolve())
+    if args.export_fbx is not None:
+        path, _n = mocap.export_fbx(bpy.context, arm, args.export_fbx, overwrite=args.overwrite)
+        report["fbx"] = str(path.resolve())
+    render.save_blend(args.out)
+    return report
+
+
+COMMANDS = {"body": cmd_body, "demo": cmd_demo, "bvh": cmd_bvh}
 
 
 def main(argv=None):

@@ -255,17 +255,28 @@ def fit_floor(
     *,
     speed_mps: float = 0.25,
     sole_offset_m: npt.ArrayLike | float = 0.0,
+    up_hint: npt.ArrayLike = (0.0, 1.0, 0.0),
+    min_spread_m: float = 0.3,
+    max_tilt_deg: float = 25.0,
 ) -> FloorFit:
     """Ground plane through the feet where they stand still.
+
+    The plane's tilt is taken from the stance feet only when they spread over an area (the second
+    singular value of their scatter above ``min_spread_m``) and agree with ``up_hint`` within
+    ``max_tilt_deg``; feet along a line (walking straight) or in one spot leave the tilt undetermined,
+    and then the normal is ``up_hint`` (the body's mean up direction: people stand upright on average).
 
     Args:
         points_fit: (F, K, 3) float, metres, fit frame: foot points (heels, toe tips) per frame.
         fps: frames per second (for speeds).
         speed_mps: a foot point slower than this is in stance.
         sole_offset_m: (K,) or scalar height of each point above the sole at rest, metres.
+        up_hint: (3,) the expected up direction in the fit frame.
+        min_spread_m: spread needed to trust the feet's own plane, metres.
+        max_tilt_deg: largest accepted angle between that plane's normal and ``up_hint``.
 
     Returns:
-        FloorFit with the normal pointing to the body's up (+Y side of the fit frame).
+        FloorFit with the normal on the side of ``up_hint``.
     """
     p = np.asarray(points_fit, dtype=np.float64)
     vel = np.zeros(p.shape[:2])
@@ -277,7 +288,10 @@ def fit_floor(
     # The lowest stance samples per frame carry the floor; start from "up = +Y".
     pts = p[stance]
     off = np.broadcast_to(np.asarray(sole_offset_m, dtype=np.float64), p.shape[1])[np.nonzero(stance)[1]]
-    normal = np.array([0.0, 1.0, 0.0])
+    up = np.asarray(up_hint, dtype=np.float64)
+    up = up / np.linalg.norm(up)
+    normal = up.copy()
+    cos_max = np.cos(np.radians(max_tilt_deg))
     for _ in range(5):
         d = pts @ normal - off
         h = float(np.median(d))
@@ -285,9 +299,11 @@ def fit_floor(
         if keep.sum() < 3:
             break
         c = pts[keep].mean(axis=0)
-        _, _, vt = np.linalg.svd(pts[keep] - c, full_matrices=False)
-        n_new = vt[-1] * np.sign(vt[-1] @ normal)
-        if n_new @ np.array([0.0, 1.0, 0.0]) < 0.5:  # degenerate spread (e.g. feet on a line): keep up
+        _, sv, vt = np.linalg.svd(pts[keep] - c, full_matrices=False)
+        n_new = vt[-1] * np.sign(vt[-1] @ up)
+        spread = sv[1] / np.sqrt(keep.sum()) if sv.size > 1 else 0.0
+        if spread < min_spread_m or n_new @ up < cos_max:  # no area, or implausible tilt: keep the hint
+            normal = up
             break
         normal = n_new
     d = pts @ normal - off
@@ -419,7 +435,12 @@ def estimate_motion(
         corr.points.names.index(n) for n in ("left_heel", "right_heel", "left_foot_index", "right_foot_index")
     ]
     foot_pts = attached_positions(fk, corr.points)[:, feet]
-    floor = fit_floor(foot_pts, obs.fps, sole_offset_m=[sole_offsets_m[0]] * 2 + [sole_offsets_m[1]] * 2)
+    # The body's mean up direction (pelvis to neck) is the fallback for the floor normal.
+    spine = fk.joints[:, joint_index("neck")] - fk.joints[:, 0]
+    up_hint = np.mean(spine / np.linalg.norm(spine, axis=1, keepdims=True), axis=0)
+    floor = fit_floor(
+        foot_pts, obs.fps, sole_offset_m=[sole_offsets_m[0]] * 2 + [sole_offsets_m[1]] * 2, up_hint=up_hint
+    )
     t_wf = world_from_fit(floor, fk.joints[0, 0])
     t_fc = np.eye(4)
     t_fc[:3, :3] = R_CAM_FROM_BODY.T

@@ -1,0 +1,68 @@
+"""Estimate Motion in Blender: real footage in, a keyed Source body standing on z = 0 out."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+CLIP = (
+    Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"
+)
+
+
+def test_estimate_needs_footage(doasido):
+    assert not bpy.ops.doasido.estimate_motion.poll()
+    with pytest.raises(RuntimeError, match="Import a source video first"):
+        bpy.ops.doasido.estimate_motion()
+
+
+@pytest.mark.slow
+def test_estimate_motion_on_real_footage(doasido, tmp_path):
+    if not CLIP.is_file():
+        pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
+    from doasido.solvers.errors import ModelFileError
+    from doasido.solvers.pose_models import model_path
+
+    try:
+        model_path("pose_landmark_full")
+        model_path("pose_detection")
+    except ModelFileError as err:
+        pytest.skip(str(err))
+    import cv2
+    from doasido.doasido_addon import bridge
+    from doasido.solvers.skeleton import JOINT_NAMES
+
+    # The first 12 frames, re-encoded (a short clip keeps the test fast).
+    cap = cv2.VideoCapture(str(CLIP))
+    frames = [cap.read()[1] for _ in range(12)]
+    cap.release()
+    short = tmp_path / "cam01 first 12.avi"
+    h, w = frames[0].shape[:2]
+    out = cv2.VideoWriter(str(short), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (w, h))
+    for f in frames:
+        out.write(f)
+    out.release()
+    assert bpy.ops.doasido.import_source_video(filepath=str(short)) == {"FINISHED"}
+    assert bpy.ops.doasido.estimate_motion(height=1.75) == {"FINISHED"}
+    arm = bpy.data.objects["Source"]
+    mesh = arm.doasido.mesh
+    assert arm.animation_data.action is not None
+    # World joints: through the armature's matrix_world (T_world_from_fit); feet near the floor z = 0.
+    joints = bridge.read_joints(arm, JOINT_NAMES, range(1, 13))
+    mw = np.array(arm.matrix_world)
+    world = joints @ mw[:3, :3].T + mw[:3, 3]
+    ankles = world[:, [JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("right_ankle")], 2]
+    assert np.all(ankles.min(axis=1) > -0.05) and np.all(ankles.min(axis=1) < 0.25)
+    head = world[:, JOINT_NAMES.index("head"), 2]
+    assert np.all((head > 1.3) & (head < 1.9))
+    # Seen through the Source Camera, the pelvis projects near the detected hips.
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    scene = bpy.context.scene
+    cam = scene.camera
+    scene.frame_set(1)
+    uv = world_to_camera_view(scene, cam, Vector(world[0, 0]))
+    assert 0.2 < uv.x < 0.8 and 0.2 < uv.y < 0.8 and uv.z > 0
+    assert mesh is not None and "Source motion" in arm.doasido.status

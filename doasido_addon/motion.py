@@ -63,10 +63,13 @@ class SourceMotionJob:
         footage: the imported footage.
         shape: (6,) body shape of the source actor.
         pose_model: BlazePose landmark variant: "lite", "full" or "heavy".
+        pin: (frame index from 0, x, y) with x, y in image pixels: follow the person under that point;
+            None follows the most persistent large person.
     """
 
-    def __init__(self, footage: FootageRef, shape, pose_model: str = "full"):
+    def __init__(self, footage: FootageRef, shape, pose_model: str = "full", pin=None):
         self.footage = footage
+        self.pin = pin
         self.shape = np.asarray(shape, dtype=np.float64)
         self.pose_model = pose_model
         self.progress = 0.0
@@ -95,14 +98,18 @@ class SourceMotionJob:
         from ..solvers.assets import cache_dir
         from ..solvers.blazepose import BlazePose
         from ..solvers.pose_video import PoseVideoJob, load_pose_track
+        from ..solvers.tracking import Pin
 
-        key = f"{self.footage.hash}:{self.pose_model}:v{POSE_CACHE_VERSION}"
-        path = cache_dir() / "pose" / f"{self.footage.hash[:32]}-{self.pose_model}-v{POSE_CACHE_VERSION}.npz"
+        pin_tag = "auto" if self.pin is None else "pin-{}-{:.0f}-{:.0f}".format(*self.pin)
+        key = f"{self.footage.hash}:{self.pose_model}:{pin_tag}:v{POSE_CACHE_VERSION}"
+        name = f"{self.footage.hash[:32]}-{self.pose_model}-{pin_tag}-v{POSE_CACHE_VERSION}.npz"
+        path = cache_dir() / "pose" / name
         track = load_pose_track(path, key) if path.is_file() else None
         if track is not None:
             return track
         model = BlazePose.from_models(self.pose_model)
-        job = PoseVideoJob(self._frames(), model, fps=self.footage.fps, cache_key=key)
+        pin = None if self.pin is None else Pin(frame=int(self.pin[0]), point=(self.pin[1], self.pin[2]))
+        job = PoseVideoJob(self._frames(), model, fps=self.footage.fps, cache_key=key, pin=pin)
         for step in job.steps():
             self.progress = 0.7 * step.frames_read / self.footage.n_frames
             if self.cancelled.is_set():

@@ -3,11 +3,14 @@
 import time
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from .. import ids
 from ..doasido_addon import body, motion
-from ..solvers.errors import DoAsIDoError
+from ..solvers.errors import DoAsIDoError, SolverInputError
+
+#: The tracker can start from a pick only within its start-up buffer (PoseVideoOptions.max_buffer).
+PICK_FRAMES = 48
 
 
 class DOASIDO_OT_estimate_motion(bpy.types.Operator):
@@ -34,6 +37,18 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
         ),
         default="full",
     )
+    use_pick: BoolProperty(
+        name="Pick Person",
+        description="Follow the person under a point of one frame instead of the most persistent one",
+        default=False,
+    )
+    pick_frame: IntProperty(name="Pick Frame", default=1, min=1, description="Scene frame of the pick (1-48)")
+    pick_x: FloatProperty(
+        name="Pick X", default=0.5, min=0.0, max=1.0, subtype="FACTOR", description="0 left … 1 right edge"
+    )
+    pick_y: FloatProperty(
+        name="Pick Y", default=0.5, min=0.0, max=1.0, subtype="FACTOR", description="0 bottom … 1 top edge"
+    )
 
     @classmethod
     def poll(cls, context):
@@ -52,7 +67,16 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
         shape = model.shape_default.copy()
         if self.height > 0:
             shape = model.solve_height(self.height, shape).shape
-        return motion.SourceMotionJob(footage, shape, self.model)
+        pin = None
+        if self.use_pick and self.pick_frame > PICK_FRAMES:
+            raise SolverInputError(
+                f"Pick Frame {self.pick_frame} is too late: "
+                f"pick the person within the first {PICK_FRAMES} frames"
+            )
+        if self.use_pick:
+            # Blender-style factors (y up) to image pixels (y down), frame index from 0.
+            pin = (self.pick_frame - 1, self.pick_x * footage.width, (1.0 - self.pick_y) * footage.height)
+        return motion.SourceMotionJob(footage, shape, self.model, pin=pin)
 
     def _finish(self, context):
         arm, summary = motion.apply_estimate(context, self.job)

@@ -66,3 +66,43 @@ def test_estimate_motion_on_real_footage(doasido, tmp_path):
     uv = world_to_camera_view(scene, cam, Vector(world[0, 0]))
     assert 0.2 < uv.x < 0.8 and 0.2 < uv.y < 0.8 and uv.z > 0
     assert mesh is not None and "Source motion" in arm.doasido.status
+
+
+def test_a_late_pick_is_a_one_line_error(doasido, tmp_path):
+    import cv2
+
+    clip = tmp_path / "grey.avi"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
+    for i in range(4):
+        out.write(np.full((48, 64, 3), 40 * i, np.uint8))
+    out.release()
+    assert bpy.ops.doasido.import_source_video(filepath=str(clip)) == {"FINISHED"}
+    n_objects = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="pick the person within the first 48 frames"):
+        bpy.ops.doasido.estimate_motion(use_pick=True, pick_frame=60)
+    assert len(bpy.data.objects) == n_objects
+
+
+def test_no_person_in_any_frame_is_a_one_line_error(doasido, tmp_path):
+    from doasido.solvers.errors import ModelFileError
+    from doasido.solvers.pose_models import model_path
+
+    try:
+        model_path("pose_landmark_full")
+        model_path("pose_detection")
+    except ModelFileError as err:
+        pytest.skip(str(err))
+    import cv2
+
+    rng = np.random.default_rng(0)
+    clip = tmp_path / "empty room.avi"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
+    for _ in range(6):
+        out.write(base)
+    out.release()
+    assert bpy.ops.doasido.import_source_video(filepath=str(clip)) == {"FINISHED"}
+    n_objects = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match="no person found"):
+        bpy.ops.doasido.estimate_motion()
+    assert len(bpy.data.objects) == n_objects

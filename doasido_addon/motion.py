@@ -197,3 +197,18 @@ def apply_estimate(context, job: SourceMotionJob):
     )
     arm.doasido.status = summary
     return arm, summary
+
+
+def lost_frame_ranges(lost) -> str:
+    """'12-20, 31' style list of the 1-based scene frames where the person was lost ('' if none)."""
+    idx = np.flatnonzero(np.asarray(lost, dtype=bool)) + 1
+    if idx.size == 0:
+        return ""
+    runs, start, prev = [], idx[0], idx[0]
+    for i in idx[1:]:
+        if i != prev + 1:
+            runs.append(f"{start}-{prev}" if prev > start else f"{start}")
+            start = i
+        prev = i
+    runs.append(f"{start}-{prev}" if prev > start else f"{start}")
+    return ", ".join(runs)

@@ -85,6 +85,9 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
         arm.select_set(True)
         context.view_layer.objects.active = arm
         self.report({"INFO"}, f"{summary} ({time.perf_counter() - self.t0:.1f} s)")
+        lost = motion.lost_frame_ranges(self.job.result[0].lost)
+        if lost:
+            self.report({"WARNING"}, f"Person lost in frames {lost}: those frames are interpolated")
         return {"FINISHED"}
 
     def execute(self, context):

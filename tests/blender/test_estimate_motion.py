@@ -106,3 +106,10 @@ def test_no_person_in_any_frame_is_a_one_line_error(doasido, tmp_path):
     with pytest.raises(RuntimeError, match="no person found"):
         bpy.ops.doasido.estimate_motion()
     assert len(bpy.data.objects) == n_objects
+
+
+def test_lost_frames_are_listed_as_ranges(doasido):
+    from doasido.doasido_addon.motion import lost_frame_ranges
+
+    assert lost_frame_ranges([False, True, True, False, True, False, True, True, True]) == "2-3, 5, 7-9"
+    assert lost_frame_ranges([False, False]) == ""

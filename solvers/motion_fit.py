@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -26,8 +27,14 @@ from scipy.optimize import least_squares
 
 from .camera import R_CAM_FROM_BODY, project, project_jacobian
 from .errors import SolverInputError
-from .kinematic_jacobian import AttachedPoints, ancestors, attached_positions, point_jacobian
-from .kinematics import FloatArray, forward_kinematics
+from .kinematic_jacobian import (
+    AttachedPoints,
+    ancestors,
+    attached_positions,
+    point_jacobian,
+    so3_left_jacobian,
+)
+from .kinematics import FKResult, FloatArray, forward_kinematics
 from .skeleton import N_JOINTS, PARENTS
 
 D = 3 + 3 * N_JOINTS
@@ -126,6 +133,7 @@ class WindowResult:
         reprojection_rms_px: RMS reprojection error over weighted keypoints, pixels.
         status: how the solve ended.
         n_evaluations: residual evaluations.
+        cost: the objective at the solution (:func:`robust_cost`; NaN when not computed).
     """
 
     start: int
@@ -134,6 +142,7 @@ class WindowResult:
     reprojection_rms_px: float
     status: SolveStatus
     n_evaluations: int
+    cost: float = float("nan")
 
 
 def pack(pose: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
@@ -307,6 +316,366 @@ def jacobian_sparsity(problem: WindowProblem) -> sp.csr_matrix:
     return _assemble(problem, None)
 
 
+# --------------------------------------------------------------------------------------------------
+# Levenberg-Marquardt on the block-pentadiagonal normal equations (solver="lm")
+# --------------------------------------------------------------------------------------------------
+
+
+class NormalEquations(NamedTuple):
+    """Gauss-Newton normal equations ``H h = -g`` of one window, with ``H = JᵀJ`` and ``g = Jᵀr``.
+
+    The smoothness term couples frames k..k+2, so H is block pentadiagonal with D × D blocks
+    (D = 75); only the upper blocks are stored (``H[k+1, k] = H[k, k+1]ᵀ``).
+
+    Attributes:
+        diag: (F, D, D) float64, ``H[k, k]``.
+        off1: (max(F - 1, 0), D, D) float64, ``H[k, k + 1]``.
+        off2: (max(F - 2, 0), D, D) float64, ``H[k, k + 2]``.
+        gradient: (F * D,) float64, ``Jᵀ r``.
+        cost: ``0.5 |r|²`` at the linearisation point.
+    """
+
+    diag: FloatArray
+    off1: FloatArray
+    off2: FloatArray
+    gradient: FloatArray
+    cost: float
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What stays fixed while one window is solved: term scales, bone lengths, (point, ancestor) pairs."""
+
+    s_dir: FloatArray  # (F, B)
+    s_acc: float
+    s_pri: float
+    base_rep: FloatArray  # (F, P): sqrt(w_kp λ) / σ_px · sqrt(robust), before robust Cauchy weights
+    inv_len: FloatArray  # (B,)
+    pair_point: npt.NDArray[np.int64]  # (N,) attached point of each (point, ancestor joint) pair
+    pair_joint: npt.NDArray[np.int64]  # (N,) the ancestor joint
+    acc_coef: tuple[FloatArray, FloatArray]  # (F,), (F - 1,) smoothness coefficients of H[k, k], H[k, k+1]
+
+
+def _structure(problem: WindowProblem) -> _Structure:
+    s_rep, s_dir, s_acc, s_pri = _term_scales(problem)
+    anc = ancestors(PARENTS)[problem.points.joints]  # (P, J)
+    pp, aa = np.nonzero(anc)
+    f = problem.n_frames
+    c = np.array([1.0, -2.0, 1.0])
+    a0 = np.zeros(f)
+    a1 = np.zeros(max(f - 1, 0))
+    for m in range(f - 2):  # smoothness row block m touches frames m, m+1, m+2
+        a0[m : m + 3] += c * c
+        a1[m : m + 2] += c[:2] * c[1:]
+    return _Structure(
+        s_dir=s_dir,
+        s_acc=s_acc,
+        s_pri=s_pri,
+        base_rep=s_rep,
+        inv_len=1.0 / _bone_lengths(problem),
+        pair_point=pp.astype(np.int64),
+        pair_joint=aa.astype(np.int64),
+        acc_coef=(a0, a1),
+    )
+
+
+@dataclass(frozen=True)
+class _State:
+    """FK of one parameter vector and its residual blocks (unweighted by the Cauchy weights)."""
+
+    pose: FloatArray  # (F, 24, 3)
+    fk: FKResult
+    pts: FloatArray  # (F, P, 3) body
+    cam: FloatArray  # (F, P, 3) camera
+    err_px: FloatArray  # (F, P, 2) π(K q) − x, pixels
+    r_dir: FloatArray  # (F, B, 3)
+    r_acc: FloatArray  # (F - 2, P, 3)
+    r_pri: FloatArray  # (F, 69)
+
+
+def _state(x: FloatArray, problem: WindowProblem, st: _Structure) -> _State:
+    f = problem.n_frames
+    pose, trans = unpack(x, f)
+    fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
+    pts = attached_positions(fk, problem.points)
+    cam = pts @ R_CAM_FROM_BODY.T
+    err = project(problem.k_matrix, cam) - problem.keypoints
+    a, b = problem.bones[:, 0], problem.bones[:, 1]
+    r_dir = ((cam[:, b] - cam[:, a]) * st.inv_len[:, None] - problem.directions) * st.s_dir[..., None]
+    r_acc = (pts[2:] - 2.0 * pts[1:-1] + pts[:-2]) * st.s_acc
+    r_pri = (pose[:, 1:] - problem.prior_pose[:, 1:]).reshape(f, -1) * st.s_pri
+    return _State(pose, fk, pts, cam, err, r_dir, r_acc, r_pri)
+
+
+def _cauchy_weights(state: _State, scale_px: float | None) -> FloatArray:
+    """(F, P) IRLS weights ``1 / (1 + (e / c)²)``; ones for plain least squares (``scale_px`` None)."""
+    if scale_px is None:
+        return np.ones(state.err_px.shape[:2])
+    e2 = np.sum(state.err_px**2, axis=-1)
+    out: FloatArray = 1.0 / (1.0 + e2 / scale_px**2)
+    return out
+
+
+def _cost(state: _State, st: _Structure, scale_px: float | None) -> float:
+    """Objective ``0.5 Σ s² ρ(e²) + 0.5 |r_dir, r_acc, r_pri|²``, Cauchy ``ρ(s) = c² log(1 + s / c²)``."""
+    e2 = np.sum(state.err_px**2, axis=-1)
+    if scale_px is None:
+        rep = float(np.sum(st.base_rep**2 * e2))
+    else:
+        rep = float(np.sum(st.base_rep**2 * scale_px**2 * np.log1p(e2 / scale_px**2)))
+    rest = float(np.sum(state.r_dir**2) + np.sum(state.r_acc**2) + np.sum(state.r_pri**2))
+    return 0.5 * (rep + rest)
+
+
+def _point_jacobian_cam(state: _State, st: _Structure) -> tuple[FloatArray, FloatArray]:
+    """Body-space point derivatives (F, P, 3, D) and the same in the camera frame.
+
+    Same values as :func:`point_jacobian`, computed only for the (point, ancestor) pairs.
+    """
+    f, n_p = state.pts.shape[:2]
+    rot = state.fk.rotations
+    parent_rot = np.concatenate([np.broadcast_to(np.eye(3), (f, 1, 3, 3)), rot[:, PARENTS[1:]]], axis=1)
+    axes = parent_rot @ so3_left_jacobian(state.pose)  # (F, J, 3, 3): column i is ω_a,i's world axis
+    pp, aa = st.pair_point, st.pair_joint
+    u = axes[:, aa]  # (F, N, 3, 3)
+    d = state.pts[:, pp] - state.fk.joints[:, aa]  # (F, N, 3) lever
+    # u_i × d for each column i, as (F, N, 3 xyz, 3 i)
+    cr = np.empty_like(u)
+    cr[:, :, 0] = u[:, :, 1] * d[:, :, 2, None] - u[:, :, 2] * d[:, :, 1, None]
+    cr[:, :, 1] = u[:, :, 2] * d[:, :, 0, None] - u[:, :, 0] * d[:, :, 2, None]
+    cr[:, :, 2] = u[:, :, 0] * d[:, :, 1, None] - u[:, :, 1] * d[:, :, 0, None]
+    full = np.zeros((f, n_p, N_JOINTS, 3, 3))  # (F, P, J, xyz, i)
+    full[:, pp, aa] = cr
+    dpts = np.empty((f, n_p, 3, D))
+    dpts[..., :3] = np.eye(3)
+    dpts[..., 3:] = full.transpose(0, 1, 3, 2, 4).reshape(f, n_p, 3, 3 * N_JOINTS)
+    dcam: FloatArray = R_CAM_FROM_BODY @ dpts
+    return dpts, dcam
+
+
+def _normal_equations(
+    state: _State, problem: WindowProblem, st: _Structure, w: FloatArray
+) -> NormalEquations:
+    f = problem.n_frames
+    n_p = problem.points.joints.size
+    dpts, dcam = _point_jacobian_cam(state, st)
+    s_rep = st.base_rep * np.sqrt(w)  # (F, P)
+    pj = project_jacobian(problem.k_matrix, state.cam) * s_rep[..., None, None]  # (F, P, 2, 3)
+    j_rep = (pj @ dcam).reshape(f, 2 * n_p, D)
+    a, b = problem.bones[:, 0], problem.bones[:, 1]
+    j_dir = (dcam[:, b] - dcam[:, a]) * (st.inv_len[None, :, None, None] * st.s_dir[..., None, None])
+    jac = np.concatenate([j_rep, j_dir.reshape(f, -1, D)], axis=1)  # (F, R_k, D)
+    res = np.concatenate(
+        [(state.err_px * s_rep[..., None]).reshape(f, -1), state.r_dir.reshape(f, -1)], axis=1
+    )
+    jt = jac.transpose(0, 2, 1)
+    diag = jt @ jac
+    grad = (jt @ res[..., None])[..., 0]  # (F, D)
+    idx = np.arange(6, D)
+    diag[:, idx, idx] += st.s_pri**2
+    grad[:, 6:] += st.s_pri * state.r_pri
+    off1 = np.zeros((max(f - 1, 0), D, D))
+    off2 = np.zeros((max(f - 2, 0), D, D))
+    if f > 2:
+        s = (dpts * st.s_acc).reshape(f, 3 * n_p, D)
+        st_ = s.transpose(0, 2, 1)
+        a0, a1 = st.acc_coef
+        diag += a0[:, None, None] * (st_ @ s)
+        off1 += a1[:, None, None] * (st_[:-1] @ s[1:])
+        off2 += st_[:-2] @ s[2:]
+        r = state.r_acc.reshape(f - 2, -1)
+        z = np.zeros((f, r.shape[1]))
+        z[:-2] += r
+        z[1:-1] -= 2.0 * r
+        z[2:] += r
+        grad += (st_ @ z[..., None])[..., 0]
+    cost = 0.5 * float(np.sum(res**2) + np.sum(state.r_acc**2) + np.sum(state.r_pri**2))
+    return NormalEquations(diag, off1, off2, grad.ravel(), cost)
+
+
+def normal_equations(x: npt.ArrayLike, problem: WindowProblem) -> NormalEquations:
+    """Gauss-Newton normal equations of :func:`residuals`, formed from dense per-frame blocks.
+
+    Equal to ``J.T @ J`` and ``J.T @ r`` with ``J = jacobian(x, problem)`` and ``r = residuals(x, problem)``,
+    without ever building J.
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window (its ``robust`` weights are applied).
+
+    Returns:
+        NormalEquations.
+    """
+    xx = np.asarray(x, dtype=np.float64)
+    st = _structure(problem)
+    return _normal_equations(_state(xx, problem, st), problem, st, np.ones(problem.keypoints.shape[:2]))
+
+
+def normal_matrix(eq: NormalEquations) -> FloatArray:
+    """The dense symmetric (F * D, F * D) matrix H of :class:`NormalEquations` (for tests and debugging)."""
+    f = eq.diag.shape[0]
+    h = np.zeros((f * D, f * D))
+    for k in range(f):
+        h[k * D : (k + 1) * D, k * D : (k + 1) * D] = eq.diag[k]
+        for dk, blocks in ((1, eq.off1), (2, eq.off2)):
+            if k + dk < f:
+                h[k * D : (k + 1) * D, (k + dk) * D : (k + dk + 1) * D] = blocks[k]
+                h[(k + dk) * D : (k + dk + 1) * D, k * D : (k + 1) * D] = blocks[k].T
+    return h
+
+
+def solve_block_pentadiagonal(
+    diag: FloatArray, off1: FloatArray, off2: FloatArray, rhs: FloatArray
+) -> FloatArray:
+    """Solve ``H h = rhs`` for a symmetric positive definite block-pentadiagonal H by block Cholesky.
+
+    Args:
+        diag: (F, n, n) ``H[k, k]``.
+        off1: (F - 1, n, n) ``H[k, k + 1]``.
+        off2: (F - 2, n, n) ``H[k, k + 2]``.
+        rhs: (F * n,) right-hand side.
+
+    Returns:
+        (F * n,) float64 solution.
+
+    Raises:
+        numpy.linalg.LinAlgError: H is not positive definite.
+    """
+    f, n = diag.shape[:2]
+    b = rhs.reshape(f, n).copy()
+    # numpy's LAPACK only: mixing in scipy.linalg's separate OpenBLAS makes both thread pools spin against
+    # each other on small matrices (10-50x slower on 2 cores).
+    inv_l = np.empty_like(diag)  # L[k, k]^-1, lower
+    lk1 = np.empty((max(f - 1, 0), n, n))  # L[k+1, k]
+    lk2 = np.empty((max(f - 2, 0), n, n))  # L[k+2, k]
+    for k in range(f):
+        a = diag[k].copy()
+        if k >= 2:
+            lk2[k - 2] = off2[k - 2].T @ inv_l[k - 2].T  # L[k, k-2] = H[k, k-2] L[k-2, k-2]^-T
+            a -= lk2[k - 2] @ lk2[k - 2].T
+        if k >= 1:
+            m = off1[k - 1].T  # H[k, k-1]
+            if k >= 2:
+                m = m - lk2[k - 2] @ lk1[k - 2].T
+            lk1[k - 1] = m @ inv_l[k - 1].T
+            a -= lk1[k - 1] @ lk1[k - 1].T
+        inv_l[k] = np.linalg.inv(np.linalg.cholesky(a))
+    for k in range(f):  # forward: L y = b
+        if k >= 1:
+            b[k] -= lk1[k - 1] @ b[k - 1]
+        if k >= 2:
+            b[k] -= lk2[k - 2] @ b[k - 2]
+        b[k] = inv_l[k] @ b[k]
+    for k in range(f - 1, -1, -1):  # backward: Lᵀ h = y
+        if k + 1 < f:
+            b[k] -= lk1[k].T @ b[k + 1]
+        if k + 2 < f:
+            b[k] -= lk2[k].T @ b[k + 2]
+        b[k] = inv_l[k].T @ b[k]
+    out: FloatArray = b.ravel()
+    return out
+
+
+def robust_cost(x: npt.ArrayLike, problem: WindowProblem, robust_scale_px: float | None = 12.0) -> float:
+    """The robust eq. 1 objective that both solvers of :func:`fit_window` minimise.
+
+    ``0.5 Σ_kp s_kp² c² log(1 + e_kp² / c²) + 0.5 |r_dir|² + 0.5 |r_acc|² + 0.5 |r_prior|²`` with e the pixel
+    error, s the reprojection scale of :func:`residuals` and c = ``robust_scale_px``; None gives the plain
+    ``0.5 |residuals(x)|²``. Its stationary points are the fixed points of the IRLS reweighting.
+
+    Args:
+        x: (F * 75,) parameters.
+        problem: the window.
+        robust_scale_px: Cauchy scale c, pixels, or None.
+
+    Returns:
+        The cost (unitless).
+    """
+    st = _structure(problem)
+    return _cost(_state(np.asarray(x, dtype=np.float64), problem, st), st, robust_scale_px)
+
+
+class LMSettings(NamedTuple):
+    """Stopping and damping settings of the ``solver="lm"`` path of :func:`fit_window`.
+
+    Attributes:
+        max_iterations: linearisations per phase (plain, then robust).
+        ftol: stop when an accepted step lowers the cost by less than ``ftol`` times the cost.
+        xtol: stop when the step is below ``xtol (|x| + xtol)``.
+        gtol: stop when ``max |g|`` falls below this.
+        damping0: initial λ, relative to H's (running maximum) diagonal.
+        warmup_ftol: ``ftol`` of the plain least-squares phase when a robust phase follows.
+        damping: ``"identity"``: ``H + λ max(diag H) I`` (a spherical trust region in radians and metres, as
+            scipy's TRF with unit ``x_scale``); ``"marquardt"``: ``H + λ diag(H)`` (running maximum).
+    """
+
+    max_iterations: int = 40
+    ftol: float = 1e-8
+    xtol: float = 1e-8
+    gtol: float = 1e-10
+    damping0: float = 1e-3
+    warmup_ftol: float = 1e-3
+    damping: Literal["identity", "marquardt"] = "identity"
+
+
+def _lm(
+    problem: WindowProblem,
+    x0: FloatArray,
+    st: _Structure,
+    scale_px: float | None,
+    settings: LMSettings,
+) -> tuple[FloatArray, int, bool]:
+    """Levenberg-Marquardt with Nielsen's damping update; returns x, evaluations, converged."""
+    x = x0.copy()
+    state = _state(x, problem, st)
+    cost = _cost(state, st, scale_px)
+    n_eval = 1
+    lam = settings.damping0
+    nu = 2.0
+    dmax = np.zeros(x.size)
+    idx = np.arange(D)
+    for _ in range(settings.max_iterations):
+        w = _cauchy_weights(state, scale_px)
+        eq = _normal_equations(state, problem, st, w)
+        g = eq.gradient
+        if np.max(np.abs(g)) < settings.gtol:
+            return x, n_eval, True
+        dmax = np.maximum(dmax, eq.diag[:, idx, idx].ravel())
+        if settings.damping == "marquardt":
+            scale = np.maximum(dmax, 1e-9 * max(float(dmax.max()), 1e-12))
+        else:
+            scale = np.full(x.size, max(float(dmax.max()), 1e-12))
+        while True:
+            diag = eq.diag.copy()
+            diag[:, idx, idx] += lam * scale.reshape(-1, D)
+            try:
+                h = solve_block_pentadiagonal(diag, eq.off1, eq.off2, -g)
+            except np.linalg.LinAlgError:
+                lam *= nu
+                nu *= 2.0
+                continue
+            x_new = x + h
+            state_new = _state(x_new, problem, st)
+            cost_new = _cost(state_new, st, scale_px)
+            n_eval += 1
+            predicted = 0.5 * float(h @ (lam * scale * h - g))
+            rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
+            if rho > 0:
+                small_step = np.linalg.norm(h) <= settings.xtol * (np.linalg.norm(x) + settings.xtol)
+                small_gain = cost - cost_new <= settings.ftol * cost
+                x, state, cost = x_new, state_new, cost_new
+                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                nu = 2.0
+                if small_step or small_gain:
+                    return x, n_eval, True
+                break
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e16:
+                return x, n_eval, True
+    return x, n_eval, False
+
+
 def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArray:
     """Per-frame root translation that best reprojects the keypoints for a given pose (linear).
 
@@ -356,51 +725,88 @@ def fit_window(
     irls_rounds: int = 2,
     robust_scale_px: float = 12.0,
     max_nfev: int = 50,
+    solver: Literal["scipy", "lm"] = "scipy",
+    lm_settings: LMSettings | None = None,
 ) -> WindowResult:
-    """Solve one window with scipy's trust-region least squares (LSMR) and the exact sparse Jacobian.
+    """Solve one window of eq. 1, with the reprojection term made robust by Cauchy weights.
 
-    The reprojection term is made robust by iteratively reweighted least squares with Cauchy weights
-    ``1 / (1 + (e / robust_scale_px)²)`` on each keypoint's pixel error e.
+    The Cauchy weight of a keypoint with pixel error e is ``1 / (1 + (e / robust_scale_px)²)``.
+
+    Two solvers:
+        * ``"scipy"``: scipy's trust-region least squares (TRF, LSMR) with the exact sparse Jacobian;
+          a plain least-squares solve, then ``irls_rounds`` solves with the weights frozen at the previous
+          solution (iteratively reweighted least squares).
+        * ``"lm"``: Levenberg-Marquardt on the block-pentadiagonal normal equations formed directly from the
+          dense per-frame Jacobian blocks (:func:`normal_equations`) and solved by block Cholesky; a plain
+          least-squares phase, then (when ``irls_rounds > 0``) a phase on the robust objective itself
+          (:func:`robust_cost`) with the weights refreshed at every linearisation, so it converges to the
+          IRLS fixed point rather than stopping after a set number of rounds.
 
     Args:
         problem: the window.
         pose0: (F, 24, 3) initial pose, radians.
         trans0: (F, 3) initial translation, metres.
         start: first frame of the window in the clip (reported back).
-        irls_rounds: reweighting rounds after the first solve.
+        irls_rounds: scipy: reweighting rounds after the first solve; lm: 0 for plain least squares, any
+            other value for the robust phase.
         robust_scale_px: Cauchy scale, pixels.
-        max_nfev: residual evaluations per round.
+        max_nfev: scipy: residual evaluations per round.
+        solver: ``"scipy"`` or ``"lm"``.
+        lm_settings: stopping and damping settings of the lm solver (None for the defaults).
 
     Returns:
-        WindowResult.
+        WindowResult; its ``cost`` is :func:`robust_cost` at the solution (the plain cost when
+        ``irls_rounds == 0``), comparable between the solvers.
+
+    Raises:
+        SolverInputError: bad shapes or an unknown solver.
     """
     problem.check()
+    if solver not in ("scipy", "lm"):
+        raise SolverInputError(f"unknown solver {solver!r}; available: 'scipy', 'lm'")
     x = pack(pose0, trans0)
+    if x.size != problem.n_frames * D:
+        raise SolverInputError(
+            f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
+        )
     n_eval = 0
     status = SolveStatus.FAILED
-    prob = problem
-    for _ in range(irls_rounds + 1):
-        sol = least_squares(
-            residuals,
-            x,
-            jac=jacobian,
-            args=(prob,),
-            method="trf",
-            tr_solver="lsmr",
-            max_nfev=max_nfev,
-            xtol=1e-8,
-            ftol=1e-8,
-        )
-        x = sol.x
-        n_eval += int(sol.nfev)
-        status = SolveStatus.CONVERGED if sol.status > 0 else SolveStatus.MAX_ITERATIONS
-        err = _pixel_errors(x, problem)
-        prob = replace(problem, robust=1.0 / (1.0 + (err / robust_scale_px) ** 2))
+    scale = robust_scale_px if irls_rounds > 0 else None
+    if solver == "lm":
+        st = _structure(problem)
+        lm = lm_settings or LMSettings()
+        warm = lm if scale is None else lm._replace(ftol=lm.warmup_ftol)
+        x, n_eval, converged = _lm(problem, x, st, None, warm)
+        if scale is not None:
+            x, n2, converged = _lm(problem, x, st, scale, lm)
+            n_eval += n2
+        status = SolveStatus.CONVERGED if converged else SolveStatus.MAX_ITERATIONS
+    else:
+        prob = problem
+        for _ in range(irls_rounds + 1):
+            sol = least_squares(
+                residuals,
+                x,
+                jac=jacobian,
+                args=(prob,),
+                method="trf",
+                tr_solver="lsmr",
+                max_nfev=max_nfev,
+                xtol=1e-8,
+                ftol=1e-8,
+            )
+            x = sol.x
+            n_eval += int(sol.nfev)
+            status = SolveStatus.CONVERGED if sol.status > 0 else SolveStatus.MAX_ITERATIONS
+            err = _pixel_errors(x, problem)
+            prob = replace(problem, robust=1.0 / (1.0 + (err / robust_scale_px) ** 2))
+    if not np.all(np.isfinite(x)):
+        status = SolveStatus.FAILED
     pose, trans = unpack(x, problem.n_frames)
     err = _pixel_errors(x, problem)
     w = problem.keypoint_weights
     rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
-    return WindowResult(start, pose, trans, rms, status, n_eval)
+    return WindowResult(start, pose, trans, rms, status, n_eval, robust_cost(x, problem, scale))
 
 
 def _pixel_errors(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:

@@ -16,8 +16,12 @@ from solvers.motion_fit import (
     initial_translation,
     jacobian,
     jacobian_sparsity,
+    normal_equations,
+    normal_matrix,
     pack,
     residuals,
+    robust_cost,
+    solve_block_pentadiagonal,
 )
 from solvers.skeleton import JOINT_NAMES, PARENTS
 
@@ -102,14 +106,15 @@ def test_linear_translation_init_is_exact_for_the_true_pose():
     np.testing.assert_allclose(initial_translation(problem, pose), trans, atol=1e-9)
 
 
+@pytest.mark.parametrize("solver", ["scipy", "lm"])
 @pytest.mark.parametrize("noise_px", [0.0, 1.0])
-def test_window_fit_recovers_the_motion(noise_px):
+def test_window_fit_recovers_the_motion(noise_px, solver):
     problem, pose, _trans, cam = _scene(n_frames=12, seed=4, noise_px=noise_px)
     if noise_px == 0.0:  # exact data: without the smoothness prior the truth is the unique optimum
         problem = replace(problem, weights=FitWeights(smoothness=0.0, pose_prior=1e-6))
     pose0 = np.zeros_like(pose)
     pose0[:, 0] = pose[:, 0] + 0.2  # a rough facing direction, as a detector would give
-    result = fit_window(problem, pose0, initial_translation(problem, pose0))
+    result = fit_window(problem, pose0, initial_translation(problem, pose0), solver=solver)
     fk = forward_kinematics(PARENTS, problem.rest_joints, result.pose, result.trans)
     got = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
     err_mm = np.linalg.norm(got - cam, axis=-1) * 1000
@@ -119,6 +124,51 @@ def test_window_fit_recovers_the_motion(noise_px):
     else:
         assert np.median(root_rel) < 10.0 and result.reprojection_rms_px < 1.5
     assert result.status.value in {"CONVERGED", "MAX_ITERATIONS"}
+
+
+@pytest.mark.parametrize("n_frames", [1, 2, 5])
+def test_normal_equations_match_the_sparse_jacobian(n_frames):
+    """JᵀJ and Jᵀr from the dense per-frame blocks equal those of the FD-checked sparse J."""
+    problem, pose, trans, _ = _scene(n_frames=n_frames, seed=1)
+    rng = np.random.default_rng(5)
+    problem = replace(problem, robust=rng.uniform(0.1, 1.0, problem.keypoint_weights.shape))
+    x = pack(pose + rng.normal(0, 0.1, pose.shape), trans + rng.normal(0, 0.05, trans.shape))
+    jac = jacobian(x, problem).toarray()
+    r = residuals(x, problem)
+    eq = normal_equations(x, problem)
+    jtj = jac.T @ jac
+    np.testing.assert_allclose(normal_matrix(eq), jtj, rtol=0, atol=1e-10 * np.abs(jtj).max())
+    np.testing.assert_allclose(eq.gradient, jac.T @ r, rtol=0, atol=1e-10 * np.abs(jac.T @ r).max())
+    assert eq.cost == pytest.approx(0.5 * r @ r, rel=1e-12)
+    assert robust_cost(x, problem, None) == pytest.approx(0.5 * r @ r, rel=1e-12)
+
+
+def test_block_pentadiagonal_solve_matches_dense():
+    problem, pose, trans, _ = _scene(n_frames=6, seed=2)
+    eq = normal_equations(pack(pose, trans), problem)
+    damp = 1e-2 * np.eye(eq.diag.shape[1])
+    h = normal_matrix(eq._replace(diag=eq.diag + damp))
+    rhs = np.random.default_rng(0).normal(size=h.shape[0])
+    got = solve_block_pentadiagonal(eq.diag + damp, eq.off1, eq.off2, rhs)
+    np.testing.assert_allclose(h @ got, rhs, atol=1e-8 * np.abs(rhs).max())
+
+
+def test_lm_reaches_at_least_the_scipy_optimum():
+    """Both solvers minimise the same robust objective; the LM one converges to its IRLS fixed point."""
+    problem, pose, _trans, _ = _scene(n_frames=12, seed=4, noise_px=1.0)
+    pose0 = np.zeros_like(pose)
+    pose0[:, 0] = pose[:, 0] + 0.2
+    trans0 = initial_translation(problem, pose0)
+    lm = fit_window(problem, pose0, trans0, solver="lm")
+    ref = fit_window(problem, pose0, trans0, solver="scipy")
+    assert lm.cost <= ref.cost * (1 + 1e-4)
+    assert lm.cost == pytest.approx(robust_cost(pack(lm.pose, lm.trans), problem, 12.0))
+
+
+def test_unknown_solver_is_named():
+    problem, pose, trans, _ = _scene(n_frames=3)
+    with pytest.raises(SolverInputError, match="available: 'scipy', 'lm'"):
+        fit_window(problem, pose, trans, solver="newton")
 
 
 def test_bad_shapes_are_named():

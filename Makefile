@@ -40,6 +40,10 @@ models: venv
 bench: venv assets
 	$(PY) bench/bench_body.py --out out/bench-body.json
 
+## bench-fit: eq. 1 window solvers compared (JSON)
+bench-fit: venv
+	PYTHONPATH=. $(PY) bench/bench_fit.py
+
 ## clean: build outputs and caches (keeps .venv, wheels/ and data/)
 clean:
 	rm -rf dist out build .pytest_cache .ruff_cache .mypy_cache

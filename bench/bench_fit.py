@@ -1,8 +1,9 @@
 """Benchmark of the eq. 1 window fit: frames per second and final cost of each solver of ``fit_window``.
 
-Run from the repository root: ``.venv/bin/python bench/bench_fit.py [--real-frames 30]``. Prints one JSON
+Run from the repository root: ``PYTHONPATH=. .venv/bin/python bench/bench_fit.py [--real-frames 30]``
+(``make bench-fit``). Prints one JSON
 object: for the synthetic 30-frame scene of ``tests/unit/test_motion_fit.py`` (1 px noise) and, when
-``/work/shared`` holds the pose2sim clip, a real window (BlazePose "full" on the first frames of
+``../shared`` holds the pose2sim clip, a real window (BlazePose "full" on the first frames of
 ``cam01.mp4``, calibrated intrinsics, MakeHuman default body), each solver's seconds, frames per second,
 final robust cost (``fit_window``'s ``cost``), reprojection RMS and evaluations; on the synthetic scene
 also the median / max 3D point error against the ground truth, millimetres.
@@ -27,7 +28,7 @@ from solvers.motion_fit import WindowProblem, fit_window, initial_translation
 from solvers.skeleton import N_JOINTS, PARENTS
 
 ROOT = Path(__file__).resolve().parent.parent
-CLIP = Path("/work/shared/data/video/pose2sim_single_person/cam01.mp4")
+CLIP = ROOT.parent / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"
 # cam01 of Calib.qca.txt: QCA sensor units are 1/64 pixel.
 K_CAM01 = np.array(
     [[107599.671875 / 64, 0.0, 34110.316406 / 64], [0.0, 107588.828125 / 64, 60680.792969 / 64], [0, 0, 1]]

@@ -6,7 +6,7 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv test lint typecheck pytest demo extension assets models bench clean distclean
+.PHONY: venv test lint typecheck pytest demo extension assets models bench bench-fit clean distclean
 
 ## venv: create/refresh .venv from constraints.txt (a no-op when nothing changed)
 venv:

@@ -609,7 +609,7 @@ class LMSettings(NamedTuple):
             scipy's TRF with unit ``x_scale``); ``"marquardt"``: ``H + λ diag(H)`` (running maximum).
     """
 
-    max_iterations: int = 40
+    max_iterations: int = 100
     ftol: float = 1e-8
     xtol: float = 1e-8
     gtol: float = 1e-10
@@ -725,7 +725,7 @@ def fit_window(
     irls_rounds: int = 2,
     robust_scale_px: float = 12.0,
     max_nfev: int = 50,
-    solver: Literal["scipy", "lm"] = "scipy",
+    solver: Literal["scipy", "lm"] = "lm",
     lm_settings: LMSettings | None = None,
 ) -> WindowResult:
     """Solve one window of eq. 1, with the reprojection term made robust by Cauchy weights.
@@ -751,7 +751,8 @@ def fit_window(
             other value for the robust phase.
         robust_scale_px: Cauchy scale, pixels.
         max_nfev: scipy: residual evaluations per round.
-        solver: ``"scipy"`` or ``"lm"``.
+        solver: ``"lm"`` (the default: on a real 30-frame window it reached a lower cost in a quarter of
+            scipy's time, see BENCHMARKS.md) or ``"scipy"``.
         lm_settings: stopping and damping settings of the lm solver (None for the defaults).
 
     Returns:

@@ -258,6 +258,7 @@ def fit_floor(
     up_hint: npt.ArrayLike = (0.0, 1.0, 0.0),
     min_spread_m: float = 0.3,
     max_tilt_deg: float = 25.0,
+    no_roll: bool = True,
 ) -> FloorFit:
     """Ground plane through the feet where they stand still.
 
@@ -274,6 +275,8 @@ def fit_floor(
         up_hint: (3,) the expected up direction in the fit frame.
         min_spread_m: spread needed to trust the feet's own plane, metres.
         max_tilt_deg: largest accepted angle between that plane's normal and ``up_hint``.
+        no_roll: assume the camera was held without roll (its x axis level): the normal is kept in the
+            fit frame's y-z plane, leaving only the pitch to the feet. Most footage is shot so.
 
     Returns:
         FloorFit with the normal on the side of ``up_hint``.
@@ -288,7 +291,9 @@ def fit_floor(
     # The lowest stance samples per frame carry the floor; start from "up = +Y".
     pts = p[stance]
     off = np.broadcast_to(np.asarray(sole_offset_m, dtype=np.float64), p.shape[1])[np.nonzero(stance)[1]]
-    up = np.asarray(up_hint, dtype=np.float64)
+    up = np.asarray(up_hint, dtype=np.float64).copy()
+    if no_roll:  # the fit frame's x axis is the camera's x axis
+        up[0] = 0.0
     up = up / np.linalg.norm(up)
     normal = up.copy()
     cos_max = np.cos(np.radians(max_tilt_deg))
@@ -301,6 +306,9 @@ def fit_floor(
         c = pts[keep].mean(axis=0)
         _, sv, vt = np.linalg.svd(pts[keep] - c, full_matrices=False)
         n_new = vt[-1] * np.sign(vt[-1] @ up)
+        if no_roll:
+            n_new[0] = 0.0
+            n_new /= np.linalg.norm(n_new)
         spread = sv[1] / np.sqrt(keep.sum()) if sv.size > 1 else 0.0
         if spread < min_spread_m or n_new @ up < cos_max:  # no area, or implausible tilt: keep the hint
             normal = up

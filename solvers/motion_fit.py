@@ -53,7 +53,7 @@ class FitWeights:
     """Term weights of eq. 1 (λ's) and the scales that make residuals unitless."""
 
     reprojection: float = 1.0
-    direction: float = 4.0
+    direction: float = 16.0  # measured on the pose2sim multi-view check: 4 -> 84.8, 16 -> 61.6 mm PA-MPJPE
     smoothness: float = 1.0
     pose_prior: float = 0.01
     sigma_px: float = 4.0  # pixels: the keypoint noise a unit residual stands for

@@ -9,6 +9,8 @@ Commands:
     body   build one MakeHuman body in a new scene, save it, optionally render a still.
     demo   two bodies of different shape posed by the built-in motion; saves demo.blend + demo.png.
     bvh    retarget a BVH file onto a new body, key it (root motion too), save; optionally export BVH/FBX.
+    bench-motion  render a BVH on a textured body with a known camera, estimate the motion back, score it.
+    bench-multiview  triangulate BlazePose from calibrated views, score the monocular estimate against it.
 
 Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
 and no output file written or changed.
@@ -109,6 +111,23 @@ def build_parser():
     m.add_argument("--export-bvh", type=Path, default=None, help="also write the body's motion as BVH")
     m.add_argument("--export-fbx", type=Path, default=None, help="also write the body and motion as FBX")
     m.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    bm = sub.add_parser("bench-motion", help="render a BVH on a textured body, estimate it back, score it")
+    bm.add_argument("--motion", required=True, type=Path, help="input .bvh (resampled to 30 fps)")
+    bm.add_argument("--out", required=True, type=Path, help="folder for clip.avi, report.json, arrays.npz")
+    bm.add_argument("--frames", type=int, default=90, help="frames to render and estimate (default 90)")
+    bm.add_argument("--size", default="640x360", help="WxH of the rendered clip (default 640x360)")
+    bm.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel (default 8)")
+    bm.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    mv = sub.add_parser(
+        "bench-multiview", help="score the monocular estimate against a multi-view triangulation"
+    )
+    mv.add_argument("--views", required=True, type=Path, help="folder with camNN.mp4 and Calib.qca.txt")
+    mv.add_argument("--view", default=None, help="view to estimate from (default: the clearest one)")
+    mv.add_argument("--out", type=Path, default=Path("out/bench-multiview"), help="output folder")
+    mv.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    mv.add_argument(
+        "--height", type=float, default=None, help="actor height, m (default: from the triangulation)"
+    )
     return ap
 
 
@@ -287,7 +306,207 @@ def cmd_bvh(pkg, args):
     return report
 
 
-COMMANDS = {"body": cmd_body, "demo": cmd_demo, "bvh": cmd_bvh}
+def cmd_bench_motion(pkg, args):
+    """Render a BVH on a textured body, estimate the motion from the clip, score it (bench/bench_motion)."""
+    path = PACKAGE_ROOT / "bench" / "bench_motion.py"
+    if not path.is_file():
+        raise sub(pkg, "solvers.errors").SolverInputError(
+            f"bench-motion needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
+        )
+    spec = importlib.util.spec_from_file_location("doasido_bench_motion", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench.run(pkg, args, _resolution(pkg, args.size))
+
+
+def _video_fps(path):
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        return float(cap.get(cv2.CAP_PROP_FPS)) or 30.0
+    finally:
+        cap.release()
+
+
+def cmd_bench_multiview(pkg, args):
+    """Triangulate BlazePose from calibrated views; estimate from one view; PA-MPJPE/MPJPE against it."""
+    import numpy as np
+
+    errors, mvw = sub(pkg, "solvers.errors"), sub(pkg, "solvers.multiview")
+    pv, bp = sub(pkg, "solvers.pose_video"), sub(pkg, "solvers.blazepose")
+    me, lm, kin = (
+        sub(pkg, "solvers.motion_estimation"),
+        sub(pkg, "solvers.landmarks"),
+        sub(pkg, "solvers.kinematics"),
+    )
+    kj, sk, camera = (
+        sub(pkg, "solvers.kinematic_jacobian"),
+        sub(pkg, "solvers.skeleton"),
+        sub(pkg, "solvers.camera"),
+    )
+    calib = args.views / "Calib.qca.txt"
+    if not calib.is_file():
+        raise errors.FootageError(f"{calib} not found: --views must hold camNN.mp4 and Calib.qca.txt")
+    cams = [c for c in mvw.parse_qca(calib) if (args.views / f"{c.name}.mp4").is_file()]
+    if len(cams) < 2:
+        raise errors.FootageError(f"{args.views} needs at least two calibrated camNN.mp4 videos")
+    names = [c.name for c in cams]
+    if args.view is not None and args.view not in names:
+        raise errors.SolverInputError(f"--view {args.view!r} not found; available: {', '.join(names)}")
+    if args.frames is not None and args.frames < 2:
+        raise errors.SolverInputError(f"--frames must be at least 2, got {args.frames}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    model, tracks, pose_s = None, [], {}
+    for c in cams:
+        video = args.views / f"{c.name}.mp4"
+        st = video.stat()
+        key = f"{video.resolve()}:{st.st_size}:{st.st_mtime_ns}:full:{args.frames}"
+        cache = args.out / "tracks" / f"{c.name}.npz"
+        track = pv.load_pose_track(cache, key) if cache.is_file() else None
+        t = time.perf_counter()
+        if track is None:
+            model = model or bp.BlazePose.from_models("full")
+            frames = pv.read_video(video, max_frames=args.frames)
+            track = pv.track_video(frames, model, fps=_video_fps(video), cache_key=key)
+            track.save(cache)
+        pose_s[c.name] = round(time.perf_counter() - t, 2)
+        tracks.append(track)
+    n = min(tr.n_frames for tr in tracks)
+    t1 = time.perf_counter()
+    uv = np.stack([tr.keypoints_2d[:n] for tr in tracks], axis=2)
+    vis = np.stack([np.where(tr.lost[:n, None], 0.0, tr.visibility[:n]) for tr in tracks], axis=2)
+    tri = mvw.triangulate_robust(cams, uv, vis)
+    t2 = time.perf_counter()
+    names33 = lm.LANDMARK_NAMES
+    joints = [
+        f"{s}_{j}" for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle") for s in ("left", "right")
+    ]
+    jidx = [names33.index(j) for j in joints]
+    hips = [joints.index("left_hip"), joints.index("right_hip")]
+    med_err = np.nanmedian(
+        np.where(tri.valid[:, jidx, None], tri.reprojection_px[:, jidx], np.nan), axis=(0, 1)
+    )
+    view = args.view or names[int(np.nanargmin(med_err))]
+    v = names.index(view)
+    cam, track = cams[v], tracks[v]
+    # Height: eye-to-heel height in the world (Z up), scaled by the same distance on the rest body.
+    body_mod = sub(pkg, "doasido_addon.body")
+    mh = body_mod.get_model()
+    eye, heel = (
+        [names33.index(f"{s}_eye") for s in ("left", "right")],
+        [names33.index(f"{s}_heel") for s in ("left", "right")],
+    )
+    eye_heel_m = (
+        float(np.nanmedian(tri.points[:, eye, 2].mean(axis=1) - tri.points[:, heel, 2].min(axis=1))) / 1000
+    )
+    if args.height is not None:
+        height, height_source = float(args.height), "--height"
+        shape = mh.solve_height(height).shape
+    else:
+        height, height_source, shape = (
+            1.75,
+            "triangulation (eye-to-heel height scaled by the rest body)",
+            None,
+        )
+        for _ in range(3):
+            shape = mh.solve_height(height).shape
+            rest = mh.rest(shape)
+            corr = lm.makehuman_correspondence(mh, rest)
+            fk0 = kin.forward_kinematics(sk.PARENTS, rest.joints, np.zeros((1, 24, 3)))
+            p0 = kj.attached_positions(fk0, corr.points)[0]
+            model_eye_heel = float(p0[eye, 1].mean() - p0[heel, 1].min())
+            height = rest.standing_height * eye_heel_m / model_eye_heel
+        shape = mh.solve_height(height).shape
+    rest = mh.rest(shape)
+    corr = lm.makehuman_correspondence(mh, rest)
+    keypoints = mvw.undistort_pixels(cam, track.keypoints_2d[:n])
+    obs = me.Observations(
+        keypoints=keypoints,
+        visibility=track.visibility[:n],
+        world=track.world[:n],
+        valid=~track.lost[:n],
+        fps=track.fps,
+    )
+    t3 = time.perf_counter()
+    est = me.estimate_motion(obs, corr, rest, cam.k_matrix)
+    t4 = time.perf_counter()
+    ref = cam.to_camera(tri.points[:, jidx])  # mm, OpenCV camera frame of the estimated view
+
+    def in_cam(pose, trans):
+        fk = kin.forward_kinematics(sk.PARENTS, rest.joints, pose, trans)
+        return 1000.0 * kj.attached_positions(fk, corr.points)[:, jidx] @ camera.R_CAM_FROM_BODY.T
+
+    def score(pred):
+        pa = mvw.pa_mpjpe(pred, ref)
+        rt = mvw.mpjpe_root_aligned(pred, ref, hips)
+        return round(float(np.nanmean(pa)), 1), round(float(np.nanmean(rt)), 1), pa
+
+    pa, mp, pa_f = score(in_cam(est.pose, est.trans))
+    pa_u, mp_u, _ = score(in_cam(est.raw_pose, est.raw_trans))
+    pa_raw, mp_raw, _ = score(1000.0 * track.world[:n, jidx])
+    report = {
+        "command": "bench-multiview",
+        "views": names,
+        "frames": n,
+        "calibration": str(calib.resolve()),
+        "triangulation": {
+            "reprojection_rms_px": dict(
+                zip(names, (round(float(x), 2) for x in tri.view_rms_px()), strict=True)
+            ),
+            "median_reprojection_px_common_joints": dict(
+                zip(names, (round(float(x), 2) for x in med_err), strict=True)
+            ),
+            "inlier_fraction": dict(
+                zip(names, (round(float(x), 3) for x in tri.inliers[:, jidx].mean(axis=(0, 1))), strict=True)
+            ),
+            "valid_fraction_common_joints": round(float(tri.valid[:, jidx].mean()), 4),
+        },
+        "view": view,
+        "view_selected_by": "--view"
+        if args.view
+        else "lowest median reprojection error of the common joints",
+        "lost_frames_in_view": int(track.lost[:n].sum()),
+        "k_matrix": np.round(cam.k_matrix, 3).tolist(),
+        "keypoints_undistorted": True,
+        "height_m": round(float(rest.standing_height), 4),
+        "height_source": height_source,
+        "eye_to_heel_m_triangulated": round(eye_heel_m, 4),
+        "joints": joints,
+        "pa_mpjpe_mm": pa,
+        "mpjpe_mm": mp,
+        "pa_mpjpe_mm_unsmoothed": pa_u,
+        "mpjpe_mm_unsmoothed": mp_u,
+        "pa_mpjpe_mm_raw": pa_raw,
+        "mpjpe_mm_raw": mp_raw,
+        "pa_mpjpe_mm_median_frame": round(float(np.nanmedian(pa_f)), 1),
+        "goal_pa_mpjpe_mm": 50.0,
+        "goal_met": bool(pa <= 50.0),
+        "reprojection_px_estimate_median_window": round(
+            float(np.median([w.reprojection_rms_px for w in est.windows])), 2
+        ),
+        "timings_s": {
+            "pose_per_view": pose_s,
+            "pose_total": round(t1 - t0, 2),
+            "triangulation": round(t2 - t1, 3),
+            "shape_and_correspondence": round(t3 - t2, 2),
+            "estimate": round(t4 - t3, 2),
+            "estimate_fps": round(n / (t4 - t3), 3),
+            "estimate_stages": {k: round(float(x), 2) for k, x in est.timings_s.items()},
+        },
+    }
+    (args.out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+COMMANDS = {
+    "body": cmd_body,
+    "demo": cmd_demo,
+    "bvh": cmd_bvh,
+    "bench-motion": cmd_bench_motion,
+    "bench-multiview": cmd_bench_multiview,
+}
 
 
 def main(argv=None):

@@ -26,7 +26,7 @@ from .kinematic_jacobian import AttachedPoints, attached_positions, orientation_
 from .kinematics import FloatArray, forward_kinematics
 from .landmarks import Correspondence
 from .motion_fit import FitWeights, WindowProblem, WindowResult, fit_window, initial_translation
-from .skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index
+from .skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,7 @@ class EstimateSettings:
     smoothing_sigma_frames: float = 1.5
     gamma: float = 10.0  # eq. 3: end-effector orientation weight
     min_visibility: float = 0.3
+    joint_limits: bool = True  # keep knees and elbows within solvers.skeleton.HINGE_LIMITS
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,7 @@ def _window_problem(
         direction_weights=dw,
         prior_pose=np.zeros((e - s, N_JOINTS, 3)),
         weights=st.weights,
+        pose_bounds=pose_bounds() if st.joint_limits else None,
     )
 
 

@@ -12,6 +12,7 @@ Residual blocks, in this order (R rows in all):
        initialisation from BlazePose's world landmarks (unit directions in the camera frame);
     3. temporal smoothness, (F − 2, P, 3): ``sqrt(λ_acc) (p_{k+1} − 2 p_k + p_{k−1}) / σ_acc``;
     4. pose prior, (F, 69): ``sqrt(λ_prior) (ω_k,j − ω̄_k,j)`` for j ≥ 1.
+Joint limits are box constraints on the ω components (``WindowProblem.pose_bounds``), not residuals.
 """
 
 from __future__ import annotations
@@ -76,6 +77,9 @@ class WindowProblem:
         prior_pose: (F, 24, 3) float64 radians, the pose prior's centre ω̄.
         weights: term weights.
         robust: (F, P) float64 IRLS weights on the reprojection term (1 = plain least squares).
+        pose_bounds: (24, 3, 2) float64 joint limits (lower, upper) per axis-angle component, radians,
+            ±inf where free (:func:`solvers.skeleton.pose_bounds`); None for no limits. The solvers keep
+            every frame inside them (scipy: bounded trust region; lm: projected steps).
     """
 
     rest_joints: FloatArray
@@ -89,6 +93,7 @@ class WindowProblem:
     prior_pose: FloatArray
     weights: FitWeights = field(default_factory=FitWeights)
     robust: FloatArray | None = None
+    pose_bounds: FloatArray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -143,6 +148,20 @@ class WindowResult:
     status: SolveStatus
     n_evaluations: int
     cost: float = float("nan")
+
+
+def parameter_bounds(problem: WindowProblem) -> tuple[FloatArray, FloatArray]:
+    """(F * 75,) lower and upper bounds of the parameters (translation and root free)."""
+    f = problem.n_frames
+    lo = np.full((f, D), -np.inf)
+    hi = np.full((f, D), np.inf)
+    if problem.pose_bounds is not None:
+        b = np.asarray(problem.pose_bounds, dtype=np.float64)
+        if b.shape != (N_JOINTS, 3, 2) or np.any(b[..., 0] >= b[..., 1]):
+            raise SolverInputError(f"pose_bounds must be (24, 3, 2) with lower < upper, got shape {b.shape}")
+        lo[:, 3:] = b[..., 0].reshape(-1)
+        hi[:, 3:] = b[..., 1].reshape(-1)
+    return lo.ravel(), hi.ravel()
 
 
 def pack(pose: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
@@ -624,8 +643,13 @@ def _lm(
     st: _Structure,
     scale_px: float | None,
     settings: LMSettings,
+    bounds: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, int, bool]:
-    """Levenberg-Marquardt with Nielsen's damping update; returns x, evaluations, converged."""
+    """Levenberg-Marquardt with Nielsen's damping update; returns x, evaluations, converged.
+
+    With ``bounds``, each trial point is projected onto the box (a projected LM step); the gain ratio
+    uses the projected step.
+    """
     x = x0.copy()
     state = _state(x, problem, st)
     cost = _cost(state, st, scale_px)
@@ -655,6 +679,9 @@ def _lm(
                 nu *= 2.0
                 continue
             x_new = x + h
+            if bounds is not None:  # projected step: joint limits hold at every iterate
+                x_new = np.clip(x_new, bounds[0], bounds[1])
+                h = x_new - x
             state_new = _state(x_new, problem, st)
             cost_new = _cost(state_new, st, scale_px)
             n_eval += 1
@@ -770,6 +797,9 @@ def fit_window(
         raise SolverInputError(
             f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
         )
+    lo, hi = parameter_bounds(problem)
+    # Start strictly inside the joint limits (scipy's bounded TRF needs a feasible start).
+    x = np.clip(x, lo + 1e-6, hi - 1e-6)
     n_eval = 0
     status = SolveStatus.FAILED
     scale = robust_scale_px if irls_rounds > 0 else None
@@ -777,9 +807,10 @@ def fit_window(
         st = _structure(problem)
         lm = lm_settings or LMSettings()
         warm = lm if scale is None else lm._replace(ftol=lm.warmup_ftol)
-        x, n_eval, converged = _lm(problem, x, st, None, warm)
+        box = (lo, hi) if problem.pose_bounds is not None else None
+        x, n_eval, converged = _lm(problem, x, st, None, warm, box)
         if scale is not None:
-            x, n2, converged = _lm(problem, x, st, scale, lm)
+            x, n2, converged = _lm(problem, x, st, scale, lm, box)
             n_eval += n2
         status = SolveStatus.CONVERGED if converged else SolveStatus.MAX_ITERATIONS
     else:
@@ -792,6 +823,7 @@ def fit_window(
                 args=(prob,),
                 method="trf",
                 tr_solver="lsmr",
+                bounds=(lo, hi),
                 max_nfev=max_nfev,
                 xtol=1e-8,
                 ftol=1e-8,

@@ -55,6 +55,27 @@ MIRROR_PAIRS: tuple[tuple[int, int], ...] = tuple(
 )
 
 
+#: Hinge limits, radians, on the axis-angle components (x, y, z) of a joint in its parent's frame at the
+#: T-pose rest: knees flex about +x (the shin swings back), the left elbow about -y and the right about +y
+#: (the forearm swings forward). Checked against the CMU 131 clips retargeted onto our body: 1st-99th
+#: percentiles knee x -0.12…2.08, left elbow y -1.71…-0.56, right elbow y 0.42…2.22. Other joints: none.
+HINGE_LIMITS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    "left_knee": ((-0.2, 2.8), (-0.6, 0.6), (-0.6, 0.6)),
+    "right_knee": ((-0.2, 2.8), (-0.6, 0.6), (-0.6, 0.6)),
+    "left_elbow": ((-1.8, 1.8), (-2.8, 0.2), (-1.2, 1.2)),
+    "right_elbow": ((-1.8, 1.8), (-0.2, 2.8), (-1.2, 1.2)),
+}
+
+
+def pose_bounds() -> npt.NDArray[np.float64]:
+    """(24, 3, 2) float64 lower/upper bound of each axis-angle component (±inf where unlimited)."""
+    out = np.empty((N_JOINTS, 3, 2))
+    out[..., 0], out[..., 1] = -np.inf, np.inf
+    for name, limits in HINGE_LIMITS.items():
+        out[JOINT_NAMES.index(name)] = np.asarray(limits)
+    return out
+
+
 def joint_index(name: str) -> int:
     """Return the SMPL index of a joint name.
 

@@ -176,3 +176,40 @@ def test_bad_shapes_are_named():
     bad = replace(problem, keypoint_weights=np.ones((3, 5)))
     with pytest.raises(SolverInputError, match="keypoint_weights has shape"):
         fit_window(bad, pose, trans)
+
+
+@pytest.mark.parametrize("solver", ["lm", "scipy"])
+def test_joint_limits_hold_at_the_solution(solver):
+    """The truth bends both knees backwards (hyperextension); with the hinge limits the fit may not."""
+    from solvers.skeleton import joint_index, pose_bounds
+
+    problem, pose, trans, _ = _scene(n_frames=6, seed=7)
+    knees = [joint_index("left_knee"), joint_index("right_knee")]
+    bent = pose.copy()
+    bent[:, knees, 0] = -0.9
+    fk = forward_kinematics(PARENTS, problem.rest_joints, bent, trans)
+    cam = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
+    dirs = cam[:, BONES[:, 1]] - cam[:, BONES[:, 0]]
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    bounded = replace(
+        problem, keypoints=project(problem.k_matrix, cam), directions=dirs, pose_bounds=pose_bounds()
+    )
+    result = fit_window(bounded, pose, trans, solver=solver)
+    b = pose_bounds()
+    assert np.all(result.pose >= b[..., 0] - 1e-9) and np.all(result.pose <= b[..., 1] + 1e-9)
+    assert np.all(result.pose[:, knees, 0] >= -0.2 - 1e-9)
+    free = fit_window(replace(bounded, pose_bounds=None), pose, trans, solver=solver)
+    assert np.all(free.pose[:, knees, 0] < -0.5)  # without limits the data pulls the knees back
+
+
+def test_pose_bounds_table():
+    from solvers.skeleton import HINGE_LIMITS, pose_bounds
+
+    b = pose_bounds()
+    assert b.shape == (24, 3, 2)
+    limited = {JOINT_NAMES.index(n) for n in HINGE_LIMITS}
+    for j in range(24):
+        assert np.all(np.isfinite(b[j])) == (j in limited)
+    with pytest.raises(SolverInputError, match="pose_bounds"):
+        problem, pose, trans, _ = _scene(n_frames=3)
+        fit_window(replace(problem, pose_bounds=np.zeros((24, 3, 2))), pose, trans)

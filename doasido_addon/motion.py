@@ -97,7 +97,7 @@ class SourceMotionJob:
     def _pose_track(self):
         from ..solvers.assets import cache_dir
         from ..solvers.blazepose import BlazePose
-        from ..solvers.pose_video import PoseVideoJob, load_pose_track
+        from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
         from ..solvers.tracking import Pin
 
         pin_tag = "auto" if self.pin is None else "pin-{}-{:.0f}-{:.0f}".format(*self.pin)
@@ -109,7 +109,7 @@ class SourceMotionJob:
             return track
         model = BlazePose.from_models(self.pose_model)
         pin = None if self.pin is None else Pin(frame=int(self.pin[0]), point=(self.pin[1], self.pin[2]))
-        job = PoseVideoJob(self._frames(), model, fps=self.footage.fps, cache_key=key, pin=pin)
+        job = PoseVideoJob(prefetch(self._frames()), model, fps=self.footage.fps, cache_key=key, pin=pin)
         for step in job.steps():
             self.progress = 0.7 * step.frames_read / self.footage.n_frames
             if self.cancelled.is_set():

@@ -780,3 +780,56 @@ def read_video(path: str | os.PathLike[str], *, max_frames: int | None = None) -
             yield np.asarray(frame, dtype=np.uint8)
     finally:
         cap.release()
+
+
+def prefetch(frames: Iterable[UInt8Array], depth: int = 4) -> Iterator[UInt8Array]:
+    """Read frames ahead in a worker thread, so decoding overlaps inference (both release the GIL).
+
+    Args:
+        frames: the frame source (e.g. JPEG reads); iterated in the worker thread.
+        depth: frames held ahead.
+
+    Yields:
+        The same frames, in order. Exceptions of the source are re-raised here. Closing the generator
+        early (a cancelled job) stops the worker within a fraction of a second.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue[tuple[str, object]] = queue.Queue(max(1, depth))
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for f in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(("frame", f), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            item: tuple[str, object] = ("end", None)
+        except Exception as err:  # handed to the consumer, which re-raises it
+            item = ("error", err)
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    thread = threading.Thread(target=work, name="doasido-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, value = q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                assert isinstance(value, BaseException)
+                raise value
+            yield np.asarray(value, dtype=np.uint8)
+    finally:
+        stop.set()

@@ -30,6 +30,20 @@ def doasido():
     pkg.unregister()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_cache(tmp_path_factory):
+    """Footage and pose caches go to a temporary folder, not the user's (tests write nothing outside)."""
+    import os
+
+    old = os.environ.get("XDG_CACHE_HOME")
+    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    if old is None:
+        os.environ.pop("XDG_CACHE_HOME", None)
+    else:
+        os.environ["XDG_CACHE_HOME"] = old
+
+
 @pytest.fixture(autouse=True)
 def factory_reset(doasido):
     """Each test starts from an empty factory scene (classes stay registered)."""

@@ -277,3 +277,25 @@ def test_sports2d_follows_the_backlit_man_not_the_flare_or_the_woman(real_model)
     assert not tr.lost[150]
     # after landing the man is on the grass right of the box; the woman has walked out at the left
     assert hip[200, 0] > 0.5 * w and not tr.lost[200]
+
+
+def test_prefetch_keeps_order_errors_and_stops_early():
+    import threading
+    import time as _time
+
+    from solvers.pose_video import prefetch
+
+    frames = [np.full((2, 2, 3), i, np.uint8) for i in range(10)]
+    assert [int(f[0, 0, 0]) for f in prefetch(iter(frames), depth=2)] == list(range(10))
+
+    def broken():
+        yield frames[0]
+        raise ValueError("bad frame 2")
+
+    with pytest.raises(ValueError, match="bad frame 2"):
+        list(prefetch(broken()))
+    gen = prefetch(iter(frames * 100), depth=2)
+    next(gen)
+    gen.close()
+    _time.sleep(0.3)
+    assert not [t for t in threading.enumerate() if t.name == "doasido-prefetch"]

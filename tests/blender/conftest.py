@@ -30,18 +30,15 @@ def doasido():
     pkg.unregister()
 
 
-@pytest.fixture(scope="session", autouse=True)
-def private_cache(tmp_path_factory):
-    """Footage and pose caches go to a temporary folder, not the user's (tests write nothing outside)."""
-    import os
+@pytest.fixture(scope="session")
+def _cache_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
 
-    old = os.environ.get("XDG_CACHE_HOME")
-    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("cache"))
-    yield
-    if old is None:
-        os.environ.pop("XDG_CACHE_HOME", None)
-    else:
-        os.environ["XDG_CACHE_HOME"] = old
+
+@pytest.fixture(autouse=True)
+def private_cache(_cache_root, monkeypatch):
+    """Footage and pose caches go to a temporary folder, not the user's (restored after each test)."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(_cache_root))
 
 
 @pytest.fixture(autouse=True)

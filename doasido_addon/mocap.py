@@ -13,7 +13,6 @@ renamed, and an existing file is replaced only with ``overwrite=True``.
 from __future__ import annotations
 
 import math
-import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -164,22 +163,6 @@ def _only_selected(context, objects, active):
         view_layer.objects.active = prev_active
 
 
-def _write_atomically(path, write):
-    """Call ``write(tmp_path)``, then move the temporary file onto ``path``."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.stem}.part{p.suffix}")
-    try:
-        result = write(tmp)
-        if "FINISHED" not in result or not tmp.exists():
-            raise OutputError(f"Blender's exporter wrote nothing for {p}")
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return p
-
-
 def _check_output(path, overwrite, suffix):
     p = Path(bpy.path.abspath(str(path)))
     if p.suffix.lower() == suffix and p.exists() and not overwrite:
@@ -216,7 +199,7 @@ def export_bvh(context, arm, filepath, *, overwrite=False, frame_start=None, fra
     p = _check_output(filepath, overwrite, ".bvh")
     lo, hi = _frames(a, frame_start, frame_end)
     with _only_selected(context, [a], a):
-        path = _write_atomically(
+        path = render.write_atomically(
             p,
             lambda tmp: bpy.ops.export_anim.bvh(
                 filepath=str(tmp),
@@ -259,7 +242,7 @@ def export_fbx(context, arm, filepath, *, overwrite=False, include_mesh=True):
     scene.frame_start, scene.frame_end = lo, hi  # the FBX exporter bakes the scene range
     try:
         with _only_selected(context, objects, a):
-            path = _write_atomically(
+            path = render.write_atomically(
                 p,
                 lambda tmp: bpy.ops.export_scene.fbx(
                     filepath=str(tmp),

@@ -121,34 +121,46 @@ def check_output(path, *, overwrite, suffixes):
     return p
 
 
-def render_still(scene, path):
-    """Render the scene's current frame to a PNG, atomically (a temporary file, then a rename)."""
+def write_atomically(path, write):
+    """Call ``write(tmp_path)``, then move the temporary file (same folder) onto ``path``.
+
+    ``write`` is a Blender operator call (or anything returning its result set); nothing is left at
+    ``path`` or beside it when it fails.
+
+    Raises:
+        OutputError: the writer reported no FINISHED or wrote no file.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.stem}.part.png")
-    scene.render.image_settings.media_type = "IMAGE"
-    scene.render.image_settings.file_format = "PNG"
-    scene.render.image_settings.color_mode = "RGBA" if scene.render.film_transparent else "RGB"
-    scene.render.image_settings.color_depth = "8"
-    scene.render.filepath = str(tmp)
+    tmp = p.with_name(f".{p.stem}.part{p.suffix}")
     try:
-        bpy.ops.render.render(write_still=True)
+        result = write(tmp)
+        if "FINISHED" not in result or not tmp.exists():
+            raise OutputError(f"Blender wrote nothing for {p}")
         os.replace(tmp, p)
     finally:
         if tmp.exists():
             tmp.unlink()
     return p
+
+
+def render_still(scene, path):
+    """Render the scene's current frame to an 8-bit PNG, atomically."""
+    settings = scene.render.image_settings
+    settings.media_type = "IMAGE"
+    settings.file_format = "PNG"
+    settings.color_mode = "RGBA" if scene.render.film_transparent else "RGB"
+    settings.color_depth = "8"
+
+    def write(tmp):
+        scene.render.filepath = str(tmp)
+        return bpy.ops.render.render(write_still=True)
+
+    return write_atomically(path, write)
 
 
 def save_blend(path):
-    """Save the open file as ``path`` atomically (a temporary .blend, then a rename)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.stem}.part.blend")
-    try:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, compress=True)
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return p
+    """Save the open file as ``path``, atomically."""
+    return write_atomically(
+        path, lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, compress=True)
+    )

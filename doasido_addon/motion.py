@@ -61,16 +61,20 @@ class SourceMotionJob:
 
     Args:
         footage: the imported footage.
-        shape: (6,) body shape of the source actor.
+        shape: (6,) body shape of the source actor (the start of the shape fit when ``fit_shape``).
         pose_model: BlazePose landmark variant: "lite", "full" or "heavy".
         pin: (frame index from 0, x, y) with x, y in image pixels: follow the person under that point;
             None follows the most persistent large person.
+        fit_shape: estimate one shape for the clip from the track (``solvers.shape_estimation``) instead
+            of using ``shape`` as given (the operator does so when no height is entered).
     """
 
-    def __init__(self, footage: FootageRef, shape, pose_model: str = "full", pin=None):
+    def __init__(self, footage: FootageRef, shape, pose_model: str = "full", pin=None, fit_shape=False):
         self.footage = footage
         self.pin = pin
         self.shape = np.asarray(shape, dtype=np.float64)
+        self.fit_shape = bool(fit_shape)
+        self.shape_estimate = None
         self.pose_model = pose_model
         self.progress = 0.0
         self.stage = "starting"
@@ -133,6 +137,13 @@ class SourceMotionJob:
         t1 = time.perf_counter()
         self.stage = "fitting the motion"
         model = body.get_model()
+        if self.fit_shape:
+            from ..solvers.shape_estimation import estimate_shape
+
+            self.shape_estimate = estimate_shape(
+                model, track.world, track.visibility, ~track.lost, shape0=self.shape
+            )
+            self.shape = self.shape_estimate.shape
         rest = model.rest(self.shape)
         corr = makehuman_correspondence(model, rest)
         obs = Observations(
@@ -189,8 +200,10 @@ def apply_estimate(context, job: SourceMotionJob):
         body.remove_body(arm)
         raise
     rms = float(np.median([w.reprojection_rms_px for w in est.windows]))
+    fitted = job.shape_estimate
+    size = f"height {fitted.height_m:.2f} m (estimated), " if fitted is not None else ""
     summary = (
-        f"Source motion: {est.pose.shape[0]} frames, {int(np.sum(~track.lost))} tracked, "
+        f"Source motion: {est.pose.shape[0]} frames, {int(np.sum(~track.lost))} tracked, {size}"
         f"reprojection {rms:.1f} px (median window), "
         f"jitter {est.jitter_before:.2f} -> {est.jitter_after:.2f} m/s², "
         f"pose {job.timings.get('pose_s', 0):.1f} s, fit {job.timings.get('fit_s', 0):.1f} s"

@@ -22,7 +22,7 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
 
     height: FloatProperty(
         name="Actor Height",
-        description="Standing height of the person in the footage; 0 uses the default body (1.66 m)",
+        description="Standing height of the person in the footage; 0 estimates the body from the footage",
         default=0.0,
         min=0.0,
         max=2.5,
@@ -76,7 +76,7 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
         if self.use_pick:
             # Blender-style factors (y up) to image pixels (y down), frame index from 0.
             pin = (self.pick_frame - 1, self.pick_x * footage.width, (1.0 - self.pick_y) * footage.height)
-        return motion.SourceMotionJob(footage, shape, self.model, pin=pin)
+        return motion.SourceMotionJob(footage, shape, self.model, pin=pin, fit_shape=self.height <= 0)
 
     def _finish(self, context):
         arm, summary = motion.apply_estimate(context, self.job)

@@ -22,10 +22,18 @@ from scipy.spatial.transform import Rotation
 from .body_model import RestBody
 from .camera import R_CAM_FROM_BODY
 from .errors import SolverInputError, TrackingError
-from .kinematic_jacobian import AttachedPoints, attached_positions, orientation_jacobian, point_jacobian
+from .kinematic_jacobian import AttachedPoints, attached_positions, point_jacobian
 from .kinematics import FloatArray, forward_kinematics
 from .landmarks import Correspondence
-from .motion_fit import FitWeights, WindowProblem, WindowResult, fit_window, initial_translation
+from .motion_fit import (
+    FitWeights,
+    LMSettings,
+    WindowProblem,
+    WindowResult,
+    fit_frames,
+    fit_window,
+    initial_translation,
+)
 from .skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds
 
 
@@ -57,13 +65,18 @@ class Observations:
 class EstimateSettings:
     """Settings of :func:`iter_estimate`."""
 
-    window: int = 30
+    window: int = 60  # frames (2 s at 30 fps): on bench-motion 30 gave 87-91 mm root error, 60 gave 65-80
     overlap: int = 8
     weights: FitWeights = field(default_factory=FitWeights)
     smoothing_sigma_frames: float = 1.5
     gamma: float = 10.0  # eq. 3: end-effector orientation weight
     min_visibility: float = 0.3
-    joint_limits: bool = True  # keep knees and elbows within solvers.skeleton.HINGE_LIMITS
+    joint_limits: bool = True  # keep the joints within solvers.skeleton.pose_bounds (all but pelvis, shoulders)
+    # Per-frame batched LM (no temporal term) that starts the windows; 0 starts them from the facing
+    # direction alone. Then each window's LM adds the temporal term, up to window_iterations linearisations
+    # per phase (plain, robust). Chosen on bench-motion (BENCHMARKS.md): 8 / 10.
+    frame_iterations: int = 8
+    window_iterations: int = 10
 
 
 @dataclass(frozen=True)
@@ -124,22 +137,31 @@ def _window_problem(
     e: int,
     st: EstimateSettings,
 ) -> WindowProblem:
+    """Frames s..e-1 as a fit problem, over the landmarks the correspondence trusts (the others dropped)."""
+    used = np.nonzero(corr.trust > 0)[0]
+    col = np.full(corr.trust.size, -1)
+    col[used] = np.arange(used.size)
     vis = np.where(obs.visibility[s:e] >= st.min_visibility, obs.visibility[s:e], 0.0)
     valid = obs.valid[s:e].astype(np.float64)[:, None]
     kw = vis * corr.trust[None, :] * (0.05 + 0.95 * valid)
     w3 = obs.world[s:e]
     a, b = corr.pairs[:, 0], corr.pairs[:, 1]
+    if np.any(col[a] < 0) or np.any(col[b] < 0):
+        raise SolverInputError("a direction pair uses a landmark the correspondence does not trust")
     d = w3[:, b] - w3[:, a]
     norm = np.linalg.norm(d, axis=-1, keepdims=True)
     dirs = d / np.maximum(norm, 1e-9)
     dw = np.minimum(vis[:, a], vis[:, b]) * (norm[..., 0] > 1e-6) * (0.05 + 0.95 * valid)
+    pts = corr.points
     return WindowProblem(
         rest_joints=rest.joints,
-        points=corr.points,
+        points=AttachedPoints(
+            joints=pts.joints[used], offsets=pts.offsets[used], names=tuple(pts.names[i] for i in used)
+        ),
         k_matrix=k_matrix,
-        keypoints=obs.keypoints[s:e],
-        keypoint_weights=kw,
-        bones=corr.pairs,
+        keypoints=obs.keypoints[s:e][:, used],
+        keypoint_weights=kw[:, used],
+        bones=np.stack([col[a], col[b]], axis=1).astype(np.int64),
         directions=dirs,
         direction_weights=dw,
         prior_pose=np.zeros((e - s, N_JOINTS, 3)),
@@ -201,18 +223,33 @@ def iter_estimate(
         raise TrackingError("the person was not tracked in any frame: nothing to fit")
     step = st.window - st.overlap
     prev: WindowResult | None = None
+    lm = LMSettings(max_iterations=st.window_iterations)
+    frames: WindowResult | None = None
+    if st.frame_iterations > 0:
+        prob_all = _window_problem(obs, corr, rest, k, 0, n, st)
+        pose_all = np.zeros((n, N_JOINTS, 3))
+        pose_all[:, 0] = _facing_init(obs, 0, n)
+        frames = fit_frames(
+            prob_all, pose_all, initial_translation(prob_all, pose_all),
+            lm_settings=LMSettings(max_iterations=st.frame_iterations),
+        )  # fmt: skip
     s = 0
     while True:
         e = min(s + st.window, n)
         prob = _window_problem(obs, corr, rest, k, s, e, st)
         pose0 = np.zeros((e - s, N_JOINTS, 3))
         pose0[:, 0] = _facing_init(obs, s, e)
+        if frames is not None:
+            pose0 = frames.pose[s:e].copy()
+            trans0 = frames.trans[s:e].copy()
         if prev is not None:
             carried = prev.start + prev.pose.shape[0] - s
             pose0[:carried] = prev.pose[s - prev.start :]
-            pose0[carried:] = prev.pose[-1]
-        trans0 = initial_translation(prob, pose0)
-        res = fit_window(prob, pose0, trans0, start=s)
+            if frames is None:
+                pose0[carried:] = prev.pose[-1]
+        if frames is None or prev is not None:
+            trans0 = initial_translation(prob, pose0)
+        res = fit_window(prob, pose0, trans0, start=s, lm_settings=lm)
         yield res
         prev = res
         if e == n:
@@ -360,51 +397,67 @@ def smooth_motion(
     *,
     sigma_frames: float = 1.5,
     gamma: float = 10.0,
-    iterations: int = 6,
+    iterations: int = 5,
 ) -> tuple[FloatArray, FloatArray]:
     """Eq. 3: IK onto temporally filtered joint positions (all 24) and end-effector orientations (5).
 
     Targets are Gaussian-filtered (σ in frames) positions and orientations (quaternions, sign-aligned) of the
-    input motion; each frame is then solved by batched Gauss-Newton from the input pose, with the exact
-    Jacobians, minimising ``Σ_j |p_j − p̃_j|² + γ Σ_e |R_e − R̃_e|²_F``.
+    input motion. The objective ``Σ_j |p_j − p̃_j|² + γ Σ_e |R_e − R̃_e|²_F`` splits exactly: the five end
+    effectors (hands, feet, head) are leaves of the SMPL tree, so their own rotations move no joint, and
+    with the rest of the pose fixed ``R_e = R̃_e`` is reached by ``ω_e = log(R_parent(e)ᵀ R̃_e)``. So the
+    positions are solved first by batched Gauss-Newton over the other joints (exact Jacobians, from the
+    input pose), then the end effectors are set in closed form. The optimum does not depend on γ > 0.
 
     Args:
         rest: shaped rest body.
         pose: (F, 24, 3) radians.
         trans: (F, 3) metres.
         sigma_frames: temporal filter width.
-        gamma: end-effector orientation weight (the paper's γ = 10).
-        iterations: Gauss-Newton steps.
+        gamma: end-effector orientation weight (the paper's γ = 10); must be positive.
+        iterations: Gauss-Newton steps of the position part.
 
     Returns:
         smoothed pose (F, 24, 3) and trans (F, 3).
+
+    Raises:
+        SolverInputError: gamma is not positive.
     """
+    if not gamma > 0:
+        raise SolverInputError(f"gamma must be positive, got {gamma}")
     p = np.asarray(pose, dtype=np.float64).copy()
     t = np.asarray(trans, dtype=np.float64).copy()
     n = p.shape[0]
     fk = forward_kinematics(PARENTS, rest.joints, p, t)
     target_p = gaussian_filter1d(fk.joints, sigma_frames, axis=0, mode="nearest")
     ee = [joint_index(e) for e in END_EFFECTORS]
+    if np.isin(ee, PARENTS).any():  # the closed form below needs leaves
+        raise SolverInputError("smooth_motion needs the end effectors to be leaves of the skeleton")
     q = Rotation.from_matrix(fk.rotations[:, ee].reshape(-1, 3, 3)).as_quat().reshape(n, len(ee), 4)
     for k in range(1, n):
         q[k] *= np.sign(np.sum(q[k] * q[k - 1], axis=-1, keepdims=True) + 1e-12)
     q = gaussian_filter1d(q, sigma_frames, axis=0, mode="nearest")
     target_r = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(n, len(ee), 3, 3)
-    pts = AttachedPoints.joint_centres(np.arange(N_JOINTS), JOINT_NAMES)
-    sg = np.sqrt(gamma)
+    others = [j for j in range(N_JOINTS) if j not in ee]
+    pts = AttachedPoints.joint_centres(np.array(others), tuple(JOINT_NAMES[j] for j in others))
     d = 3 + 3 * N_JOINTS
+    cols = np.ones(d, dtype=bool)
+    for e in ee:
+        cols[3 + 3 * e : 6 + 3 * e] = False
+    target_o = target_p[:, others]
     for _ in range(iterations):
         fk = forward_kinematics(PARENTS, rest.joints, p, t)
-        r_pos = (fk.joints - target_p).reshape(n, -1)
-        j_pos = point_jacobian(PARENTS, p, fk, pts).reshape(n, -1, d)
-        r_ori = (sg * (fk.rotations[:, ee] - target_r)).reshape(n, -1)
-        j_ori = np.concatenate([sg * orientation_jacobian(PARENTS, p, fk, e) for e in ee], axis=1)
-        r = np.concatenate([r_pos, r_ori], axis=1)
-        jac = np.concatenate([j_pos, j_ori], axis=1)  # (F, R, D)
-        jtj = np.einsum("fri,frj->fij", jac, jac) + 1e-6 * np.eye(d)
-        step = np.linalg.solve(jtj, -np.einsum("fri,fr->fi", jac, r)[..., None])[..., 0]
+        r = (fk.joints[:, others] - target_o).reshape(n, -1)
+        jac = point_jacobian(PARENTS, p, fk, pts).reshape(n, -1, d)[..., cols]  # (F, R, D')
+        jt = jac.transpose(0, 2, 1)
+        jtj = jt @ jac + 1e-6 * np.eye(jac.shape[-1])
+        step = np.zeros((n, d))
+        step[:, cols] = np.linalg.solve(jtj, -(jt @ r[..., None]))[..., 0]
         t += step[:, :3]
         p += step[:, 3:].reshape(n, N_JOINTS, 3)
+    fk = forward_kinematics(PARENTS, rest.joints, p, t)
+    parent_rot = fk.rotations[:, PARENTS[ee]]  # (F, E, 3, 3)
+    local = np.swapaxes(parent_rot, -1, -2) @ target_r
+    p[:, ee] = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec().reshape(n, len(ee), 3)
     return p, t
 
 

@@ -10,9 +10,17 @@ Residual blocks, in this order (R rows in all):
        robustness-weighted (IRLS weights), pixels over σ_px;
     2. 3D directions, (F, B, 3): ``sqrt(w_kb · λ_dir) (R (p_b − p_a) / L_ab − d_kb)`` — the per-frame 3D
        initialisation from BlazePose's world landmarks (unit directions in the camera frame);
-    3. temporal smoothness, (F − 2, P, 3): ``sqrt(λ_acc) (p_{k+1} − 2 p_k + p_{k−1}) / σ_acc``;
+    3. temporal smoothness, (F − 2, Q, 3): ``sqrt(λ_acc) (q_{k+1} − 2 q_k + q_{k−1}) / σ_acc`` on the Q = 4
+       joint centres the root carries (pelvis, hips, spine1: :data:`ROOT_POINTS`), which depend only on the
+       six global parameters (t_k, ω_k,0) — the monocular fit's jitter is in depth and heading, and the
+       joint-angle jitter is the smoothing step's (eq. 3) business;
     4. pose prior, (F, 69): ``sqrt(λ_prior) (ω_k,j − ω̄_k,j)`` for j ≥ 1.
 Joint limits are box constraints on the ω components (``WindowProblem.pose_bounds``), not residuals.
+
+Because only the global parameters are coupled in time, the Gauss-Newton normal equations are block
+diagonal in the 69 local parameters of each frame and pentadiagonal in the 6 global ones: the
+Levenberg-Marquardt solver eliminates the local ones frame by frame (batched) and solves the small
+6F × 6F system that remains (:func:`solve_normal_equations`).
 """
 
 from __future__ import annotations
@@ -33,12 +41,18 @@ from .kinematic_jacobian import (
     ancestors,
     attached_positions,
     point_jacobian,
+    skew,
     so3_left_jacobian,
 )
 from .kinematics import FKResult, FloatArray, forward_kinematics
-from .skeleton import N_JOINTS, PARENTS
+from .skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 
 D = 3 + 3 * N_JOINTS
+G = 6  # global parameters per frame: root translation and root rotation
+
+#: Joint centres carried by the root alone (pelvis, hips, spine1): the smoothness term's points.
+ROOT_JOINTS: tuple[int, ...] = (0, 1, 2, 3)
+ROOT_POINTS = AttachedPoints.joint_centres(ROOT_JOINTS, tuple(JOINT_NAMES[j] for j in ROOT_JOINTS))
 
 
 class SolveStatus(StrEnum):
@@ -58,7 +72,8 @@ class FitWeights:
     smoothness: float = 1.0
     pose_prior: float = 0.01
     sigma_px: float = 4.0  # pixels: the keypoint noise a unit residual stands for
-    sigma_acc: float = 0.01  # metres per frame²
+    sigma_acc: float = 0.001  # metres per frame², on the root-carried joints (bench-motion: 0.01 -> 0.001
+    # lowered the root error from 110-117 to 87-91 mm)
 
 
 @dataclass(frozen=True)
@@ -199,7 +214,7 @@ def _bone_lengths(problem: WindowProblem) -> FloatArray:
 def _residual_blocks(
     x: npt.ArrayLike, problem: WindowProblem
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The four residual blocks: (F, P, 2), (F, B, 3), (F - 2, P, 3), (F, 69)."""
+    """The four residual blocks: (F, P, 2), (F, B, 3), (F - 2, Q, 3), (F, 69)."""
     f = problem.n_frames
     pose, trans = unpack(x, f)
     fk = forward_kinematics(PARENTS, problem.rest_joints, pose, trans)
@@ -211,7 +226,8 @@ def _residual_blocks(
     r_dir = ((cam[:, b] - cam[:, a]) / _bone_lengths(problem)[:, None] - problem.directions) * s_dir[
         ..., None
     ]
-    r_acc = (pts[2:] - 2.0 * pts[1:-1] + pts[:-2]) * s_acc
+    q = fk.joints[:, ROOT_JOINTS]
+    r_acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) * s_acc
     r_pri = (pose[:, 1:] - problem.prior_pose[:, 1:]).reshape(f, -1) * s_pri
     return r_rep, r_dir, r_acc, r_pri
 
@@ -267,10 +283,14 @@ def _assemble(
     vals.append(blocks[1][m] if blocks is not None else np.ones(rr.size))
     offset += f * n_b * 3
 
-    # 3. smoothness: rows (F-2, P, 3), each touching frames k, k+1, k+2 with coefficients 1, -2, 1
+    # 3. smoothness: rows (F-2, Q, 3), each touching the global parameters of frames k, k+1, k+2 with
+    # coefficients 1, -2, 1
     if f > 2:
-        m = np.broadcast_to(pmask[None, :, None, :], (f - 2, n_p, 3, D))
-        r_idx = offset + np.arange((f - 2) * n_p * 3).reshape(f - 2, n_p, 3)
+        n_q = len(ROOT_JOINTS)
+        qmask = np.zeros((n_q, D), dtype=bool)
+        qmask[:, :G] = True
+        m = np.broadcast_to(qmask[None, :, None, :], (f - 2, n_q, 3, D))
+        r_idx = offset + np.arange((f - 2) * n_q * 3).reshape(f - 2, n_q, 3)
         rr = np.broadcast_to(r_idx[..., None], m.shape)[m]
         for shift, coef in ((0, 1.0), (1, -2.0), (2, 1.0)):
             cc = np.broadcast_to(frame_cols[shift : shift + f - 2, :, None, :], m.shape)[m]
@@ -279,7 +299,7 @@ def _assemble(
             vals.append(
                 coef * blocks[2][shift : shift + f - 2][m] if blocks is not None else np.ones(rr.size)
             )
-        offset += (f - 2) * n_p * 3
+        offset += (f - 2) * n_q * 3
 
     # 4. pose prior: identity on ω_1..ω_23
     n_pri = f * 3 * (N_JOINTS - 1)
@@ -299,8 +319,8 @@ def _jacobian_blocks(x: npt.ArrayLike, problem: WindowProblem) -> tuple[FloatArr
     """Dense per-frame Jacobian blocks.
 
     Returns:
-        reprojection (F, P, 2, D), directions (F, B, 3, D), and the scaled point derivatives (F, P, 3, D)
-        that the smoothness rows combine with coefficients (1, -2, 1).
+        reprojection (F, P, 2, D), directions (F, B, 3, D), and the scaled root-point derivatives
+        (F, Q, 3, D) that the smoothness rows combine with coefficients (1, -2, 1).
     """
     f = problem.n_frames
     pose, trans = unpack(x, f)
@@ -314,7 +334,7 @@ def _jacobian_blocks(x: npt.ArrayLike, problem: WindowProblem) -> tuple[FloatArr
     )
     a, b = problem.bones[:, 0], problem.bones[:, 1]
     j_dir = (dcam[:, b] - dcam[:, a]) / _bone_lengths(problem)[None, :, None, None] * s_dir[..., None, None]
-    return j_rep, j_dir, dpts * s_acc
+    return j_rep, j_dir, point_jacobian(PARENTS, pose, fk, ROOT_POINTS) * s_acc
 
 
 def jacobian(x: npt.ArrayLike, problem: WindowProblem) -> sp.csr_matrix:
@@ -336,20 +356,21 @@ def jacobian_sparsity(problem: WindowProblem) -> sp.csr_matrix:
 
 
 # --------------------------------------------------------------------------------------------------
-# Levenberg-Marquardt on the block-pentadiagonal normal equations (solver="lm")
+# Levenberg-Marquardt on the normal equations, local parameters eliminated per frame (solver="lm")
 # --------------------------------------------------------------------------------------------------
 
 
 class NormalEquations(NamedTuple):
     """Gauss-Newton normal equations ``H h = -g`` of one window, with ``H = JᵀJ`` and ``g = Jᵀr``.
 
-    The smoothness term couples frames k..k+2, so H is block pentadiagonal with D × D blocks
-    (D = 75); only the upper blocks are stored (``H[k+1, k] = H[k, k+1]ᵀ``).
+    The smoothness term couples the G = 6 global parameters of frames k..k+2, so H is block diagonal
+    with D × D blocks (D = 75) plus pentadiagonal coupling between the frames' leading G × G corners;
+    only the upper coupling blocks are stored (``H[k+1, k] = H[k, k+1]ᵀ``).
 
     Attributes:
         diag: (F, D, D) float64, ``H[k, k]``.
-        off1: (max(F - 1, 0), D, D) float64, ``H[k, k + 1]``.
-        off2: (max(F - 2, 0), D, D) float64, ``H[k, k + 2]``.
+        off1: (max(F - 1, 0), G, G) float64, ``H[k, k + 1][:G, :G]`` (the rest of the block is zero).
+        off2: (max(F - 2, 0), G, G) float64, ``H[k, k + 2][:G, :G]``.
         gradient: (F * D,) float64, ``Jᵀ r``.
         cost: ``0.5 |r|²`` at the linearisation point.
     """
@@ -408,7 +429,7 @@ class _State:
     cam: FloatArray  # (F, P, 3) camera
     err_px: FloatArray  # (F, P, 2) π(K q) − x, pixels
     r_dir: FloatArray  # (F, B, 3)
-    r_acc: FloatArray  # (F - 2, P, 3)
+    r_acc: FloatArray  # (F - 2, Q, 3)
     r_pri: FloatArray  # (F, 69)
 
 
@@ -421,7 +442,8 @@ def _state(x: FloatArray, problem: WindowProblem, st: _Structure) -> _State:
     err = project(problem.k_matrix, cam) - problem.keypoints
     a, b = problem.bones[:, 0], problem.bones[:, 1]
     r_dir = ((cam[:, b] - cam[:, a]) * st.inv_len[:, None] - problem.directions) * st.s_dir[..., None]
-    r_acc = (pts[2:] - 2.0 * pts[1:-1] + pts[:-2]) * st.s_acc
+    q = fk.joints[:, ROOT_JOINTS]
+    r_acc = (q[2:] - 2.0 * q[1:-1] + q[:-2]) * st.s_acc
     r_pri = (pose[:, 1:] - problem.prior_pose[:, 1:]).reshape(f, -1) * st.s_pri
     return _State(pose, fk, pts, cam, err, r_dir, r_acc, r_pri)
 
@@ -472,6 +494,19 @@ def _point_jacobian_cam(state: _State, st: _Structure) -> tuple[FloatArray, Floa
     return dpts, dcam
 
 
+def _root_point_jacobian(state: _State) -> FloatArray:
+    """(F, 3Q, G) derivatives of the root-carried joint centres by (t_k, ω_k,0)."""
+    f = state.pose.shape[0]
+    u = so3_left_jacobian(state.pose[:, 0])  # (F, 3, 3): column i is ω_0,i's world axis
+    lever = state.fk.joints[:, ROOT_JOINTS] - state.fk.joints[:, :1]  # (F, Q, 3)
+    n_q = lever.shape[1]
+    out = np.zeros((f, n_q, 3, G))
+    out[..., :3] = np.eye(3)
+    # column i of the rotation part: u_i × lever = -lever × u_i = -skew(lever) @ u
+    out[..., 3:] = -skew(lever) @ u[:, None]
+    return out.reshape(f, 3 * n_q, G)
+
+
 def _normal_equations(
     state: _State, problem: WindowProblem, st: _Structure, w: FloatArray
 ) -> NormalEquations:
@@ -493,13 +528,13 @@ def _normal_equations(
     idx = np.arange(6, D)
     diag[:, idx, idx] += st.s_pri**2
     grad[:, 6:] += st.s_pri * state.r_pri
-    off1 = np.zeros((max(f - 1, 0), D, D))
-    off2 = np.zeros((max(f - 2, 0), D, D))
-    if f > 2:
-        s = (dpts * st.s_acc).reshape(f, 3 * n_p, D)
+    off1 = np.zeros((max(f - 1, 0), G, G))
+    off2 = np.zeros((max(f - 2, 0), G, G))
+    if f > 2 and st.s_acc > 0.0:
+        s = _root_point_jacobian(state) * st.s_acc  # (F, 3Q, G)
         st_ = s.transpose(0, 2, 1)
         a0, a1 = st.acc_coef
-        diag += a0[:, None, None] * (st_ @ s)
+        diag[:, :G, :G] += a0[:, None, None] * (st_ @ s)
         off1 += a1[:, None, None] * (st_[:-1] @ s[1:])
         off2 += st_[:-2] @ s[2:]
         r = state.r_acc.reshape(f - 2, -1)
@@ -507,7 +542,7 @@ def _normal_equations(
         z[:-2] += r
         z[1:-1] -= 2.0 * r
         z[2:] += r
-        grad += (st_ @ z[..., None])[..., 0]
+        grad[:, :G] += (st_ @ z[..., None])[..., 0]
     cost = 0.5 * float(np.sum(res**2) + np.sum(state.r_acc**2) + np.sum(state.r_pri**2))
     return NormalEquations(diag, off1, off2, grad.ravel(), cost)
 
@@ -538,60 +573,55 @@ def normal_matrix(eq: NormalEquations) -> FloatArray:
         h[k * D : (k + 1) * D, k * D : (k + 1) * D] = eq.diag[k]
         for dk, blocks in ((1, eq.off1), (2, eq.off2)):
             if k + dk < f:
-                h[k * D : (k + 1) * D, (k + dk) * D : (k + dk + 1) * D] = blocks[k]
-                h[(k + dk) * D : (k + dk + 1) * D, k * D : (k + 1) * D] = blocks[k].T
+                h[k * D : k * D + G, (k + dk) * D : (k + dk) * D + G] = blocks[k]
+                h[(k + dk) * D : (k + dk) * D + G, k * D : k * D + G] = blocks[k].T
     return h
 
 
-def solve_block_pentadiagonal(
+def solve_normal_equations(
     diag: FloatArray, off1: FloatArray, off2: FloatArray, rhs: FloatArray
 ) -> FloatArray:
-    """Solve ``H h = rhs`` for a symmetric positive definite block-pentadiagonal H by block Cholesky.
+    """Solve ``H h = rhs`` for the structure of :class:`NormalEquations` by eliminating the local parameters.
+
+    Each frame's local parameters (all but the first G = 6) appear only in that frame's diagonal block, so
+    they are eliminated frame by frame (one batched solve); the Schur complement on the global parameters
+    is a 6F × 6F banded system, solved densely (a window has at most a few hundred frames). Then the
+    local parameters are recovered (batched). Exact, with the cost linear in F for the per-frame part.
 
     Args:
-        diag: (F, n, n) ``H[k, k]``.
-        off1: (F - 1, n, n) ``H[k, k + 1]``.
-        off2: (F - 2, n, n) ``H[k, k + 2]``.
+        diag: (F, n, n) ``H[k, k]``, symmetric positive definite, n > G.
+        off1: (F - 1, G, G) ``H[k, k + 1]`` on the global parameters.
+        off2: (F - 2, G, G) ``H[k, k + 2]`` on the global parameters.
         rhs: (F * n,) right-hand side.
 
     Returns:
         (F * n,) float64 solution.
 
     Raises:
-        numpy.linalg.LinAlgError: H is not positive definite.
+        numpy.linalg.LinAlgError: H is singular.
     """
     f, n = diag.shape[:2]
-    b = rhs.reshape(f, n).copy()
+    b = rhs.reshape(f, n)
+    a_gg, a_gl, a_ll = diag[:, :G, :G], diag[:, :G, G:], diag[:, G:, G:]
     # numpy's LAPACK only: mixing in scipy.linalg's separate OpenBLAS makes both thread pools spin against
     # each other on small matrices (10-50x slower on 2 cores).
-    inv_l = np.empty_like(diag)  # L[k, k]^-1, lower
-    lk1 = np.empty((max(f - 1, 0), n, n))  # L[k+1, k]
-    lk2 = np.empty((max(f - 2, 0), n, n))  # L[k+2, k]
-    for k in range(f):
-        a = diag[k].copy()
-        if k >= 2:
-            lk2[k - 2] = off2[k - 2].T @ inv_l[k - 2].T  # L[k, k-2] = H[k, k-2] L[k-2, k-2]^-T
-            a -= lk2[k - 2] @ lk2[k - 2].T
-        if k >= 1:
-            m = off1[k - 1].T  # H[k, k-1]
-            if k >= 2:
-                m = m - lk2[k - 2] @ lk1[k - 2].T
-            lk1[k - 1] = m @ inv_l[k - 1].T
-            a -= lk1[k - 1] @ lk1[k - 1].T
-        inv_l[k] = np.linalg.inv(np.linalg.cholesky(a))
-    for k in range(f):  # forward: L y = b
-        if k >= 1:
-            b[k] -= lk1[k - 1] @ b[k - 1]
-        if k >= 2:
-            b[k] -= lk2[k - 2] @ b[k - 2]
-        b[k] = inv_l[k] @ b[k]
-    for k in range(f - 1, -1, -1):  # backward: Lᵀ h = y
-        if k + 1 < f:
-            b[k] -= lk1[k].T @ b[k + 1]
-        if k + 2 < f:
-            b[k] -= lk2[k].T @ b[k + 2]
-        b[k] = inv_l[k].T @ b[k]
-    out: FloatArray = b.ravel()
+    rhs_l = np.concatenate([a_gl.transpose(0, 2, 1), b[:, G:, None]], axis=2)  # (F, n - G, G + 1)
+    sol = np.linalg.solve(a_ll, rhs_l)
+    x_lg, x_lb = sol[..., :G], sol[..., G]
+    s_diag = a_gg - a_gl @ x_lg  # (F, G, G)
+    s_rhs = b[:, :G] - (a_gl @ x_lb[..., None])[..., 0]  # (F, G)
+    big = np.zeros((f, G, f, G))
+    k = np.arange(f)
+    big[k, :, k, :] = s_diag
+    if f > 1:
+        big[k[:-1], :, k[:-1] + 1, :] = off1
+        big[k[:-1] + 1, :, k[:-1], :] = off1.transpose(0, 2, 1)
+    if f > 2:
+        big[k[:-2], :, k[:-2] + 2, :] = off2
+        big[k[:-2] + 2, :, k[:-2], :] = off2.transpose(0, 2, 1)
+    h_g = np.linalg.solve(big.reshape(f * G, f * G), s_rhs.ravel()).reshape(f, G)
+    h_l = x_lb - (x_lg @ h_g[..., None])[..., 0]
+    out: FloatArray = np.concatenate([h_g, h_l], axis=1).ravel()
     return out
 
 
@@ -673,7 +703,7 @@ def _lm(
             diag = eq.diag.copy()
             diag[:, idx, idx] += lam * scale.reshape(-1, D)
             try:
-                h = solve_block_pentadiagonal(diag, eq.off1, eq.off2, -g)
+                h = solve_normal_equations(diag, eq.off1, eq.off2, -g)
             except np.linalg.LinAlgError:
                 lam *= nu
                 nu *= 2.0
@@ -701,6 +731,104 @@ def _lm(
             if lam > 1e16:
                 return x, n_eval, True
     return x, n_eval, False
+
+
+def _frame_costs(state: _State, st: _Structure, scale_px: float | None) -> FloatArray:
+    """(F,) per-frame objective without the smoothness term (the frames are independent without it)."""
+    e2 = np.sum(state.err_px**2, axis=-1)
+    if scale_px is None:
+        rep = np.sum(st.base_rep**2 * e2, axis=1)
+    else:
+        rep = np.sum(st.base_rep**2 * scale_px**2 * np.log1p(e2 / scale_px**2), axis=1)
+    rest = np.sum(state.r_dir**2, axis=(1, 2)) + np.sum(state.r_pri**2, axis=1)
+    out: FloatArray = 0.5 * (rep + rest)
+    return out
+
+
+def _lm_frames(
+    problem: WindowProblem,
+    x0: FloatArray,
+    st: _Structure,
+    scale_px: float | None,
+    settings: LMSettings,
+    bounds: tuple[FloatArray, FloatArray] | None,
+) -> tuple[FloatArray, int, npt.NDArray[np.bool_]]:
+    """Levenberg-Marquardt on every frame at once, each with its own damping (no smoothness term).
+
+    Without the temporal term the normal equations are block diagonal, so every frame is an independent
+    75-parameter problem; all of them are linearised and solved together (batched Cholesky), and each
+    frame accepts or rejects its own step. Returns x, linearisations, and which frames converged.
+    """
+    f = problem.n_frames
+    x = x0.reshape(f, D).copy()
+    state = _state(x.ravel(), problem, st)
+    cost = _frame_costs(state, st, scale_px)
+    lam = np.full(f, settings.damping0)
+    nu = np.full(f, 2.0)
+    dmax = np.zeros((f, D))
+    done = np.zeros(f, dtype=bool)
+    idx = np.arange(D)
+    n_lin = 0
+    lo = hi = None
+    if bounds is not None:
+        lo, hi = bounds[0].reshape(f, D), bounds[1].reshape(f, D)
+    for _ in range(settings.max_iterations):
+        if done.all():
+            break
+        n_lin += 1
+        w = _cauchy_weights(state, scale_px)
+        eq = _normal_equations(state, problem, st, w)
+        g = eq.gradient.reshape(f, D)
+        done |= np.max(np.abs(g), axis=1) < settings.gtol
+        dmax = np.maximum(dmax, eq.diag[:, idx, idx])
+        if settings.damping == "marquardt":
+            scale = np.maximum(dmax, 1e-9 * np.maximum(dmax.max(axis=1, keepdims=True), 1e-12))
+        else:
+            scale = np.broadcast_to(np.maximum(dmax.max(axis=1, keepdims=True), 1e-12), (f, D))
+        # Up to a few damping increases per linearisation, all frames together.
+        pending = ~done
+        for _inner in range(8):
+            if not pending.any():
+                break
+            a = eq.diag[pending].copy()
+            a[:, idx, idx] += lam[pending, None] * scale[pending]
+            try:
+                h = np.linalg.solve(a, -g[pending][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                lam[pending] *= nu[pending]
+                nu[pending] *= 2.0
+                continue
+            x_new = x.copy()
+            x_new[pending] += h
+            if lo is not None and hi is not None:
+                x_new = np.clip(x_new, lo, hi)
+            hh = (x_new - x)[pending]
+            state_new = _state(x_new.ravel(), problem, st)
+            cost_new = _frame_costs(state_new, st, scale_px)
+            pred = 0.5 * np.sum(hh * (lam[pending, None] * scale[pending] * hh - g[pending]), axis=1)
+            gain = cost[pending] - cost_new[pending]
+            rho = np.where(pred > 0, gain / np.where(pred > 0, pred, 1.0), -1.0)
+            ok = rho > 0
+            rows = np.nonzero(pending)[0]
+            acc = rows[ok]
+            if acc.size:
+                small_step = np.linalg.norm(hh[ok], axis=1) <= settings.xtol * (
+                    np.linalg.norm(x[acc], axis=1) + settings.xtol
+                )
+                small_gain = gain[ok] <= settings.ftol * cost[acc]
+                x[acc] = x_new[acc]
+                cost[acc] = cost_new[acc]
+                lam[acc] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * rho[ok] - 1.0) ** 3)
+                nu[acc] = 2.0
+                done[acc] |= small_step | small_gain
+            rej = rows[~ok]
+            lam[rej] *= nu[rej]
+            nu[rej] *= 2.0
+            done[rej] |= lam[rej] > 1e16
+            pending = np.zeros(f, dtype=bool)
+            pending[rej] = ~done[rej]
+            state = _state(x.ravel(), problem, st) if acc.size else state
+    return x.ravel(), n_lin, done
 
 
 def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArray:
@@ -763,8 +891,9 @@ def fit_window(
         * ``"scipy"``: scipy's trust-region least squares (TRF, LSMR) with the exact sparse Jacobian;
           a plain least-squares solve, then ``irls_rounds`` solves with the weights frozen at the previous
           solution (iteratively reweighted least squares).
-        * ``"lm"``: Levenberg-Marquardt on the block-pentadiagonal normal equations formed directly from the
-          dense per-frame Jacobian blocks (:func:`normal_equations`) and solved by block Cholesky; a plain
+        * ``"lm"``: Levenberg-Marquardt on the normal equations formed directly from the dense per-frame
+          Jacobian blocks (:func:`normal_equations`) and solved by eliminating each frame's local
+          parameters (:func:`solve_normal_equations`); a plain
           least-squares phase, then (when ``irls_rounds > 0``) a phase on the robust objective itself
           (:func:`robust_cost`) with the weights refreshed at every linearisation, so it converges to the
           IRLS fixed point rather than stopping after a set number of rounds.
@@ -840,6 +969,67 @@ def fit_window(
     w = problem.keypoint_weights
     rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
     return WindowResult(start, pose, trans, rms, status, n_eval, robust_cost(x, problem, scale))
+
+
+def fit_frames(
+    problem: WindowProblem,
+    pose0: npt.ArrayLike,
+    trans0: npt.ArrayLike,
+    *,
+    start: int = 0,
+    robust: bool = True,
+    robust_scale_px: float = 12.0,
+    lm_settings: LMSettings | None = None,
+) -> WindowResult:
+    """Eq. 1 without its temporal term: every frame fitted on its own, all frames in one batched solve.
+
+    The same terms as :func:`fit_window` (robust reprojection, 3D directions, pose prior, joint limits) but
+    no smoothness, so the problem splits into F independent 75-parameter problems that one batched
+    Levenberg-Marquardt solves together (:func:`_lm_frames`): a plain phase, then the robust (Cauchy)
+    objective. It is the fast start of the windowed solve, which then adds the temporal term.
+
+    Args:
+        problem: the frames (its smoothness weight is ignored).
+        pose0: (F, 24, 3) initial pose, radians.
+        trans0: (F, 3) initial translation, metres.
+        start: first frame in the clip (reported back).
+        robust: add the Cauchy phase.
+        robust_scale_px: Cauchy scale, pixels.
+        lm_settings: stopping and damping settings (None for the defaults).
+
+    Returns:
+        WindowResult; ``status`` is CONVERGED when every frame converged, ``n_evaluations`` counts
+        batched linearisations, ``cost`` is :func:`robust_cost` of the frames without the smoothness term.
+
+    Raises:
+        SolverInputError: bad shapes.
+    """
+    problem.check()
+    x = pack(pose0, trans0)
+    if x.size != problem.n_frames * D:
+        raise SolverInputError(
+            f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
+        )
+    lo, hi = parameter_bounds(problem)
+    x = np.clip(x, lo + 1e-6, hi - 1e-6)
+    st = replace(_structure(problem), s_acc=0.0)
+    lm = lm_settings or LMSettings()
+    box = (lo, hi) if problem.pose_bounds is not None else None
+    scale = robust_scale_px if robust else None
+    warm = lm if scale is None else lm._replace(ftol=lm.warmup_ftol)
+    x, n_lin, done = _lm_frames(problem, x, st, None, warm, box)
+    if scale is not None:
+        x, n2, done = _lm_frames(problem, x, st, scale, lm, box)
+        n_lin += n2
+    status = SolveStatus.CONVERGED if done.all() else SolveStatus.MAX_ITERATIONS
+    if not np.all(np.isfinite(x)):
+        status = SolveStatus.FAILED
+    pose, trans = unpack(x, problem.n_frames)
+    err = _pixel_errors(x, problem)
+    w = problem.keypoint_weights
+    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
+    cost = float(np.sum(_frame_costs(_state(x, problem, st), st, scale)))
+    return WindowResult(start, pose, trans, rms, status, n_lin, cost)
 
 
 def _pixel_errors(x: npt.ArrayLike, problem: WindowProblem) -> FloatArray:

@@ -67,12 +67,41 @@ HINGE_LIMITS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[fl
 }
 
 
-def pose_bounds() -> npt.NDArray[np.float64]:
-    """(24, 3, 2) float64 lower/upper bound of each axis-angle component (±inf where unlimited)."""
+#: Wider anatomical ranges, radians, for the other joints (same convention: axis-angle components in the
+#: parent's frame at the T-pose rest; x is the lateral axis — spine flexion forward is +x, hip flexion -x —,
+#: y the vertical/twist axis, z the forward axis — left hip abduction +z, right -z). Set generously around
+#: published ranges of motion and checked to contain the 0.5th-99.5th percentiles of the CMU 131 clips
+#: retargeted onto our body (e.g. hips x -1.86…0.01, ankles x -0.94…0.41, wrists z -1.17…1.31, the
+#: collars' CMU rest offset z ±0.6). Pelvis and shoulders stay free (the shoulder's range does not fit
+#: a box on axis-angle).
+RANGE_LIMITS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+    **{n: ((-0.9, 1.1), (-0.7, 0.7), (-0.6, 0.6)) for n in ("spine1", "spine2", "spine3")},
+    "neck": ((-0.9, 0.9), (-1.0, 1.0), (-0.7, 0.7)),
+    "head": ((-0.8, 0.8), (-1.0, 1.0), (-0.6, 0.6)),
+    "left_hip": ((-2.5, 0.7), (-1.0, 1.0), (-0.8, 1.4)),
+    "right_hip": ((-2.5, 0.7), (-1.0, 1.0), (-1.4, 0.8)),
+    **{f"{s}_ankle": ((-1.1, 0.9), (-1.2, 1.2), (-0.6, 0.6)) for s in ("left", "right")},
+    **{f"{s}_foot": ((-1.0, 1.0), (-0.4, 0.4), (-0.4, 0.4)) for s in ("left", "right")},
+    "left_collar": ((-0.5, 0.5), (-0.7, 0.7), (-0.4, 0.9)),
+    "right_collar": ((-0.5, 0.5), (-0.7, 0.7), (-0.9, 0.4)),
+    **{f"{s}_wrist": ((-1.5, 1.5), (-1.6, 1.6), (-1.6, 1.6)) for s in ("left", "right")},
+    **{f"{s}_hand": ((-0.7, 0.7), (-0.7, 0.7), (-0.7, 0.7)) for s in ("left", "right")},
+}
+
+
+def pose_bounds(*, hinges_only: bool = False) -> npt.NDArray[np.float64]:
+    """(24, 3, 2) float64 lower/upper bound of each axis-angle component (±inf where unlimited).
+
+    Args:
+        hinges_only: only the knee and elbow hinges (:data:`HINGE_LIMITS`); otherwise also
+            :data:`RANGE_LIMITS` (pelvis and shoulders stay free).
+    """
     out = np.empty((N_JOINTS, 3, 2))
     out[..., 0], out[..., 1] = -np.inf, np.inf
-    for name, limits in HINGE_LIMITS.items():
-        out[JOINT_NAMES.index(name)] = np.asarray(limits)
+    tables = (HINGE_LIMITS,) if hinges_only else (HINGE_LIMITS, RANGE_LIMITS)
+    for table in tables:
+        for name, limits in table.items():
+            out[JOINT_NAMES.index(name)] = np.asarray(limits)
     return out
 
 

@@ -21,7 +21,8 @@ from solvers.motion_fit import (
     pack,
     residuals,
     robust_cost,
-    solve_block_pentadiagonal,
+    fit_frames,
+    solve_normal_equations,
 )
 from solvers.skeleton import JOINT_NAMES, PARENTS
 
@@ -143,14 +144,31 @@ def test_normal_equations_match_the_sparse_jacobian(n_frames):
     assert robust_cost(x, problem, None) == pytest.approx(0.5 * r @ r, rel=1e-12)
 
 
-def test_block_pentadiagonal_solve_matches_dense():
-    problem, pose, trans, _ = _scene(n_frames=6, seed=2)
+@pytest.mark.parametrize("n_frames", [1, 2, 6])
+def test_schur_solve_matches_dense(n_frames):
+    problem, pose, trans, _ = _scene(n_frames=n_frames, seed=2)
     eq = normal_equations(pack(pose, trans), problem)
     damp = 1e-2 * np.eye(eq.diag.shape[1])
     h = normal_matrix(eq._replace(diag=eq.diag + damp))
     rhs = np.random.default_rng(0).normal(size=h.shape[0])
-    got = solve_block_pentadiagonal(eq.diag + damp, eq.off1, eq.off2, rhs)
-    np.testing.assert_allclose(h @ got, rhs, atol=1e-8 * np.abs(rhs).max())
+    got = solve_normal_equations(eq.diag + damp, eq.off1, eq.off2, rhs)
+    np.testing.assert_allclose(got, np.linalg.solve(h, rhs), atol=1e-9 * np.abs(got).max())
+
+
+def test_per_frame_fit_recovers_the_frames_and_lowers_the_cost():
+    """The batched per-frame LM (no temporal term) reaches the noise-free truth from a rough start."""
+    problem, pose, trans, cam = _scene(n_frames=8, seed=3)
+    pose0 = np.zeros_like(pose)
+    pose0[:, 0] = pose[:, 0] + 0.2
+    trans0 = initial_translation(problem, pose0)
+    flat = replace(problem, weights=replace(problem.weights, smoothness=0.0))
+    start = robust_cost(pack(pose0, trans0), flat, 12.0)
+    res = fit_frames(problem, pose0, trans0)
+    assert res.cost < 1e-3 * start
+    fk = forward_kinematics(PARENTS, problem.rest_joints, res.pose, res.trans)
+    got = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T
+    assert np.median(np.linalg.norm(got - cam, axis=-1)) < 0.01
+    assert res.reprojection_rms_px < 0.5
 
 
 def test_lm_reaches_at_least_the_scipy_optimum():
@@ -203,13 +221,17 @@ def test_joint_limits_hold_at_the_solution(solver):
 
 
 def test_pose_bounds_table():
-    from solvers.skeleton import HINGE_LIMITS, pose_bounds
+    from solvers.skeleton import HINGE_LIMITS, RANGE_LIMITS, pose_bounds
 
     b = pose_bounds()
     assert b.shape == (24, 3, 2)
-    limited = {JOINT_NAMES.index(n) for n in HINGE_LIMITS}
+    limited = {JOINT_NAMES.index(n) for n in (*HINGE_LIMITS, *RANGE_LIMITS)}
+    assert {JOINT_NAMES[j] for j in set(range(24)) - limited} == {"pelvis", "left_shoulder", "right_shoulder"}
     for j in range(24):
         assert np.all(np.isfinite(b[j])) == (j in limited)
+        assert np.all(b[j, :, 0] < 0) and np.all(b[j, :, 1] > 0)  # the rest pose is inside
+    hinges = pose_bounds(hinges_only=True)
+    assert {JOINT_NAMES[j] for j in range(24) if np.isfinite(hinges[j]).all()} == set(HINGE_LIMITS)
     with pytest.raises(SolverInputError, match="pose_bounds"):
         problem, pose, trans, _ = _scene(n_frames=3)
         fit_window(replace(problem, pose_bounds=np.zeros((24, 3, 2))), pose, trans)

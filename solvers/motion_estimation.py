@@ -71,7 +71,7 @@ class EstimateSettings:
     smoothing_sigma_frames: float = 1.5
     gamma: float = 10.0  # eq. 3: end-effector orientation weight
     min_visibility: float = 0.3
-    joint_limits: bool = True  # keep the joints within solvers.skeleton.pose_bounds (all but pelvis, shoulders)
+    joint_limits: bool = True  # keep joints within solvers.skeleton.pose_bounds (not pelvis, shoulders)
     # Per-frame batched LM (no temporal term) that starts the windows; 0 starts them from the facing
     # direction alone. Then each window's LM adds the temporal term, up to window_iterations linearisations
     # per phase (plain, robust). Chosen on bench-motion (BENCHMARKS.md): 8 / 10.

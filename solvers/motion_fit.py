@@ -512,7 +512,7 @@ def _normal_equations(
 ) -> NormalEquations:
     f = problem.n_frames
     n_p = problem.points.joints.size
-    dpts, dcam = _point_jacobian_cam(state, st)
+    _, dcam = _point_jacobian_cam(state, st)
     s_rep = st.base_rep * np.sqrt(w)  # (F, P)
     pj = project_jacobian(problem.k_matrix, state.cam) * s_rep[..., None, None]  # (F, P, 2, 3)
     j_rep = (pj @ dcam).reshape(f, 2 * n_p, D)

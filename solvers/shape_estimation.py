@@ -1,4 +1,4 @@
-"""One body shape β^s for a whole clip, from the tracked person's 3D landmarks (paper §3.2: shape shared by all frames).
+"""One body shape β^s for a whole clip, from the tracked person's 3D landmarks (paper §3.2).
 
 No bpy. BlazePose's world landmarks are metric (metres, hip-centred) per frame, so the median length of
 each limb segment over the confidently seen frames is a measurement of the person's proportions. The
@@ -55,7 +55,10 @@ class ShapeEstimate:
 
 
 def measure_segments(
-    world: npt.ArrayLike, visibility: npt.ArrayLike, valid: npt.ArrayLike | None = None, min_visibility: float = 0.7
+    world: npt.ArrayLike,
+    visibility: npt.ArrayLike,
+    valid: npt.ArrayLike | None = None,
+    min_visibility: float = 0.7,
 ) -> tuple[dict[str, float], int]:
     """Median length of each segment over the frames where both its ends are seen well.
 
@@ -89,9 +92,7 @@ def _model_lengths(model: MakeHumanBody, shape: FloatArray) -> dict[str, float]:
     j = model.rest(shape).joints
     out = {}
     for name, _, pairs in SEGMENTS:
-        out[name] = float(
-            np.mean([np.linalg.norm(j[joint_index(b)] - j[joint_index(a)]) for a, b in pairs])
-        )
+        out[name] = float(np.mean([np.linalg.norm(j[joint_index(b)] - j[joint_index(a)]) for a, b in pairs]))
     return out
 
 

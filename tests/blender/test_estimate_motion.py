@@ -66,6 +66,12 @@ def test_estimate_motion_on_real_footage(doasido, tmp_path):
     uv = world_to_camera_view(scene, cam, Vector(world[0, 0]))
     assert 0.2 < uv.x < 0.8 and 0.2 < uv.y < 0.8 and uv.z > 0
     assert mesh is not None and "Source motion" in arm.doasido.status
+    # No height entered: one shape for the clip is estimated from the track (cached now) and reported.
+    assert "(estimated)" not in arm.doasido.status
+    assert bpy.ops.doasido.estimate_motion() == {"FINISHED"}
+    status = bpy.data.objects["Source"].doasido.status
+    height = float(status.split("height ")[1].split(" m")[0])
+    assert "(estimated)" in status and 1.4 < height < 2.0
 
 
 def test_a_late_pick_is_a_one_line_error(doasido, tmp_path):

@@ -12,6 +12,7 @@ from solvers.kinematics import forward_kinematics
 from solvers.motion_fit import (
     FitWeights,
     WindowProblem,
+    fit_frames,
     fit_window,
     initial_translation,
     jacobian,
@@ -21,7 +22,6 @@ from solvers.motion_fit import (
     pack,
     residuals,
     robust_cost,
-    fit_frames,
     solve_normal_equations,
 )
 from solvers.skeleton import JOINT_NAMES, PARENTS
@@ -157,7 +157,7 @@ def test_schur_solve_matches_dense(n_frames):
 
 def test_per_frame_fit_recovers_the_frames_and_lowers_the_cost():
     """The batched per-frame LM (no temporal term) reaches the noise-free truth from a rough start."""
-    problem, pose, trans, cam = _scene(n_frames=8, seed=3)
+    problem, pose, _trans, cam = _scene(n_frames=8, seed=3)
     pose0 = np.zeros_like(pose)
     pose0[:, 0] = pose[:, 0] + 0.2
     trans0 = initial_translation(problem, pose0)

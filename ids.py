@@ -12,11 +12,16 @@ OP_IMPORT_BVH = "doasido.import_bvh"
 OP_EXPORT_BVH = "doasido.export_bvh"
 OP_EXPORT_FBX = "doasido.export_fbx"
 OP_ESTIMATE_MOTION = "doasido.estimate_motion"
+OP_ADD_CONTACT = "doasido.add_contact"
+OP_DETECT_CONTACTS = "doasido.detect_contacts"
+OP_RETARGET = "doasido.retarget"
 
 PT_MAIN = "DOASIDO_PT_main"
 PT_BODY = "DOASIDO_PT_body"
 PT_SETUP = "DOASIDO_PT_setup"
 PT_SOURCE = "DOASIDO_PT_source"
+PT_RETARGET = "DOASIDO_PT_retarget"
+UL_CONTACTS = "DOASIDO_UL_contacts"
 
 #: Sidebar tab of the 3D viewport.
 PANEL_CATEGORY = "Do As I Do"

@@ -11,6 +11,8 @@ Commands:
     bvh    retarget a BVH file onto a new body, key it (root motion too), save; optionally export BVH/FBX.
     bench-motion  render a BVH on a textured body with a known camera, estimate the motion back, score it.
     bench-multiview  triangulate BlazePose from calibrated views, score the monocular estimate against it.
+    bench-retarget  retarget a BVH onto a body of another height, score it against the naive copy.
+    bench-contacts  detect foot contacts in a .trc marker file, score them against force plates (.mot).
 
 Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
 and no output file written or changed.
@@ -128,6 +130,21 @@ def build_parser():
     mv.add_argument(
         "--height", type=float, default=None, help="actor height, m (default: from the triangulation)"
     )
+    bc = sub.add_parser("bench-contacts", help="detect foot contacts in mocap, score against force plates")
+    bc.add_argument("--trc", required=True, type=Path, help="OpenSim .trc marker file (Y up)")
+    bc.add_argument("--grf", required=True, type=Path, help="ground reaction forces .mot (+ .xml beside it)")
+    bc.add_argument("--out", required=True, type=Path, help="output folder for report.json")
+    bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    br = sub.add_parser(
+        "bench-retarget", help="retarget a BVH onto another body: our solver vs the naive copy"
+    )
+    br.add_argument("--motion", required=True, type=Path, help="input .bvh (resampled to 30 fps)")
+    br.add_argument("--target-height", required=True, type=float, help="target standing height, m")
+    br.add_argument("--target-shape", default="", help="other macros, e.g. 'gender=0.2,weight=0.7'")
+    br.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    br.add_argument("--compare-fd", action="store_true", help="also time one window with dense FD Jacobians")
+    br.add_argument("--out", required=True, type=Path, help="output folder for report.json")
+    br.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
     return ap
 
 
@@ -500,12 +517,40 @@ def cmd_bench_multiview(pkg, args):
     return report
 
 
+def cmd_bench_contacts(pkg, args):
+    """Detect foot contacts from heel/toe markers; score them against force plates (bench/bench_contacts)."""
+    path = PACKAGE_ROOT / "bench" / "bench_contacts.py"
+    if not path.is_file():
+        raise sub(pkg, "solvers.errors").SolverInputError(
+            f"bench-contacts needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
+        )
+    spec = importlib.util.spec_from_file_location("doasido_bench_contacts", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench.run(pkg, args)
+
+
+def cmd_bench_retarget(pkg, args):
+    """Retarget a BVH onto a body of another height; score ours and the naive copy (bench/bench_retarget)."""
+    path = PACKAGE_ROOT / "bench" / "bench_retarget.py"
+    if not path.is_file():
+        raise sub(pkg, "solvers.errors").SolverInputError(
+            f"bench-retarget needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
+        )
+    spec = importlib.util.spec_from_file_location("doasido_bench_retarget", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench.run(pkg, args)
+
+
 COMMANDS = {
     "body": cmd_body,
     "demo": cmd_demo,
     "bvh": cmd_bvh,
     "bench-motion": cmd_bench_motion,
     "bench-multiview": cmd_bench_multiview,
+    "bench-contacts": cmd_bench_contacts,
+    "bench-retarget": cmd_bench_retarget,
 }
 
 

@@ -92,5 +92,75 @@ class DOASIDO_PT_source(bpy.types.Panel):
             layout.label(text=src.doasido.status, icon="INFO")
 
 
-CLASSES = (DOASIDO_PT_main, DOASIDO_PT_source, DOASIDO_PT_body)
+class DOASIDO_UL_contacts(bpy.types.UIList):
+    """The scene's contact empties with their residual after the last Retarget."""
+
+    bl_idname = ids.UL_CONTACTS
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        """Joint, frames, kind, residual."""
+        c = item.doasido.contact
+        row = layout.row(align=True)
+        row.label(text=f"{c.joint} {c.frame_start}-{c.frame_end}", icon="EMPTY_AXIS")
+        row.label(text=c.kind.title())
+        row.label(text=f"{c.residual_mm:.1f} mm" if c.residual_mm >= 0 else "–")
+
+    def filter_items(self, context, data, propname):
+        """Only contact empties, sorted by name (the order Retarget and the index use)."""
+        from .retarget import contacts_of
+
+        objects = getattr(data, propname)
+        order = {ob.name: i for i, ob in enumerate(contacts_of(context.scene))}
+        flags = [self.bitflag_filter_item if ob.name in order else 0 for ob in objects]
+        neworder = [order.get(ob.name, len(order) + i) for i, ob in enumerate(objects)]
+        ranks = sorted(range(len(neworder)), key=neworder.__getitem__)
+        pos = [0] * len(ranks)
+        for r, i in enumerate(ranks):
+            pos[i] = r
+        return flags, pos
+
+
+class DOASIDO_PT_retarget(bpy.types.Panel):
+    """Contacts and the space-time retargeting."""
+
+    bl_idname = ids.PT_RETARGET
+    bl_label = "Retarget"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+    bl_parent_id = ids.PT_MAIN
+
+    def draw(self, context):
+        """Bodies, contact list, settings, buttons, the last numbers."""
+        layout = self.layout
+        d = context.scene.doasido
+        col = layout.column(align=True)
+        col.prop(d, "retarget_source")
+        col.prop(d, "retarget_target")
+        row = layout.row(align=True)
+        row.prop(d, "foot_lock", text="")
+        row.operator(ids.OP_DETECT_CONTACTS, icon="SNAP_ON")
+        layout.operator(ids.OP_ADD_CONTACT, icon="EMPTY_AXIS")
+        layout.template_list(ids.UL_CONTACTS, "", bpy.data, "objects", d, "contact_index", rows=4)
+        active = context.active_object
+        if active is not None and active.doasido.role == "CONTACT":
+            box = layout.box()
+            c = active.doasido.contact
+            box.prop(c, "joint")
+            box.prop(c, "kind")
+            row = box.row(align=True)
+            row.prop(c, "frame_start")
+            row.prop(c, "frame_end")
+            box.prop(c, "weight")
+        col = layout.column(align=True)
+        col.prop(d, "alpha_displacement")
+        col.prop(d, "alpha_constraint")
+        col.prop(d, "alpha_regularisation")
+        col.prop(d, "window_seconds")
+        layout.operator(ids.OP_RETARGET, icon="ARMATURE_DATA")
+        if d.retarget_status:
+            layout.label(text=d.retarget_status, icon="INFO")
+
+
+CLASSES = (DOASIDO_PT_main, DOASIDO_PT_source, DOASIDO_PT_body, DOASIDO_UL_contacts, DOASIDO_PT_retarget)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

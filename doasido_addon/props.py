@@ -15,6 +15,18 @@ ROLE_ITEMS = (
     ("NONE", "None", "Not a doasido object"),
     ("BODY", "Body", "Armature of a doasido body; holds its shape"),
     ("BODY_MESH", "Body Mesh", "Skinned mesh of a doasido body"),
+    ("CONTACT", "Contact", "Empty that holds a joint of a target body during Retarget"),
+)
+CONTACT_KINDS = (
+    ("FIXED", "Fixed Point", "The joint stays at the empty (a hand on a box)"),
+    ("MOVING", "Moving Point", "The joint follows the empty's animation"),
+    ("FLOOR", "Floor Contact", "A planted foot: the joint stays at the empty, on the floor"),
+)
+FOOT_LOCK_MODES = (
+    ("auto", "Auto", "Plant feet where they are low and slow"),
+    ("always", "Always", "Plant feet whenever they are low, even if the tracking slides"),
+    ("never", "Never", "No foot contacts"),
+    ("grounding", "Grounding", "No planting; feet only kept out of the floor (no empties)"),
 )
 MODEL_ITEMS = (("MAKEHUMAN", "MakeHuman", "MakeHuman hm08 (CC0) with macro shape parameters"),)
 
@@ -56,6 +68,48 @@ def _shape_prop(name, label, description):
     )
 
 
+def _joint_items(self, context):
+    from ..solvers.skeleton import JOINT_NAMES
+
+    return [(n, n.replace("_", " ").title(), f"SMPL joint {i}") for i, n in enumerate(JOINT_NAMES)]
+
+
+def _is_body(self, ob):
+    return ob.type == "ARMATURE" and ob.doasido.role == "BODY"
+
+
+def _on_contact_index(self, context):
+    from .retarget import contacts_of
+
+    items = contacts_of(self.id_data)
+    if not 0 <= self.contact_index < len(items):
+        return
+    ob = items[self.contact_index]
+    view_layer = context.view_layer
+    if ob.name in view_layer.objects:
+        for other in view_layer.objects.selected:
+            other.select_set(False)
+        ob.select_set(True)
+        view_layer.objects.active = ob
+    self.id_data.frame_set(ob.doasido.contact.frame_start)
+
+
+class DOASIDO_ContactProps(bpy.types.PropertyGroup):
+    """A contact empty's constraint: which target joint, when, how strongly, of which kind."""
+
+    joint: EnumProperty(name="Joint", items=_joint_items, description="The constrained joint of the target")
+    kind: EnumProperty(name="Kind", items=CONTACT_KINDS, default="FIXED")
+    frame_start: IntProperty(name="Start", default=1, description="First constrained scene frame")
+    frame_end: IntProperty(name="End", default=1, description="Last constrained scene frame (inclusive)")
+    weight: FloatProperty(
+        name="Weight", default=100.0, min=0.001, soft_max=1000.0, description="w_c of eq. 5"
+    )
+    body: PointerProperty(name="Target", type=bpy.types.Object, poll=_is_body, description="The target body")
+    residual_mm: FloatProperty(
+        name="Residual", default=-1.0, precision=1, description="Mean distance after the last Retarget, mm"
+    )
+
+
 def _on_source_focal_change(self, context):
     from . import footage
 
@@ -82,6 +136,7 @@ class DOASIDO_ObjectProps(bpy.types.PropertyGroup):
     mesh: PointerProperty(name="Body Mesh", type=bpy.types.Object, description="The skinned body mesh")
     armature: PointerProperty(name="Body Armature", type=bpy.types.Object, description="The body's armature")
     status: StringProperty(name="Status", default="", description="Result of the last doasido action")
+    contact: PointerProperty(type=DOASIDO_ContactProps)
 
 
 class DOASIDO_SceneProps(bpy.types.PropertyGroup):
@@ -124,9 +179,26 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     )
     source_camera: PointerProperty(name="Source Camera", type=bpy.types.Object)
     source_status: StringProperty(name="Source Status", default="", description="Warnings of the last import")
+    # Retargeting (doasido_addon/retarget.py).
+    retarget_source: PointerProperty(
+        name="Source Body",
+        type=bpy.types.Object,
+        poll=_is_body,
+        description="Body whose motion is retargeted",
+    )
+    retarget_target: PointerProperty(
+        name="Target Body", type=bpy.types.Object, poll=_is_body, description="Body that receives the motion"
+    )
+    alpha_displacement: FloatProperty(name="α1 Displacement", default=10.0, min=0.0, description="Eq. 6 α1")
+    alpha_constraint: FloatProperty(name="α2 Contacts", default=5.0, min=0.0, description="Eq. 6 α2")
+    alpha_regularisation: FloatProperty(name="α3 Closeness", default=1.0, min=0.0, description="Eq. 6 α3")
+    window_seconds: FloatProperty(name="Window", default=2.0, min=0.1, max=30.0, unit="TIME_ABSOLUTE")
+    foot_lock: EnumProperty(name="Foot Lock", items=FOOT_LOCK_MODES, default="auto")
+    contact_index: IntProperty(name="Contact", default=-1, update=_on_contact_index)
+    retarget_status: StringProperty(name="Retarget Status", default="")
 
 
-CLASSES = (DOASIDO_ObjectProps, DOASIDO_SceneProps)
+CLASSES = (DOASIDO_ContactProps, DOASIDO_ObjectProps, DOASIDO_SceneProps)
 _register, _unregister = bpy.utils.register_classes_factory(CLASSES)
 
 

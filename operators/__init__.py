@@ -2,12 +2,15 @@
 
 from . import (
     add_body,
+    add_contact,
     apply_demo_pose,
+    detect_contacts,
     estimate_motion,
     export_motion,
     import_bvh,
     import_video,
     reset_body_shape,
+    retarget,
     set_body_height,
 )
 
@@ -20,4 +23,7 @@ MODULES = (
     estimate_motion,
     import_bvh,
     export_motion,
+    add_contact,
+    detect_contacts,
+    retarget,
 )

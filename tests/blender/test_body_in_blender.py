@@ -182,14 +182,21 @@ class _Layout:
     def label(self, **kwargs):
         self.log.append(("label", kwargs.get("text", "")))
 
+    def template_list(self, list_id, _name, data, propname, active_data, active_propname, **kwargs):
+        assert hasattr(bpy.types, list_id), list_id
+        assert hasattr(data, propname) and active_propname in active_data.bl_rna.properties
+        self.log.append(("list", list_id))
+
 
 def test_panels_draw_existing_properties_and_operators(doasido):
     from doasido.doasido_addon import panels
 
     log = []
     for cls in panels.CLASSES:
-        cls.draw(type("P", (), {"layout": _Layout(log)})(), bpy.context)
+        if issubclass(cls, bpy.types.Panel):
+            cls.draw(type("P", (), {"layout": _Layout(log)})(), bpy.context)
     assert ("operator", "doasido.add_body") in log
+    assert ("list", "DOASIDO_UL_contacts") in log and ("operator", "doasido.retarget") in log
     _add()
     log.clear()
     panels.DOASIDO_PT_body.draw(type("P", (), {"layout": _Layout(log)})(), bpy.context)

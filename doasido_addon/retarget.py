@@ -1,0 +1,278 @@
+"""Retargeting in the scene: contact empties, reading the source motion, writing the target's Action.
+
+A contact is an Empty (``Object.doasido.role == "CONTACT"``) whose ``Object.doasido.contact`` group says
+which target joint it holds, over which scene frames, how strongly and of what kind. Its world location
+(animated for "moving" contacts) is where that joint must be. The solver (``solvers.retarget``) works in
+the source armature's space; the target armature takes the source's object transform, so the empties'
+world positions map into that space through the source's ``matrix_world``.
+"""
+
+import time
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy_extras import anim_utils
+from mathutils import Matrix
+
+from ..solvers.errors import SceneError
+from ..solvers.skeleton import JOINT_NAMES
+from . import body, bridge
+
+CONTACT_COLLECTION = "doasido Contacts"
+KIND_TO_SOLVER = {"FIXED": "fixed", "MOVING": "moving", "FLOOR": "fixed"}
+# Floor contacts become fixed points in the armature's space: the empty sits where the planted joint is,
+# on a floor that need not be level in that space (an estimated camera's body frame is tilted).
+
+
+def contacts_of(scene, target=None):
+    """The contact empties of a scene (optionally only those of one target body), sorted by name."""
+    out = [o for o in scene.objects if o.type == "EMPTY" and o.doasido.role == "CONTACT"]
+    if target is not None:
+        out = [o for o in out if o.doasido.contact.body in (None, target)]
+    return sorted(out, key=lambda o: o.name)
+
+
+def _collection(scene):
+    coll = bpy.data.collections.get(CONTACT_COLLECTION)
+    if coll is None:
+        coll = bpy.data.collections.new(CONTACT_COLLECTION)
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def add_contact(scene, target, joint, frame_start, frame_end, location, *, kind="FIXED", weight=100.0):
+    """Create one contact empty at a world location.
+
+    Args:
+        scene: the scene to link it into (collection "doasido Contacts").
+        target: the target body armature it belongs to.
+        joint: SMPL joint name.
+        frame_start: first scene frame, inclusive.
+        frame_end: last scene frame, inclusive.
+        location: (3,) world position, metres.
+        kind: "FIXED", "MOVING" or "FLOOR".
+        weight: constraint weight (the solver's w_c).
+
+    Returns:
+        the Empty.
+    """
+    if joint not in JOINT_NAMES:
+        raise SceneError(f"unknown joint '{joint}'; available: {', '.join(JOINT_NAMES)}")
+    if frame_end < frame_start:
+        raise SceneError(f"contact frames {frame_start}-{frame_end}: the end is before the start")
+    ob = bpy.data.objects.new(f"Contact {joint} {frame_start}-{frame_end}", None)
+    ob.empty_display_type = "SPHERE" if kind != "MOVING" else "ARROWS"
+    ob.empty_display_size = 0.04
+    ob.location = tuple(float(v) for v in location)
+    ob.show_in_front = True
+    d = ob.doasido
+    d.role = "CONTACT"
+    c = d.contact
+    c.joint = joint
+    c.kind = kind
+    c.frame_start = int(frame_start)
+    c.frame_end = int(frame_end)
+    c.weight = float(weight)
+    c.body = target
+    _collection(scene).objects.link(ob)
+    return ob
+
+
+def remove_contacts(objects):
+    """Delete contact empties."""
+    for ob in list(objects):
+        bpy.data.objects.remove(ob, do_unlink=True)
+
+
+def read_motion(arm, frame_start, frame_end):
+    """A body armature's keyed motion, evaluated from its Action at whole frames.
+
+    Returns:
+        pose (F, 24, 3) radians, trans (F, 3) metres (armature space).
+
+    Raises:
+        SceneError: no Action, or a bone channel is missing.
+    """
+    from ..solvers.kinematics import quaternion_to_rotvec
+
+    ad = arm.animation_data
+    if ad is None or ad.action is None:
+        raise SceneError(f"body '{arm.name}' has no motion: estimate or import one first")
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    if bag is None:
+        raise SceneError(f"the Action of '{arm.name}' has no channels for it")
+    frames = np.arange(frame_start, frame_end + 1, dtype=np.float64)
+    quats = np.zeros((frames.size, len(JOINT_NAMES), 4))
+    quats[..., 0] = 1.0
+    trans = np.zeros((frames.size, 3))
+    curves = {(fc.data_path, fc.array_index): fc for fc in bag.fcurves}
+    for j, name in enumerate(JOINT_NAMES):
+        for c in range(4):
+            fc = curves.get((bridge.ROT_PATH.format(name), c))
+            if fc is not None:
+                quats[:, j, c] = [fc.evaluate(f) for f in frames]
+    for c in range(3):
+        fc = curves.get((bridge.LOC_PATH.format(JOINT_NAMES[0]), c))
+        if fc is not None:
+            trans[:, c] = [fc.evaluate(f) for f in frames]
+    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
+    return quaternion_to_rotvec(quats), trans
+
+
+def _world_positions(ob, frames, scene):
+    if ob.animation_data is None or ob.animation_data.action is None:
+        return np.tile(np.array(ob.matrix_world.translation), (len(frames), 1))
+    current = scene.frame_current
+    out = np.empty((len(frames), 3))
+    try:
+        for k, f in enumerate(frames):
+            scene.frame_set(int(f))
+            out[k] = np.array(ob.matrix_world.translation)
+    finally:
+        scene.frame_set(current)
+    return out
+
+
+def constraints_from_empties(scene, source, target, frame_start, frame_end):
+    """Solver constraints from the target's contact empties (clip frame 0 = ``frame_start``).
+
+    Contacts outside the clip are clipped to it; a contact wholly outside is skipped.
+
+    Returns:
+        (constraints, empties) in matching order.
+    """
+    from ..solvers.retarget import Constraint
+
+    inv = np.linalg.inv(np.array(source.matrix_world))
+    out, used = [], []
+    for ob in contacts_of(scene, target):
+        c = ob.doasido.contact
+        lo, hi = max(c.frame_start, frame_start), min(c.frame_end, frame_end)
+        if hi < lo:
+            continue
+        kind = KIND_TO_SOLVER[c.kind]
+        if kind == "moving":
+            world = _world_positions(ob, range(lo, hi + 1), scene)
+        else:
+            world = np.array(ob.matrix_world.translation)[None]
+        local = world @ inv[:3, :3].T + inv[:3, 3]
+        pos = local if kind == "moving" else local[0]
+        out.append(
+            Constraint(
+                kind, c.joint, lo - frame_start, hi - frame_start, weight=float(c.weight), position=pos
+            )
+        )
+        used.append(ob)
+    return out, used
+
+
+@dataclass(frozen=True)
+class RetargetRun:
+    """What one Retarget did.
+
+    Attributes:
+        action: the new Action on the target.
+        result: the solver's RetargetResult.
+        contacts: the empties used, in the result's constraint order.
+        seconds: wall time of read + solve + write.
+    """
+
+    action: object
+    result: object
+    contacts: tuple
+    seconds: float
+
+
+def retarget(context, source, target, *, settings=None):
+    """Solve eq. 6 for the target from the source's motion and the target's contacts; key the result.
+
+    The target's previous retargeted Action (if any) is replaced; the target takes the source's object
+    transform. On failure nothing in the scene changes.
+
+    Raises:
+        SceneError: missing motion or bodies that are not doasido bodies.
+        SolverInputError: from the solver (bad contacts).
+    """
+    from ..solvers.poses import Motion
+    from ..solvers.retarget import retarget_motion
+
+    t0 = time.perf_counter()
+    if body.body_of(source) is not source or body.body_of(target) is not target:
+        raise SceneError("source and target must be doasido body armatures")
+    if source == target:
+        raise SceneError("the target must be another body than the source")
+    lo, hi = _action_range(source)
+    pose, trans = read_motion(source, lo, hi)
+    scene = context.scene
+    constraints, used = constraints_from_empties(scene, source, target, lo, hi)
+    model = body.get_model(context)
+    src_rest = model.rest(body.shape_of(source)).joints
+    tgt_rest = model.rest(body.shape_of(target)).joints
+    fps = scene.render.fps / scene.render.fps_base
+    res = retarget_motion(src_rest, pose, trans, tgt_rest, fps, constraints, settings)
+    old = target.animation_data.action if target.animation_data else None
+    old_matrix = target.matrix_world.copy()
+    try:
+        target.matrix_world = Matrix(np.array(source.matrix_world).tolist())
+        action = body.apply_motion(
+            target, Motion(res.pose, res.trans, fps), frame_start=lo, action_name=f"{target.name} retargeted"
+        )
+    except BaseException:
+        target.matrix_world = old_matrix
+        raise
+    if old is not None and old.users == 0:
+        bpy.data.actions.remove(old)
+    for ob, r in zip(used, res.constraint_residuals, strict=True):
+        ob.doasido.contact.residual_mm = 1000.0 * float(r.mean_m)
+    return RetargetRun(action, res, tuple(used), time.perf_counter() - t0)
+
+
+def _action_range(arm):
+    from .mocap import animated_range
+
+    return animated_range(arm)
+
+
+def detect_contacts(context, source, target, *, mode="auto", replace=True):
+    """Create contact empties for the source motion's foot and hand contacts (for review).
+
+    Positions are the source joints' over the contact, scaled onto the target like the solver's warm start
+    (so a shorter target plants its feet where its own shorter steps land).
+
+    Returns:
+        the new empties.
+    """
+    from ..solvers.contacts import detect_contacts as detect
+    from ..solvers.kinematics import forward_kinematics
+    from ..solvers.retarget import leg_length, scaled_source_joints
+    from ..solvers.skeleton import PARENTS
+
+    lo, hi = _action_range(source)
+    pose, trans = read_motion(source, lo, hi)
+    model = body.get_model(context)
+    src_rest = model.rest(body.shape_of(source)).joints
+    tgt_rest = model.rest(body.shape_of(target)).joints
+    fps = context.scene.render.fps / context.scene.render.fps_base
+    mw = np.array(source.matrix_world)
+    # Detect in world space (Z up, the floor at z = 0 after Estimate Motion / Import BVH).
+    fk = forward_kinematics(PARENTS, src_rest, pose, trans)
+    world = fk.joints @ mw[:3, :3].T + mw[:3, 3]
+    found = detect(world, fps, mode=mode, up="z", floor_height=0.0 if mode != "auto" else None)
+    scaled = scaled_source_joints(src_rest, pose, trans, leg_length(tgt_rest) / leg_length(src_rest))
+    scaled_world = scaled @ mw[:3, :3].T + mw[:3, 3]
+    if replace:
+        remove_contacts(contacts_of(context.scene, target))
+    made = []
+    for c in found:
+        if c.kind == "ground":
+            continue  # grounding keeps feet above the floor only: no planted spot to review
+        spot = scaled_world[c.start : c.end + 1, c.joint].mean(axis=0)
+        kind = "FLOOR" if c.kind == "floor" else "FIXED"
+        weight = 100.0 * max(float(c.weight), 0.1)
+        name = JOINT_NAMES[c.joint]
+        made.append(
+            add_contact(context.scene, target, name, lo + c.start, lo + c.end, spot, kind=kind, weight=weight)
+        )
+    return made

@@ -1,0 +1,81 @@
+"""Retarget in Blender: contact empties in, a keyed target out, residuals shown on the empties."""
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+
+def _bodies(doasido):
+    from doasido.doasido_addon import body
+    from doasido.solvers.poses import demo_motion
+
+    ctx = bpy.context
+    model = body.get_model(ctx)
+    src = body.add_body(ctx, model.shape_default, name="Source").armature
+    body.apply_motion(src, demo_motion(36, fps=24.0), frame_start=1)
+    scene = ctx.scene
+    scene.frame_start, scene.frame_end = 1, 36
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    short = model.solve_height(1.50, model.shape_default).shape
+    tgt = body.add_body(ctx, short, name="Target", location=(1.0, 0.0, 0.0)).armature
+    scene.doasido.retarget_source = src
+    scene.doasido.retarget_target = tgt
+    return src, tgt
+
+
+def test_retarget_needs_two_bodies(doasido):
+    assert not bpy.ops.doasido.retarget.poll()
+    with pytest.raises(RuntimeError, match="Needs a Source body with motion"):
+        bpy.ops.doasido.retarget()
+
+
+def test_contacts_then_retarget_holds_the_hand_and_replaces_the_action(doasido):
+    from doasido.doasido_addon import bridge, retarget
+
+    src, tgt = _bodies(doasido)
+    assert bpy.ops.doasido.detect_contacts() == {"FINISHED"}
+    feet = [o for o in retarget.contacts_of(bpy.context.scene) if o.doasido.contact.kind == "FLOOR"]
+    assert feet, "the demo motion stands on both feet: foot contacts expected"
+    # A hand on a box: the target's left hand held 5 cm in front of where the source's is at frame 20.
+    scene = bpy.context.scene
+    scene.frame_set(20)
+    hand = bridge.read_joints(src, ["left_hand"], [20], scene)[0, 0]
+    mw = np.array(src.matrix_world)
+    spot = mw[:3, :3] @ hand + mw[:3, 3] + np.array([0.0, -0.05, 0.0])
+    box = retarget.add_contact(scene, tgt, "left_hand", 20, 26, spot, kind="FIXED")
+    assert bpy.ops.doasido.retarget() == {"FINISHED"}
+    first = tgt.animation_data.action.name
+    assert "Retargeted 36 frames" in scene.doasido.retarget_status
+    got = bridge.read_joints(tgt, ["left_hand"], range(20, 27), scene)[:, 0]
+    tw = np.array(tgt.matrix_world)
+    world = got @ tw[:3, :3].T + tw[:3, 3]
+    err = np.linalg.norm(world - spot, axis=1)
+    assert err.max() < 0.01
+    assert 0 <= box.doasido.contact.residual_mm < 10.0
+    # Move the empty and run again: a new Action replaces the old one (which is freed).
+    box.location.x += 0.03
+    assert bpy.ops.doasido.retarget() == {"FINISHED"}
+    assert tgt.animation_data.action.name != first
+    assert first not in bpy.data.actions
+    got = bridge.read_joints(tgt, ["left_hand"], [23], scene)[0, 0]
+    assert np.linalg.norm(tw[:3, :3] @ got + tw[:3, 3] - np.array(box.location)) < 0.01
+
+
+def test_add_contact_at_the_current_frame(doasido):
+    from doasido.doasido_addon import bridge
+
+    _src, tgt = _bodies(doasido)
+    scene = bpy.context.scene
+    scene.frame_set(10)
+    assert bpy.ops.doasido.add_contact(joint="right_foot", kind="FLOOR", frames=5) == {"FINISHED"}
+    ob = next(o for o in scene.objects if o.doasido.role == "CONTACT")
+    c = ob.doasido.contact
+    assert (c.joint, c.kind, c.frame_start, c.frame_end, c.body) == ("right_foot", "FLOOR", 10, 14, tgt)
+    foot = bridge.read_joints(tgt, ["right_foot"], [10], scene)[0, 0]
+    tw = np.array(tgt.matrix_world)
+    np.testing.assert_allclose(np.array(ob.location), tw[:3, :3] @ foot + tw[:3, 3], atol=1e-5)
+    # Picking it in the list selects it and jumps to its first frame.
+    scene.frame_set(1)
+    scene.doasido.contact_index = 0
+    assert scene.frame_current == 10 and bpy.context.view_layer.objects.active == ob

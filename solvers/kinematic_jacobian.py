@@ -130,13 +130,19 @@ def point_jacobian(
     )
     axes = parent_rot @ so3_left_jacobian(p)  # (F, J, 3, 3)
     pos = attached_positions(fk, points)  # (F, P, 3)
-    lever = pos[:, :, None, :] - fk.joints[:, None, :, :]  # (F, P, J, 3)
-    mask = ancestors(par)[points.joints]  # (P, J)
-    jac_rot = -skew(lever) @ axes[:, None]  # (F, P, J, 3, 3):  u × d = -[d]_× u
-    jac_rot *= mask[None, :, :, None, None]
-    out = np.empty((n_frames, points.joints.size, 3, 3 + 3 * n_joints))
+    # Only the (point, ancestor) pairs are nonzero: compute those, scatter into the zero Jacobian.
+    pp, aa = np.nonzero(ancestors(par)[points.joints])  # (N,) each
+    u = axes[:, aa]  # (F, N, 3 xyz, 3 i)
+    d = pos[:, pp] - fk.joints[:, aa]  # (F, N, 3) lever
+    cr = np.empty_like(u)  # u_i × d, as (F, N, xyz, i)
+    cr[:, :, 0] = u[:, :, 1] * d[:, :, 2, None] - u[:, :, 2] * d[:, :, 1, None]
+    cr[:, :, 1] = u[:, :, 2] * d[:, :, 0, None] - u[:, :, 0] * d[:, :, 2, None]
+    cr[:, :, 2] = u[:, :, 0] * d[:, :, 1, None] - u[:, :, 1] * d[:, :, 0, None]
+    n_p = points.joints.size
+    out = np.zeros((n_frames, n_p, 3, 3 + 3 * n_joints))
     out[..., :3] = np.eye(3)
-    out[..., 3:] = jac_rot.transpose(0, 1, 3, 2, 4).reshape(n_frames, points.joints.size, 3, 3 * n_joints)
+    rot = out[..., 3:].reshape(n_frames, n_p, 3, n_joints, 3)  # a view: (F, P, xyz, J, i)
+    rot[:, pp, :, aa, :] = cr.transpose(1, 0, 2, 3)
     return out
 
 

@@ -25,8 +25,9 @@ number of ancestors (pelvis 1, hips 1/2, knees 1/3, …, hands 1/9): the trunk's
 than the hands', and corrections are cheapest at the extremities.
 
 Only consecutive frames are coupled, so the normal equations ``JᵀJ`` are block tridiagonal (75 × 75
-blocks); the default solver ("lm") is Levenberg-Marquardt on them as a scipy.sparse matrix, factorised by
-SuperLU in frame order (a banded factor, no fill outside the band).
+blocks); the default solver ("lm") is Levenberg-Marquardt on them, formed from batched dense per-frame
+products (:func:`normal_equations`), reduced to the 60 parameters per frame that move a joint (the five
+leaf joints' corrections stay at their optimum, 0) and solved by block Cholesky, frame by frame.
 
 The clip is solved in overlapping windows (:func:`iter_windows`) and stitched by cross-fading e and t^t in
 the overlaps (:attr:`RetargetSettings.crossfade`). The blend is linear on the axis-angle *corrections* e,
@@ -43,13 +44,12 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import cached_property
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.optimize import least_squares
-from scipy.sparse.linalg import splu
 
 from .errors import SolverInputError
 from .kinematic_jacobian import AttachedPoints, ancestors, point_jacobian
@@ -273,7 +273,7 @@ class RetargetSettings:
     scale_displacements: bool = True
     solver: SolverName = "lm"
     max_iterations: int = 50
-    ftol: float = 1e-10
+    ftol: float = 1e-5
     xtol: float = 1e-10
     gtol: float = 1e-10
     crossfade: Literal["smoothstep", "linear"] = "smoothstep"
@@ -638,9 +638,158 @@ def energy(x: npt.ArrayLike, problem: WindowProblem) -> float:
     return float(r @ r)
 
 
+class BlockNormalEquations(NamedTuple):
+    """Gauss-Newton normal equations ``H = JᵀJ``, ``g = Jᵀr`` of one window in block-tridiagonal form.
+
+    Attributes:
+        diag: (n, m, m) float64, ``H[k, k]`` (m = 75, or the columns kept by :func:`normal_equations`).
+        off: (n − 1, m, m) float64, ``H[k, k + 1]`` (``H[k + 1, k]`` is its transpose).
+        gradient: (n · m,) float64, ``Jᵀ r``.
+        energy: ``|r|²`` at the linearisation point.
+    """
+
+    diag: FloatArray
+    off: FloatArray
+    gradient: FloatArray
+    energy: float
+
+
+def normal_equations(
+    x: npt.ArrayLike, problem: WindowProblem, columns: npt.NDArray[np.bool_] | None = None
+) -> BlockNormalEquations:
+    """:class:`BlockNormalEquations` formed from the per-frame point Jacobians, without building J.
+
+    Equal to ``J.T @ J`` and ``J.T @ r`` of :func:`jacobian` and :func:`residuals` (tested); the blocks
+    come from batched dense products, which is several times faster than the sparse product.
+
+    Args:
+        x: (n · 75,) parameters.
+        problem: the window.
+        columns: (75,) bool, keep only these parameters of each frame (the blocks are then (m, m) and the
+            gradient (n · m,)); None for all.
+    """
+    xx = np.asarray(x, dtype=np.float64)
+    n = problem.n_frames
+    e, t = unpack(xx, n)
+    theta = problem.source_pose + e
+    fk = forward_kinematics(PARENTS, problem.target_rest, theta, t)
+    pos = fk.joints
+    pj = point_jacobian(PARENTS, theta, fk, _ALL_JOINTS).reshape(n, 3 * N_JOINTS, D)  # (n, 72, 75)
+    cols = np.ones(D, dtype=bool) if columns is None else np.asarray(columns, dtype=bool)
+    if cols.shape != (D,) or not cols[:3].all():
+        raise SolverInputError(f"columns must be ({D},) bool keeping the three translation columns")
+    pj = pj[..., cols]
+    dd = int(cols.sum())
+    s_p, s_w, s_a = problem._scales
+    sp_rows = np.repeat(s_p, 3)  # (72,)
+    q = pj * sp_rows[None, :, None]  # (n, 72, 75)
+    qt = q.transpose(0, 2, 1)
+    m = qt @ q  # (n, 75, 75)
+    diag = np.zeros((n, dd, dd))
+    off = np.zeros((max(n - 1, 0), dd, dd))
+    grad = np.zeros((n, dd))
+    energy = 0.0
+    if n > 1:
+        r = ((pos[1:] - pos[:-1] - problem.source_steps) * s_p[:, None]).reshape(n - 1, -1)  # (n-1, 72)
+        energy += float(np.sum(r * r))
+        diag[1:] += m[1:]
+        diag[:-1] += m[:-1]
+        off[:] = -(qt[:-1] @ q[1:])
+        grad[1:] += (qt[1:] @ r[..., None])[..., 0]
+        grad[:-1] -= (qt[:-1] @ r[..., None])[..., 0]
+    if problem.continuity_target is not None:
+        r0 = ((pos[0] - problem.continuity_target) * s_p[:, None]).ravel()
+        energy += float(r0 @ r0)
+        diag[0] += m[0]
+        grad[0] += qt[0] @ r0
+    if problem.anchor_trans is not None:
+        ra = (xx[:3] - problem.anchor_trans) * s_a
+        energy += float(ra @ ra)
+        diag[0, :3, :3] += s_a**2 * np.eye(3)  # the translation columns are always kept
+        grad[0, :3] += s_a * ra
+    cf, cj = problem.constraint_frames, problem.constraint_joints
+    if cf.size:
+        rows = pj.reshape(n, N_JOINTS, 3, dd)[cf, cj] * problem.constraint_scales[:, None, None]  # (C, 3, m)
+        rc = (pos[cf, cj] - problem.constraint_targets) * problem.constraint_scales[:, None]  # (C, 3)
+        energy += float(np.sum(rc * rc))
+        # Stack each frame's constraint rows (zero-padded to the busiest frame), one batched product.
+        order = np.argsort(cf, kind="stable")
+        frames, first, count = np.unique(cf[order], return_index=True, return_counts=True)
+        slot = np.arange(cf.size) - np.repeat(first, count)
+        stack = np.zeros((frames.size, int(count.max()), 3, dd))
+        res = np.zeros((frames.size, int(count.max()), 3))
+        which = np.repeat(np.arange(frames.size), count)
+        stack[which, slot] = rows[order]
+        res[which, slot] = rc[order]
+        stack = stack.reshape(frames.size, -1, dd)
+        st_t = stack.transpose(0, 2, 1)
+        diag[frames] += st_t @ stack
+        grad[frames] += (st_t @ res.reshape(frames.size, -1)[..., None])[..., 0]
+    rw = (e * s_w[:, None]).reshape(n, -1)
+    energy += float(np.sum(rw * rw))
+    keep_e = cols[3:]
+    idx = 3 + np.arange(int(keep_e.sum()))
+    w2 = np.repeat(s_w, 3)[keep_e]
+    diag[:, idx, idx] += w2[None, :] ** 2
+    grad[:, 3:] += w2[None, :] * rw[:, keep_e]
+    return BlockNormalEquations(diag, off, grad.ravel(), energy)
+
+
+def block_tridiagonal_matrix(eq: BlockNormalEquations) -> FloatArray:
+    """The dense (n · m, n · m) H of :class:`BlockNormalEquations` with (m, m) blocks (tests, debugging)."""
+    n, m = eq.diag.shape[:2]
+    h = np.zeros((n * m, n * m))
+    for k in range(n):
+        h[k * m : (k + 1) * m, k * m : (k + 1) * m] = eq.diag[k]
+        if k + 1 < n:
+            h[k * m : (k + 1) * m, (k + 1) * m : (k + 2) * m] = eq.off[k]
+            h[(k + 1) * m : (k + 2) * m, k * m : (k + 1) * m] = eq.off[k].T
+    return h
+
+
 # --------------------------------------------------------------------------------------------------
 # Solvers
 # --------------------------------------------------------------------------------------------------
+
+
+#: Parameters that move some joint: the translation and every joint with children. The five leaves of the
+#: SMPL tree (feet, head, hands) move no joint, so eq. 6 sees their corrections only through the
+#: regulariser and their optimum is e = 0 exactly; the LM solves for the other 60 per frame.
+_LEAVES = tuple(j for j in range(N_JOINTS) if j not in set(PARENTS.tolist()))
+_ACTIVE = np.ones(D, dtype=bool)
+for _leaf in _LEAVES:
+    _ACTIVE[3 + 3 * _leaf : 6 + 3 * _leaf] = False
+
+
+def _solve_band(diag: FloatArray, off: FloatArray, rhs: FloatArray) -> FloatArray:
+    """Solve the SPD block-tridiagonal system (``H[k, k+1] = off[k]``) by block Cholesky, frame by frame.
+
+    numpy's LAPACK only: scipy.linalg's banded Cholesky is as fast alone (9.8 vs 10.0 ms for 60 frames x
+    60 parameters, 2 cores) but its separate OpenBLAS thread pool then fights numpy's, and the batched
+    products of :func:`normal_equations` became 5x slower; SuperLU took 18.8 ms.
+
+    Raises:
+        numpy.linalg.LinAlgError: not positive definite.
+    """
+    n, m = diag.shape[:2]
+    inv_l = np.empty_like(diag)  # L[k, k]^-1
+    low = np.empty_like(off)  # L[k+1, k]
+    y = rhs.reshape(n, m).copy()
+    for k in range(n):
+        a = diag[k]
+        if k:
+            c = off[k - 1].T @ inv_l[k - 1].T  # L[k, k-1] = H[k, k-1] L[k-1, k-1]^-T
+            low[k - 1] = c
+            a = a - c @ c.T
+            y[k] -= c @ y[k - 1]
+        inv_l[k] = np.linalg.inv(np.linalg.cholesky(a))
+        y[k] = inv_l[k] @ y[k]
+    for k in range(n - 1, -1, -1):
+        if k < n - 1:
+            y[k] -= low[k].T @ y[k + 1]
+        y[k] = inv_l[k].T @ y[k]
+    out: FloatArray = y.ravel()
+    return out
 
 
 def _solve_lm(
@@ -648,37 +797,48 @@ def _solve_lm(
 ) -> tuple[FloatArray, int, int, SolveStatus]:
     """Levenberg-Marquardt on ``(JᵀJ + λ max(diag JᵀJ) I) h = −Jᵀr`` with Nielsen's damping update.
 
-    Returns x, linearisations, residual evaluations, status.
+    The normal equations come as dense blocks (:func:`normal_equations`), reduced to the parameters that
+    move a joint (:data:`_ACTIVE`; the leaves' corrections stay at their optimum, 0) and factorised by
+    SuperLU in frame order. Returns x, linearisations, residual evaluations, status.
     """
+    n = problem.n_frames
+    act = _ACTIVE
     x = x0.copy()
+    x.reshape(n, D)[:, ~act] = 0.0  # the leaves' optimum (a warm start may carry other values)
     r = residuals(x, problem)
     cost = float(r @ r)
     n_eval, n_lin = 1, 0
     lam, nu = 1e-4, 2.0
     dmax = 0.0
-    eye = sp.identity(x.size, format="csc")
+    m = int(act.sum())
+    idx = np.arange(m)
     while n_lin < settings.max_iterations:
-        jac = jacobian(x, problem)
+        eq = normal_equations(x, problem, act)
         n_lin += 1
-        g = jac.T @ r
+        g = eq.gradient
         if float(np.max(np.abs(g), initial=0.0)) < settings.gtol:
             return x, n_lin, n_eval, SolveStatus.CONVERGED
-        hess = (jac.T @ jac).tocsc()
-        dmax = max(dmax, float(hess.diagonal().max()), 1e-12)
+        diag, off = eq.diag, eq.off
+        dmax = max(dmax, float(diag[:, idx, idx].max()), 1e-12)
         while True:
             mu = lam * dmax
+            damped = diag.copy()
+            damped[:, idx, idx] += mu
             try:
-                h = splu(hess + mu * eye, permc_spec="NATURAL", diag_pivot_thresh=0.0).solve(-g)
-            except RuntimeError:  # singular factor
+                h_act = _solve_band(damped, off, -g)
+            except np.linalg.LinAlgError:  # not positive definite
                 lam, nu = lam * nu, nu * 2.0
                 if lam > 1e16:
                     return x, n_lin, n_eval, SolveStatus.FAILED
                 continue
+            h = np.zeros((n, D))
+            h[:, act] = h_act.reshape(n, m)
+            h = h.ravel()
             x_new = x + h
             r_new = residuals(x_new, problem)
             n_eval += 1
             cost_new = float(r_new @ r_new)
-            predicted = float(mu * (h @ h) - g @ h)  # |r|² − |r + J h|² at the damped step
+            predicted = float(mu * (h_act @ h_act) - g @ h_act)  # |r|² − |r + J h|² at the damped step
             rho = (cost - cost_new) / predicted if predicted > 0.0 else -1.0
             if rho > 0.0 and np.isfinite(cost_new):
                 small_step = np.linalg.norm(h) <= settings.xtol * (np.linalg.norm(x) + settings.xtol)

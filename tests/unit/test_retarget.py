@@ -12,11 +12,13 @@ from solvers.retarget import (
     Constraint,
     RetargetSettings,
     SolveStatus,
+    block_tridiagonal_matrix,
     energy,
     iter_windows,
     jacobian,
     jacobian_sparsity,
     naive_retarget,
+    normal_equations,
     pack,
     residuals,
     retarget_motion,
@@ -111,6 +113,48 @@ def test_jacobian_matches_finite_differences(bodies, first):
     pattern = jacobian_sparsity(problem).toarray() != 0
     assert not np.any((np.abs(num) > 1e-9) & ~pattern)
     assert pattern.sum() < 0.2 * pattern.size  # genuinely sparse: joints depend on their chain only
+
+
+@pytest.mark.parametrize("first", [True, False])
+def test_block_normal_equations_match_the_sparse_jacobian(bodies, first):
+    """JᵀJ and Jᵀr from the batched dense blocks equal those of the FD-checked sparse J (all or some cols)."""
+    from solvers.retarget import _ACTIVE, _solve_band
+
+    src, tgt = bodies
+    rng = np.random.default_rng(7)
+    motion = demo_motion(10, FPS)
+    constraints = [
+        Constraint("fixed", "left_hand", 1, 6, position=[0.5, 0.2, 0.1]),
+        Constraint("floor", "left_foot", 0, 9),
+        Constraint("floor", "right_foot", 3, 3),
+    ]
+    previous = None if first else (rng.normal(0.0, 0.2, (24, 3)), rng.normal(0.0, 0.1, 3))
+    problem = window_problem(
+        src, motion.pose, motion.trans, tgt, constraints, start=1, stop=9, previous=previous
+    )
+    x = pack(rng.normal(0.0, 0.2, (8, 24, 3)), rng.normal(0.0, 0.2, (8, 3)))
+    jac = jacobian(x, problem).toarray()
+    r = residuals(x, problem)
+    eq = normal_equations(x, problem)
+    jtj = jac.T @ jac
+    np.testing.assert_allclose(block_tridiagonal_matrix(eq), jtj, atol=1e-12 * np.abs(jtj).max())
+    np.testing.assert_allclose(eq.gradient, jac.T @ r, atol=1e-12 * np.abs(jac.T @ r).max())
+    assert eq.energy == pytest.approx(r @ r, rel=1e-12)
+    # The LM's reduced system: only the parameters that move a joint.
+    cols = np.tile(_ACTIVE, 8)
+    red = normal_equations(x, problem, _ACTIVE)
+    np.testing.assert_allclose(
+        block_tridiagonal_matrix(red), jtj[np.ix_(cols, cols)], atol=1e-12 * np.abs(jtj).max()
+    )
+    np.testing.assert_allclose(red.gradient, (jac.T @ r)[cols], atol=1e-12 * np.abs(jac.T @ r).max())
+    # ... and its block Cholesky solve equals a dense solve.
+    damped = red.diag + 1e-3 * np.eye(red.diag.shape[1])
+    h = block_tridiagonal_matrix(red._replace(diag=damped))
+    np.testing.assert_allclose(
+        _solve_band(damped, red.off, red.gradient), np.linalg.solve(h, red.gradient), rtol=1e-8, atol=1e-12
+    )
+    with pytest.raises(SolverInputError, match="translation columns"):
+        normal_equations(x, problem, np.zeros(75, dtype=bool))
 
 
 # ------------------------------------------------------------------------------------------- Known answers

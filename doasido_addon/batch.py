@@ -11,6 +11,7 @@ Commands:
     bvh    retarget a BVH file onto a new body, key it (root motion too), save; optionally export BVH/FBX.
     bench-motion  render a BVH on a textured body with a known camera, estimate the motion back, score it.
     bench-multiview  triangulate BlazePose from calibrated views, score the monocular estimate against it.
+    retarget  retarget a scene's Source motion onto a target body with contacts; save the .blend.
     bench-retarget  retarget a BVH onto a body of another height, score it against the naive copy.
     bench-contacts  detect foot contacts in a .trc marker file, score them against force plates (.mot).
 
@@ -21,8 +22,10 @@ and no output file written or changed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -135,6 +138,22 @@ def build_parser():
     bc.add_argument("--grf", required=True, type=Path, help="ground reaction forces .mot (+ .xml beside it)")
     bc.add_argument("--out", required=True, type=Path, help="output folder for report.json")
     bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
+    rt.add_argument(
+        "--scene", required=True, type=Path, help="input .blend with a Source body that has motion"
+    )
+    rt.add_argument("--source-body", default=None, help="the source armature's name (default: 'Source')")
+    rt.add_argument("--target-body", default=None, help="an existing body in the scene to retarget onto")
+    _shape_args(rt)
+    rt.add_argument(
+        "--contacts",
+        default="scene",
+        help="auto (detect) | none | scene (the empties there, default) | FILE.json",
+    )
+    rt.add_argument("--foot-lock", default="auto", choices=("auto", "always", "never", "grounding"))
+    rt.add_argument("--window", type=float, default=2.0, help="window length, seconds (default 2)")
+    rt.add_argument("--out", required=True, type=Path, help="output .blend")
+    rt.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     br = sub.add_parser(
         "bench-retarget", help="retarget a BVH onto another body: our solver vs the naive copy"
     )
@@ -530,6 +549,88 @@ def cmd_bench_contacts(pkg, args):
     return bench.run(pkg, args)
 
 
+def cmd_retarget(pkg, args):
+    """Open a scene, retarget its source motion onto a target body (new or existing), save."""
+    import bpy
+
+    render = sub(pkg, "doasido_addon.render")
+    body = sub(pkg, "doasido_addon.body")
+    rt = sub(pkg, "doasido_addon.retarget")
+    errors = sub(pkg, "solvers.errors")
+    solver = sub(pkg, "solvers.retarget")
+    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
+    scene_path = Path(args.scene)
+    if not scene_path.is_file() or scene_path.suffix.lower() != ".blend":
+        raise errors.SceneError(f"--scene {scene_path}: not an existing .blend file")
+    contacts_file = None
+    if args.contacts not in ("auto", "none", "scene"):
+        contacts_file = Path(args.contacts)
+        if not contacts_file.is_file():
+            raise errors.SolverInputError(
+                f"--contacts {contacts_file}: no such file (or use auto, none, scene)"
+            )
+    settings = solver.RetargetSettings(window_s=args.window)
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(scene_path))
+    except RuntimeError as err:
+        raise errors.SceneError(f"cannot open {scene_path}: {str(err).splitlines()[0]}") from None
+    ctx = bpy.context
+    name = args.source_body or "Source"
+    src = bpy.data.objects.get(name)
+    if src is None or body.body_of(src) is not src:
+        raise errors.SceneError(f"{scene_path} has no doasido body named '{name}' (pass --source-body)")
+    if args.target_body is not None:
+        tgt = bpy.data.objects.get(args.target_body)
+        if tgt is None or body.body_of(tgt) is not tgt:
+            raise errors.SceneError(f"{scene_path} has no doasido body named '{args.target_body}'")
+    else:
+        tgt = body.add_body(ctx, _shape(pkg, args), name="Target").armature
+    if args.contacts == "auto":
+        rt.detect_contacts(ctx, src, tgt, mode=args.foot_lock)
+    elif args.contacts == "none":
+        rt.remove_contacts(rt.contacts_of(ctx.scene, tgt))
+    elif contacts_file is not None:
+        rt.remove_contacts(rt.contacts_of(ctx.scene, tgt))
+        rt.contacts_from_json(ctx.scene, tgt, contacts_file)
+    run = rt.retarget(ctx, src, tgt, settings=settings, grounding=args.foot_lock == "grounding")
+    res = run.result
+    render.save_blend(args.out)
+    n = int(res.pose.shape[0])
+    return {
+        "command": "retarget",
+        "scene": str(scene_path.resolve()),
+        "blend": str(args.out.resolve()),
+        "source": src.name,
+        "target": tgt.name,
+        "target_height_m": round(tgt.doasido.standing_height, 4),
+        "frames": n,
+        "windows": [
+            {
+                "start": w.start,
+                "stop": w.stop,
+                "status": w.status.value,
+                "iterations": w.iterations,
+                "energy": round(w.final_cost, 6),
+            }
+            for w in res.windows
+        ],
+        "contacts": [
+            {
+                "name": ob.name,
+                "joint": ob.doasido.contact.joint,
+                "kind": ob.doasido.contact.kind,
+                "frames": [ob.doasido.contact.frame_start, ob.doasido.contact.frame_end],
+                "residual_mean_mm": round(1000 * r.mean_m, 3),
+                "residual_max_mm": round(1000 * r.max_m, 3),
+            }
+            for ob, r in zip(run.contacts, res.constraint_residuals, strict=True)
+        ],
+        "solve_s": round(res.timings_s.total_s, 3),
+        "solve_fps": round(n / max(res.timings_s.total_s, 1e-9), 1),
+        "seconds": round(run.seconds, 3),
+    }
+
+
 def cmd_bench_retarget(pkg, args):
     """Retarget a BVH onto a body of another height; score ours and the naive copy (bench/bench_retarget)."""
     path = PACKAGE_ROOT / "bench" / "bench_retarget.py"
@@ -550,6 +651,7 @@ COMMANDS = {
     "bench-motion": cmd_bench_motion,
     "bench-multiview": cmd_bench_multiview,
     "bench-contacts": cmd_bench_contacts,
+    "retarget": cmd_retarget,
     "bench-retarget": cmd_bench_retarget,
 }
 
@@ -569,12 +671,31 @@ def main(argv=None):
         return 2
     pkg = load_package()
     try:
-        report = COMMANDS[args.command](pkg, args)
+        with _stdout_to_stderr():  # Blender's own messages (file reads, renders) must not mix into the JSON
+            report = COMMANDS[args.command](pkg, args)
     except sub(pkg, "solvers.errors").DoAsIDoError as err:
         sys.stderr.write(f"doasido: error: {err}\n")
         return 2
     sys.stdout.write(json.dumps(report, indent=2) + "\n")
     return 0
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """Send file descriptor 1 (C code's stdout included) to stderr for the duration."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no real stdout (embedded): nothing to protect
+        yield
+        return
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 if __name__ == "__main__":

@@ -135,29 +135,48 @@ def _world_positions(ob, frames, scene):
     return out
 
 
-def constraints_from_empties(scene, source, target, frame_start, frame_end):
+def constraints_from_empties(scene, source, target, frame_start, frame_end, *, conflict_m=0.05):
     """Solver constraints from the target's contact empties (clip frame 0 = ``frame_start``).
-
-    Contacts outside the clip are clipped to it; a contact wholly outside is skipped.
 
     Returns:
         (constraints, empties) in matching order.
+
+    Raises:
+        SceneError: naming the empty: no joint, frames outside the motion, or two contacts holding one joint
+            at one frame more than ``conflict_m`` apart.
     """
     from ..solvers.retarget import Constraint
 
+    bpy.context.view_layer.update()  # new or moved empties: bring matrix_world up to date
     inv = np.linalg.inv(np.array(source.matrix_world))
-    out, used = [], []
+    out, used, targets = [], [], {}
     for ob in contacts_of(scene, target):
         c = ob.doasido.contact
-        lo, hi = max(c.frame_start, frame_start), min(c.frame_end, frame_end)
+        if c.joint not in JOINT_NAMES:
+            raise SceneError(f"contact '{ob.name}' has no joint: pick one in its Contact settings")
+        lo, hi = c.frame_start, c.frame_end
         if hi < lo:
-            continue
+            raise SceneError(f"contact '{ob.name}': end frame {hi} is before start frame {lo}")
+        if lo < frame_start or hi > frame_end:
+            raise SceneError(
+                f"contact '{ob.name}': frames {lo}-{hi} are outside the motion's frames "
+                f"{frame_start}-{frame_end}; move them inside"
+            )
         kind = KIND_TO_SOLVER[c.kind]
         if kind == "moving":
             world = _world_positions(ob, range(lo, hi + 1), scene)
         else:
-            world = np.array(ob.matrix_world.translation)[None]
+            world = np.tile(np.array(ob.matrix_world.translation), (hi - lo + 1, 1))
         local = world @ inv[:3, :3].T + inv[:3, 3]
+        for k, f in enumerate(range(lo, hi + 1)):
+            other = targets.get((c.joint, f))
+            gap = np.linalg.norm(other[1] - world[k]) if other is not None else 0.0
+            if other is not None and gap > conflict_m:
+                raise SceneError(
+                    f"contacts '{other[0]}' and '{ob.name}' hold {c.joint} at frame {f} "
+                    f"{100 * gap:.0f} cm apart: remove one or change its frames"
+                )
+            targets[(c.joint, f)] = (ob.name, world[k])
         pos = local if kind == "moving" else local[0]
         out.append(
             Constraint(
@@ -185,25 +204,26 @@ class RetargetRun:
     seconds: float
 
 
-def retarget(context, source, target, *, settings=None):
+def retarget(context, source, target, *, settings=None, grounding=False):
     """Solve eq. 6 for the target from the source's motion and the target's contacts; key the result.
 
     The target's previous retargeted Action (if any) is replaced; the target takes the source's object
-    transform. On failure nothing in the scene changes.
+    transform. On failure nothing in the scene changes. ``grounding`` (the foot-lock preset) also keeps the
+    feet from sinking below the source's floor level (``solvers.retarget.retarget_grounded``; the floor is
+    the scaled source's lowest foot joint, level in the body's space).
 
     Raises:
         SceneError: missing motion or bodies that are not doasido bodies.
         SolverInputError: from the solver (bad contacts).
     """
     from ..solvers.poses import Motion
-    from ..solvers.retarget import retarget_motion
+    from ..solvers.retarget import retarget_grounded, retarget_motion
 
     t0 = time.perf_counter()
-    if body.body_of(source) is not source or body.body_of(target) is not target:
-        raise SceneError("source and target must be doasido body armatures")
-    if source == target:
-        raise SceneError("the target must be another body than the source")
+    _check_bodies(source, target)
     lo, hi = _action_range(source)
+    if hi <= lo:
+        raise SceneError(f"source '{source.name}' has a motion of one frame: nothing to retarget")
     pose, trans = read_motion(source, lo, hi)
     scene = context.scene
     constraints, used = constraints_from_empties(scene, source, target, lo, hi)
@@ -211,7 +231,8 @@ def retarget(context, source, target, *, settings=None):
     src_rest = model.rest(body.shape_of(source)).joints
     tgt_rest = model.rest(body.shape_of(target)).joints
     fps = scene.render.fps / scene.render.fps_base
-    res = retarget_motion(src_rest, pose, trans, tgt_rest, fps, constraints, settings)
+    solve = retarget_grounded if grounding else retarget_motion
+    res = solve(src_rest, pose, trans, tgt_rest, fps, constraints, settings)
     old = target.animation_data.action if target.animation_data else None
     old_matrix = target.matrix_world.copy()
     try:
@@ -227,6 +248,18 @@ def retarget(context, source, target, *, settings=None):
     for ob, r in zip(used, res.constraint_residuals, strict=True):
         ob.doasido.contact.residual_mm = 1000.0 * float(r.mean_m)
     return RetargetRun(action, res, tuple(used), time.perf_counter() - t0)
+
+
+def _check_bodies(source, target):
+    for role, ob in (("source", source), ("target", target)):
+        if ob is None or body.body_of(ob) is not ob:
+            name = "nothing" if ob is None else f"'{ob.name}'"
+            raise SceneError(
+                f"the {role} is {name}, not a doasido body (it has no shape): pick a body made by Add Body, "
+                "Import BVH or Estimate Motion"
+            )
+    if source == target:
+        raise SceneError(f"'{target.name}' is both source and target: pick another Target body")
 
 
 def _action_range(arm):
@@ -249,7 +282,10 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True):
     from ..solvers.retarget import leg_length, scaled_source_joints
     from ..solvers.skeleton import PARENTS
 
+    _check_bodies(source, target)
     lo, hi = _action_range(source)
+    if hi <= lo:
+        raise SceneError(f"source '{source.name}' has a motion of one frame: no contacts to detect")
     pose, trans = read_motion(source, lo, hi)
     model = body.get_model(context)
     src_rest = model.rest(body.shape_of(source)).joints
@@ -275,4 +311,68 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True):
         made.append(
             add_contact(context.scene, target, name, lo + c.start, lo + c.end, spot, kind=kind, weight=weight)
         )
+    return made
+
+
+def contacts_from_json(scene, target, path):
+    """Create contact empties from a JSON file (world coordinates, scene frames).
+
+    Format: ``{"contacts": [{"joint": "left_hand", "start": 20, "end": 26, "kind": "fixed", "weight": 100,
+    "position": [x, y, z]}, …]}``; kind "fixed" / "floor" take ``position``, "moving" takes ``positions``
+    (one [x, y, z] per frame start..end, keyed on the empty). A bare list is accepted too.
+
+    Returns:
+        the new empties (none are created when any entry is bad).
+
+    Raises:
+        SolverInputError: unreadable file or a bad entry (names the entry and the field).
+    """
+    import json
+    from pathlib import Path
+
+    from ..solvers.errors import SolverInputError
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise SolverInputError(f"cannot read contacts from {p}: {err}") from None
+    items = data.get("contacts") if isinstance(data, dict) else data
+    if not isinstance(items, list):
+        raise SolverInputError(f'{p}: expected a list of contacts or {{"contacts": [...]}}')
+    parsed = []
+    for i, c in enumerate(items):
+        where = f"{p.name}: contact {i}"
+        if not isinstance(c, dict):
+            raise SolverInputError(f"{where}: expected an object with joint, start, end, kind, position")
+        kind = str(c.get("kind", "fixed")).upper()
+        if kind not in KIND_TO_SOLVER:
+            raise SolverInputError(
+                f"{where}: unknown kind {c.get('kind')!r}; available: fixed, moving, floor"
+            )
+        joint = c.get("joint")
+        if joint not in JOINT_NAMES:
+            raise SolverInputError(f"{where}: unknown joint {joint!r}; available: {', '.join(JOINT_NAMES)}")
+        try:
+            start, end = int(c["start"]), int(c["end"])
+            weight = float(c.get("weight", 100.0))
+            key = "positions" if kind == "MOVING" else "position"
+            pos = np.asarray(c[key], dtype=np.float64)
+        except (KeyError, TypeError, ValueError) as err:
+            raise SolverInputError(f"{where}: missing or bad field ({err})") from None
+        want = (end - start + 1, 3) if kind == "MOVING" else (3,)
+        if end < start or pos.shape != want or not np.all(np.isfinite(pos)) or not weight > 0:
+            raise SolverInputError(
+                f"{where}: needs start <= end, weight > 0 and finite {key} of shape {want}, got {pos.shape}"
+            )
+        parsed.append((joint, start, end, kind, weight, pos))
+    made = []
+    for joint, start, end, kind, weight, pos in parsed:
+        first = pos[0] if kind == "MOVING" else pos
+        ob = add_contact(scene, target, joint, start, end, first, kind=kind, weight=weight)
+        if kind == "MOVING":
+            for k, f in enumerate(range(start, end + 1)):
+                ob.location = tuple(pos[k])
+                ob.keyframe_insert("location", frame=f)
+        made.append(ob)
     return made

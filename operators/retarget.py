@@ -30,7 +30,10 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
                 window_s=d.window_seconds,
                 weights=RetargetWeights(d.alpha_displacement, d.alpha_constraint, d.alpha_regularisation),
             )
-            run = retarget.retarget(context, source_body(context), target_body(context), settings=settings)
+            run = retarget.retarget(
+                context, source_body(context), target_body(context), settings=settings,
+                grounding=d.foot_lock == "grounding",
+            )  # fmt: skip
         except DoAsIDoError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
@@ -38,8 +41,9 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
         worst = max((r.max_m for r in res.constraint_residuals), default=0.0)
         n = res.pose.shape[0]
         failed = sum(w.status.value == "FAILED" for w in res.windows)
+        converged = sum(w.status.value == "CONVERGED" for w in res.windows)
         msg = (
-            f"Retargeted {n} frames in {len(res.windows)} windows "
+            f"Retargeted {n} frames in {len(res.windows)} windows ({converged} converged) "
             f"({n / max(run.seconds, 1e-9):.0f} frames/s), "
             f"{len(run.contacts)} contacts, worst {1000 * worst:.1f} mm"
             + (f", {failed} windows FAILED" if failed else "")

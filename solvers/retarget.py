@@ -1362,6 +1362,95 @@ def retarget_motion(
     )
 
 
+def retarget_grounded(
+    source_rest: npt.ArrayLike,
+    source_pose: npt.ArrayLike,
+    source_trans: npt.ArrayLike,
+    target_rest: npt.ArrayLike,
+    fps: float,
+    constraints: Sequence[Constraint] = (),
+    settings: RetargetSettings | None = None,
+    *,
+    floor_height: float | None = None,
+    joints: Sequence[int] = FOOT_JOINTS,
+    tolerance_m: float = 0.003,
+    rounds: int = 4,
+) -> RetargetResult:
+    """The "grounding" foot lock: feet may slide but not sink into the floor (an active set).
+
+    Eq. 6 is solved; wherever a foot joint ends below its lowest allowed height (the floor plus the joint's
+    target rest height above the lowest rest foot joint, the "floor" constraint's default) by more than
+    ``tolerance_m``, those frames get a "moving" constraint holding the joint where it was but lifted to
+    that height, and eq. 6 is solved again, up to ``rounds`` times. The inequality becomes equalities on
+    the frames where it is active, as an active-set method does.
+
+    Args:
+        source_rest: (24, 3) float, metres, body space, source rest joints.
+        source_pose: (F, 24, 3) float, radians.
+        source_trans: (F, 3) float, metres, body space.
+        target_rest: (24, 3) float, metres, body space, target rest joints.
+        fps: frames per second.
+        constraints: the user's constraints (as :func:`retarget_motion`).
+        settings: as :func:`retarget_motion`.
+        floor_height: body-space y of the foot-joint level, metres (None: the scaled source's lowest foot
+            joint over the clip, as for "floor" constraints).
+        joints: the joints kept above the floor.
+        tolerance_m: penetration tolerated before a frame is constrained, metres.
+        rounds: most re-solves.
+
+    Returns:
+        RetargetResult of the last solve; ``constraint_residuals`` cover the given constraints only.
+
+    Raises:
+        SolverInputError: as :func:`retarget_motion`, or a bad tolerance / round count.
+    """
+    if not (np.isfinite(tolerance_m) and tolerance_m >= 0.0) or rounds < 0:
+        raise SolverInputError(f"tolerance_m must be >= 0 and rounds >= 0, got {tolerance_m}, {rounds}")
+    user = list(constraints)
+    src = _array("source_rest", source_rest, (N_JOINTS, 3))
+    tgt = _array("target_rest", target_rest, (N_JOINTS, 3))
+    pose = _array("source_pose", source_pose, (None, N_JOINTS, 3))
+    trans = _array("source_trans", source_trans, (pose.shape[0], 3))
+    cfg = settings or RetargetSettings()
+    scale = leg_length(tgt) / leg_length(src) if cfg.scale_displacements else 1.0
+    floor = (
+        float(scaled_source_joints(src, pose, trans, scale)[:, FOOT_JOINTS, 1].min())
+        if floor_height is None
+        else float(floor_height)
+    )
+    rest_foot = float(tgt[FOOT_JOINTS, 1].min())
+    lowest = {j: floor + float(tgt[j, 1] - rest_foot) for j in joints}
+    extra: list[Constraint] = []
+    res = retarget_motion(src, pose, trans, tgt, fps, user, cfg)
+    for _ in range(rounds):
+        pos = forward_kinematics(PARENTS, tgt, res.pose, res.trans).joints
+        added = 0
+        for j, y_min in lowest.items():
+            for a, b in _runs(pos[:, j, 1] < y_min - tolerance_m):
+                held = pos[a : b + 1, j].copy()
+                held[:, 1] = y_min
+                extra.append(Constraint("moving", int(j), a, b, position=held))
+                added += 1
+        if not added:
+            break
+        res = retarget_motion(src, pose, trans, tgt, fps, user + extra, cfg)
+    return RetargetResult(
+        pose=res.pose,
+        trans=res.trans,
+        windows=res.windows,
+        constraint_residuals=res.constraint_residuals[: len(user)],
+        timings_s=res.timings_s,
+        scale=res.scale,
+    )
+
+
+def _runs(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """Inclusive (start, end) runs of True."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1).tolist(), (np.flatnonzero(d == -1) - 1).tolist(), strict=True))
+
+
 def naive_retarget(
     source_rest: npt.ArrayLike,
     source_pose: npt.ArrayLike,

@@ -58,3 +58,50 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message, doasi
     assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
     assert message in lines[0]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, doasido):
+    from test_bench_motion import write_bvh
+
+    motion = tmp_path / "step.bvh"
+    write_bvh(motion, n=40)
+    src = tmp_path / "src.blend"
+    r = run("bvh", "--motion", str(motion), "--out", str(src))
+    assert r.returncode == 0, r.stderr
+    # A hand held still at a spot 4 cm from where the source's is (world space, Z up; scene frames 10-20).
+    spot = [0.2, -0.04, 0.9]
+    contacts = tmp_path / "hand on box.json"
+    contacts.write_text(json.dumps({"contacts": [
+        {"joint": "left_hand", "start": 10, "end": 20, "kind": "fixed", "position": spot}]}))  # fmt: skip
+    out = tmp_path / "out é.blend"
+    r = run("retarget", "--scene", str(src), "--source-body", "Body", "--height", "1.5",
+            "--contacts", str(contacts), "--out", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)  # nothing but the JSON on stdout
+    assert report["frames"] == 40 and abs(report["target_height_m"] - 1.5) < 0.005
+    (hand,) = report["contacts"]
+    assert hand["joint"] == "left_hand" and hand["residual_max_mm"] < 10.0
+    assert all(w["status"] == "CONVERGED" for w in report["windows"])
+    assert out.stat().st_size > 100_000
+    # Bad input: one line, exit 2, nothing written or changed.
+    stamp = out.stat().st_mtime_ns
+    bad = tmp_path / "bad.json"
+    bad.write_text('[{"joint": "left_hand", "start": 5, "end": 2, "position": [0, 0, 0]}]')
+    unknown = tmp_path / "unknown.json"
+    unknown.write_text('[{"joint": "left_paw", "start": 1, "end": 2, "position": [0, 0, 0]}]')
+    for args, message in (
+        (["--contacts", str(bad), "--out", str(tmp_path / "x.blend")], "needs start <= end"),
+        (
+            ["--contacts", str(unknown), "--out", str(tmp_path / "x.blend")],
+            "contact 0: unknown joint 'left_paw'",
+        ),
+        (["--contacts", str(contacts), "--out", str(out)], "--overwrite"),
+        (["--out", str(tmp_path / "y.blend")], "no doasido body named 'Source'"),
+    ):
+        named = ["--source-body", "Body"] if "Source" not in message else []
+        r = run("retarget", "--scene", str(src), *named, *args)
+        lines = [ln for ln in r.stderr.splitlines() if ln.startswith("doasido: error: ")]
+        assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
+    assert out.stat().st_mtime_ns == stamp
+    assert not (tmp_path / "x.blend").exists() and not (tmp_path / "y.blend").exists()

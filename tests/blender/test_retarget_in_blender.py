@@ -79,3 +79,71 @@ def test_add_contact_at_the_current_frame(doasido):
     scene.frame_set(1)
     scene.doasido.contact_index = 0
     assert scene.frame_current == 10 and bpy.context.view_layer.objects.active == ob
+
+
+def _state(tgt):
+    """What Retarget may change: the target's Action and transform, and the contact residuals."""
+    from doasido.doasido_addon import retarget
+
+    bpy.context.view_layer.update()
+    ad = tgt.animation_data
+    contacts = retarget.contacts_of(bpy.context.scene)
+    return (
+        ad.action.name if ad and ad.action else None,
+        tuple(round(v, 9) for row in tgt.matrix_world for v in row),
+        tuple((o.name, o.doasido.contact.residual_mm) for o in contacts),
+    )
+
+
+@pytest.mark.parametrize(
+    ("setup", "message"),
+    [
+        ("frames_outside", "frames 30-50 are outside the motion's frames 1-36; move them inside"),
+        ("end_before_start", "end frame 3 is before start frame 8"),
+        ("contradictory", "hold left_hand at frame 12 30 cm apart: remove one or change its frames"),
+        ("no_shape", "not a doasido body (it has no shape)"),
+        ("one_frame", "has a motion of one frame"),
+    ],
+)
+def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, setup, message):
+    from doasido.doasido_addon import retarget
+
+    src, tgt = _bodies(doasido)
+    scene = bpy.context.scene
+    if setup == "frames_outside":
+        retarget.add_contact(scene, tgt, "left_hand", 30, 50, (0.3, 0.0, 1.0))
+    elif setup == "end_before_start":
+        ob = retarget.add_contact(scene, tgt, "left_hand", 8, 9, (0.3, 0.0, 1.0))
+        ob.doasido.contact.frame_end = 3
+    elif setup == "contradictory":
+        retarget.add_contact(scene, tgt, "left_hand", 10, 14, (0.3, 0.0, 1.0))
+        retarget.add_contact(scene, tgt, "left_hand", 12, 20, (0.6, 0.0, 1.0))
+    elif setup == "no_shape":
+        plain = bpy.data.objects.new("Plain Rig", bpy.data.armatures.new("Plain Rig"))
+        scene.collection.objects.link(plain)
+        scene.doasido.retarget_target = None
+        for o in bpy.context.view_layer.objects.selected:
+            o.select_set(False)
+        bpy.context.view_layer.objects.active = plain
+        with pytest.raises(RuntimeError, match="Pick a Target body"):  # the button says why
+            bpy.ops.doasido.retarget()
+        before = _state(tgt)
+        from doasido.solvers.errors import SceneError
+
+        with pytest.raises(SceneError, match=r"'Plain Rig', not a doasido body \(it has no shape\)"):
+            retarget.retarget(bpy.context, src, plain)
+        assert _state(tgt) == before
+        return
+    elif setup == "one_frame":
+        from bpy_extras import anim_utils
+        from doasido.doasido_addon import body
+        from doasido.solvers.poses import demo_motion
+
+        body.apply_motion(src, demo_motion(2), frame_start=1)  # then drop frame 2: a one-frame motion
+        ad = src.animation_data
+        for fc in anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot).fcurves:
+            fc.keyframe_points.remove(fc.keyframe_points[1])
+    before = _state(tgt)
+    with pytest.raises(RuntimeError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        bpy.ops.doasido.retarget()
+    assert _state(tgt) == before

@@ -21,6 +21,7 @@ from solvers.retarget import (
     normal_equations,
     pack,
     residuals,
+    retarget_grounded,
     retarget_motion,
     scaled_source_joints,
     stitch,
@@ -328,3 +329,28 @@ def test_bad_input_raises_clear_errors(bodies):
         run(solver="ceres")
     with pytest.raises(SolverInputError, match=r"list of Constraint objects"):
         run(constraints=Constraint("floor", "left_foot", 0, 3))
+
+
+def test_grounding_keeps_the_feet_out_of_the_floor(bodies):
+    """A source that sinks 6 cm into the floor mid-clip: plain eq. 6 follows it, grounding does not."""
+    from solvers.retarget import FOOT_JOINTS
+
+    src, tgt = bodies
+    pose, trans = _walk(src, n=60)
+    trans = trans.copy()
+    trans[20:40, 1] -= 0.06 * np.sin(np.linspace(0.0, np.pi, 20))
+    floor = float(scaled_source_joints(src, pose, trans, 1.0)[:20, FOOT_JOINTS, 1].min())
+    settings = RetargetSettings(scale_displacements=False)
+    plain = retarget_motion(src, pose, trans, tgt, FPS, (), settings)
+    grounded = retarget_grounded(src, pose, trans, tgt, FPS, (), settings, floor_height=floor)
+    rest_foot = tgt[list(FOOT_JOINTS), 1].min()
+    lowest = floor + tgt[list(FOOT_JOINTS), 1] - rest_foot  # each foot joint's allowed minimum
+
+    def depth(res):
+        y = _joints(tgt, res.pose, res.trans)[:, list(FOOT_JOINTS), 1]
+        return float((lowest - y).max())
+
+    assert depth(plain) > 0.03  # the plain solve sinks with the source
+    assert depth(grounded) < 0.005  # within the 3 mm tolerance plus the solve's residual
+    with pytest.raises(SolverInputError, match="tolerance_m"):
+        retarget_grounded(src, pose, trans, tgt, FPS, tolerance_m=-1.0)

@@ -342,17 +342,23 @@ def cmd_bvh(pkg, args):
     return report
 
 
-def cmd_bench_motion(pkg, args):
-    """Render a BVH on a textured body, estimate the motion from the clip, score it (bench/bench_motion)."""
-    path = PACKAGE_ROOT / "bench" / "bench_motion.py"
+def _bench_module(pkg, name):
+    """Load ``bench/<name>.py`` from the checkout (the extension zip leaves bench/ out)."""
+    path = PACKAGE_ROOT / "bench" / f"{name}.py"
     if not path.is_file():
+        command = name.replace("_", "-")
         raise sub(pkg, "solvers.errors").SolverInputError(
-            f"bench-motion needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
+            f"{command} needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
         )
-    spec = importlib.util.spec_from_file_location("doasido_bench_motion", path)
+    spec = importlib.util.spec_from_file_location(f"doasido_{name}", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    return bench.run(pkg, args, _resolution(pkg, args.size))
+    return bench
+
+
+def cmd_bench_motion(pkg, args):
+    """Render a BVH on a textured body, estimate the motion from the clip, score it (bench/bench_motion)."""
+    return _bench_module(pkg, "bench_motion").run(pkg, args, _resolution(pkg, args.size))
 
 
 def _video_fps(path):
@@ -538,15 +544,7 @@ def cmd_bench_multiview(pkg, args):
 
 def cmd_bench_contacts(pkg, args):
     """Detect foot contacts from heel/toe markers; score them against force plates (bench/bench_contacts)."""
-    path = PACKAGE_ROOT / "bench" / "bench_contacts.py"
-    if not path.is_file():
-        raise sub(pkg, "solvers.errors").SolverInputError(
-            f"bench-contacts needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
-        )
-    spec = importlib.util.spec_from_file_location("doasido_bench_contacts", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench.run(pkg, args)
+    return _bench_module(pkg, "bench_contacts").run(pkg, args)
 
 
 def cmd_retarget(pkg, args):
@@ -633,15 +631,7 @@ def cmd_retarget(pkg, args):
 
 def cmd_bench_retarget(pkg, args):
     """Retarget a BVH onto a body of another height; score ours and the naive copy (bench/bench_retarget)."""
-    path = PACKAGE_ROOT / "bench" / "bench_retarget.py"
-    if not path.is_file():
-        raise sub(pkg, "solvers.errors").SolverInputError(
-            f"bench-retarget needs {path} from the doasido checkout (the extension zip leaves bench/ out)"
-        )
-    spec = importlib.util.spec_from_file_location("doasido_bench_retarget", path)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench.run(pkg, args)
+    return _bench_module(pkg, "bench_retarget").run(pkg, args)
 
 
 COMMANDS = {

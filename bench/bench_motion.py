@@ -307,11 +307,20 @@ def _stdout_to_stderr():
         os.close(saved)
 
 
-def render_clip(scene, out_dir, n_frames, size, samples):
+def render_clip(scene, out_dir, n_frames, size, samples, *, background=None, masks=None):
     """Render frames 1..N with Cycles CPU, encode ``out_dir/clip.avi`` (MJPG, q 95) at 30 fps.
 
+    Args:
+        scene: the scene (its camera renders).
+        out_dir: folder for the clip (frames go to a temporary subfolder, removed after).
+        n_frames: frames 1..N.
+        size: (width, height) pixels.
+        samples: Cycles samples per pixel.
+        background: (3,) BGR 0-255: render with a transparent film and composite over this colour.
+        masks: a list that receives each frame's (H, W) bool alpha > 0.5 mask (with ``background``).
+
     Returns:
-        (video path, seconds spent rendering).
+        (video path, seconds spent rendering, frames written).
     """
     import bpy
     import cv2
@@ -332,7 +341,8 @@ def render_clip(scene, out_dir, n_frames, size, samples):
     tmp.mkdir(parents=True)
     r.image_settings.media_type = "IMAGE"
     r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGB"
+    scene.render.film_transparent = background is not None
+    r.image_settings.color_mode = "RGB" if background is None else "RGBA"
     r.filepath = str(tmp / "f_")
     r.use_file_extension = True
     t0 = time.perf_counter()
@@ -345,7 +355,15 @@ def render_clip(scene, out_dir, n_frames, size, samples):
     writer = cv2.VideoWriter(str(part), cv2.VideoWriter_fourcc(*"MJPG"), FPS, tuple(size))
     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
     for f in files:
-        writer.write(cv2.imread(str(f), cv2.IMREAD_COLOR))
+        if background is None:
+            writer.write(cv2.imread(str(f), cv2.IMREAD_COLOR))
+            continue
+        rgba = cv2.imread(str(f), cv2.IMREAD_UNCHANGED).astype(np.float32)
+        a = rgba[..., 3:4] / 255.0
+        frame = rgba[..., :3] * a + np.asarray(background, np.float32) * (1.0 - a)
+        writer.write(np.clip(frame + 0.5, 0, 255).astype(np.uint8))
+        if masks is not None:
+            masks.append(a[..., 0] > 0.5)
     writer.release()
     os.replace(part, video)
     shutil.rmtree(tmp, ignore_errors=True)

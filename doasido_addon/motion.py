@@ -56,6 +56,68 @@ class FootageRef:
         return ref
 
 
+def read_frames(frames_dir, n_frames, cancelled=None, indices=None):
+    """Yield the cached JPEG frames (BGR uint8) 1..n, or only the 0-based ``indices``; stop when cancelled.
+
+    Raises:
+        FootageError: a frame is unreadable (the cache was damaged: import again).
+    """
+    import cv2
+
+    from ..solvers.video import frame_name
+
+    for i in range(n_frames) if indices is None else indices:
+        if cancelled is not None and cancelled.is_set():
+            return
+        img = cv2.imread(str(Path(frames_dir) / frame_name(int(i) + 1)), cv2.IMREAD_COLOR)
+        if img is None:
+            raise FootageError(f"frame {int(i) + 1} of {frames_dir} is unreadable: import the video again")
+        yield img
+
+
+def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pin=None, progress=None,
+               cancelled=None):  # fmt: skip
+    """The tracked person's BlazePose results for decoded footage, from the pose cache or computed (no bpy).
+
+    Args:
+        frames_dir: the footage cache folder.
+        n_frames: frames in it.
+        footage_hash: the footage's content hash (the cache key).
+        fps: frame rate.
+        pose_model: "lite", "full" or "heavy".
+        pin: (frame index from 0, x, y) image pixels to follow the person there, or None.
+        progress: callable(fraction in [0, 1]) or None.
+        cancelled: threading.Event or None; when set, returns None.
+
+    Returns:
+        solvers.pose_video.PoseTrack, or None when cancelled.
+    """
+    from ..solvers.assets import cache_dir
+    from ..solvers.blazepose import BlazePose
+    from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
+    from ..solvers.tracking import Pin
+
+    pin_tag = "auto" if pin is None else "pin-{}-{:.0f}-{:.0f}".format(*pin)
+    key = f"{footage_hash}:{pose_model}:{pin_tag}:v{POSE_CACHE_VERSION}"
+    name = f"{footage_hash[:32]}-{pose_model}-{pin_tag}-v{POSE_CACHE_VERSION}.npz"
+    path = cache_dir() / "pose" / name
+    track = load_pose_track(path, key) if path.is_file() else None
+    if track is not None:
+        return track
+    model = BlazePose.from_models(pose_model)
+    pinned = None if pin is None else Pin(frame=int(pin[0]), point=(pin[1], pin[2]))
+    frames = prefetch(read_frames(frames_dir, n_frames, cancelled))
+    job = PoseVideoJob(frames, model, fps=fps, cache_key=key, pin=pinned)
+    for step in job.steps():
+        if progress is not None:
+            progress(step.frames_read / n_frames)
+        if cancelled is not None and cancelled.is_set():
+            return None
+    track = job.result()
+    track.save(path)
+    return track
+
+
 class SourceMotionJob:
     """Pose tracking then motion estimation, as steps (no bpy: safe in a worker thread).
 
@@ -83,44 +145,14 @@ class SourceMotionJob:
         self.error: Exception | None = None
         self.timings: dict[str, float] = {}
 
-    def _frames(self):
-        import cv2
-
-        from ..solvers.video import frame_name
-
-        for i in range(1, self.footage.n_frames + 1):
-            if self.cancelled.is_set():
-                return
-            img = cv2.imread(str(self.footage.frames_dir / frame_name(i)), cv2.IMREAD_COLOR)
-            if img is None:
-                raise FootageError(
-                    f"frame {i} of {self.footage.frames_dir} is unreadable: import the video again"
-                )
-            yield img
-
     def _pose_track(self):
-        from ..solvers.assets import cache_dir
-        from ..solvers.blazepose import BlazePose
-        from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
-        from ..solvers.tracking import Pin
+        def progress(frac):
+            self.progress = 0.7 * frac
 
-        pin_tag = "auto" if self.pin is None else "pin-{}-{:.0f}-{:.0f}".format(*self.pin)
-        key = f"{self.footage.hash}:{self.pose_model}:{pin_tag}:v{POSE_CACHE_VERSION}"
-        name = f"{self.footage.hash[:32]}-{self.pose_model}-{pin_tag}-v{POSE_CACHE_VERSION}.npz"
-        path = cache_dir() / "pose" / name
-        track = load_pose_track(path, key) if path.is_file() else None
-        if track is not None:
-            return track
-        model = BlazePose.from_models(self.pose_model)
-        pin = None if self.pin is None else Pin(frame=int(self.pin[0]), point=(self.pin[1], self.pin[2]))
-        job = PoseVideoJob(prefetch(self._frames()), model, fps=self.footage.fps, cache_key=key, pin=pin)
-        for step in job.steps():
-            self.progress = 0.7 * step.frames_read / self.footage.n_frames
-            if self.cancelled.is_set():
-                return None
-        track = job.result()
-        track.save(path)
-        return track
+        return pose_track(
+            self.footage.frames_dir, self.footage.n_frames, self.footage.hash, self.footage.fps,
+            self.pose_model, pin=self.pin, progress=progress, cancelled=self.cancelled,
+        )  # fmt: skip
 
     def steps(self):
         """Run, yielding after each frame / window; sets :attr:`result` (or stops early when cancelled)."""

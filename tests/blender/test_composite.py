@@ -1,0 +1,367 @@
+"""Render + composite over a plate (issue #6 §2): lighting, shadow catcher, compositor, MP4/PNG, Poisson."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+cv2 = pytest.importorskip("cv2")
+
+W, H = 96, 72
+GREY = 128
+#: Plate frame f (1-based) has a top strip coding f in its blue channel (BGR order below).
+STRIP_ROWS = 10
+#: Towards the test's sun, world frame: behind the body (+Y), a little left, 30° high.
+SUN_TO_LIGHT_WORLD = (-0.2, 0.85, 0.5)
+#: Floor points (z = 0) in the body's shadow (the torso's) and in full light, for that sun.
+IN_SHADOW = ((0.4, -1.6, 0.0), (0.4, -1.8, 0.0), (0.4, -2.0, 0.0))
+IN_LIGHT = ((-1.2, -1.7, 0.0), (-1.2, -1.0, 0.0))
+
+
+def _strip_blue(f):
+    return 40 + 50 * f
+
+
+@pytest.fixture()
+def composite(doasido):
+    from doasido.doasido_addon import composite
+
+    return composite
+
+
+# ------------------------------------------------------------------ estimate_lighting (numpy only)
+
+
+def _encode_srgb(lin):
+    lin = np.clip(lin, 0.0, 1.0)
+    return np.where(lin <= 0.0031308, lin * 12.92, 1.055 * lin ** (1 / 2.4) - 0.055)
+
+
+def test_uniform_grey_plate_is_neutral_ambient_light(composite):
+    plate = np.full((48, 64, 3), GREY, np.uint8)
+    est = composite.estimate_lighting(plate)
+    np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
+    assert est.sun_strength == pytest.approx(0.0, abs=1e-9)
+    y = float(composite.srgb_to_linear(GREY / 255))
+    assert est.mean_luminance == pytest.approx(y)
+    assert est.ambient == pytest.approx(y / 0.18)
+    assert est.fit_r2 == pytest.approx(1.0)
+    # No gradient: the default key, above and in front of the camera.
+    np.testing.assert_allclose(est.sun_direction_cam, composite.DEFAULT_LIGHT_DIR_CAM)
+
+
+@pytest.mark.parametrize(
+    ("axis", "bright_first", "expect"),
+    [(1, True, (-1, 0)), (1, False, (1, 0)), (0, True, (0, 1)), (0, False, (0, -1))],
+    ids=["left", "right", "top", "bottom"],
+)
+def test_brightness_gradient_gives_the_light_side(composite, axis, bright_first, expect):
+    ramp = np.linspace(200, 60, (48, 64)[axis])
+    if not bright_first:
+        ramp = ramp[::-1]
+    img = np.broadcast_to(ramp[:, None] if axis == 0 else ramp[None, :], (48, 64))
+    plate = np.repeat(img[..., None], 3, axis=2).astype(np.uint8)
+    est = composite.estimate_lighting(plate)
+    d = est.sun_direction_cam
+    assert d[0] * expect[0] + d[1] * expect[1] > 0.9, d
+    assert est.sun_strength > 0.1
+    np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
+
+
+def test_known_answer_from_the_shading_model(composite):
+    """A float plate made by the order-1 model itself gives its ambient, sun and direction back."""
+    h, w, albedo, ambient, sun = 48, 64, 0.3, 0.4, 1.5
+    light = np.array([-0.5, 0.6, 0.62])
+    light /= np.linalg.norm(light)
+    half = w / 2
+    u = ((np.arange(w) + 0.5) - w / 2) / half
+    v = (h / 2 - (np.arange(h) + 0.5)) / half
+    uu, vv = np.meshgrid(u, v)
+    n = np.stack([uu, vv, np.ones_like(uu)], -1) / np.sqrt(uu**2 + vv**2 + 1)[..., None]
+    y = albedo * (ambient + sun / math.pi * (0.25 + 0.5 * n @ light))
+    warm = np.array([1.2, 1.0, 0.7]) / (np.array([1.2, 1.0, 0.7]) @ composite.LUMA)
+    plate = _encode_srgb(y[..., None] * warm)
+    est = composite.estimate_lighting(plate, mean_albedo=albedo, minkowski_p=1.0)
+    assert est.ambient == pytest.approx(ambient, rel=1e-6)
+    assert est.sun_strength == pytest.approx(sun, rel=1e-6)
+    np.testing.assert_allclose(est.sun_direction_cam, light, atol=1e-6)
+    assert est.fit_r2 == pytest.approx(1.0)
+    np.testing.assert_allclose(est.illuminant_rgb, warm, rtol=1e-6)  # grey world on a grey world
+
+
+def test_estimate_lighting_rejects_bad_plates(composite):
+    from doasido.solvers.errors import SolverInputError
+
+    with pytest.raises(SolverInputError, match=r"\(H, W, 3\)"):
+        composite.estimate_lighting(np.zeros((10, 10)))
+    with pytest.raises(SolverInputError, match="black"):
+        composite.estimate_lighting(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(SolverInputError, match="dtype"):
+        composite.estimate_lighting(np.zeros((10, 10, 3), np.int32))
+
+
+# ------------------------------------------------------------------ poisson_blend (numpy/cv2 only)
+
+
+def _textured(h, w, seed):
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3)).astype(np.uint8), (0, 0), 2)
+
+
+@pytest.mark.parametrize("mode", ["normal", "mixed"])
+def test_poisson_blend_keeps_the_plate_outside_the_mask(composite, mode):
+    plate = _textured(60, 80, 1)
+    rgba = np.zeros((60, 80, 4), np.uint8)
+    yy, xx = np.mgrid[:60, :80]
+    disc = (yy - 30) ** 2 + (xx - 70) ** 2 < 15**2  # runs off the right edge
+    stripes = np.where((xx // 3) % 2 == 0, 230, 30).astype(np.uint8)  # the "character": strong gradients
+    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = stripes
+    rgba[disc, 3] = 255
+    out = composite.poisson_blend(plate, rgba, mode=mode, dilate_px=2)
+    assert out.shape == plate.shape and out.dtype == np.uint8
+    grown = cv2.dilate(disc.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    np.testing.assert_array_equal(out[~grown], plate[~grown])
+    # Inside, the character's gradients are there (Poisson keeps gradients, not colours).
+    inner = cv2.erode(disc.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    corr = np.corrcoef(out[inner].mean(axis=1), stripes[inner])[0, 1]
+    assert corr > 0.8, corr
+
+
+def test_poisson_blend_of_the_plate_itself_is_the_plate(composite):
+    """A render equal to the plate clones back in place, unshifted (seamlessClone's centring)."""
+    plate = _textured(61, 79, 2)  # odd sizes: the bounding-box centre rounds
+    rgba = np.zeros((61, 79, 4), np.uint8)
+    rgba[..., :3] = plate[..., ::-1]
+    rgba[8:40, 10:33, 3] = 255
+    out = composite.poisson_blend(plate, rgba)
+    assert np.abs(out.astype(int) - plate).max() <= 3
+    empty = composite.poisson_blend(plate, np.zeros_like(rgba))
+    np.testing.assert_array_equal(empty, plate)
+
+
+# ------------------------------------------------------------------ the Blender pipeline
+
+
+def _write_plate(folder, n=3):
+    frames = []
+    for f in range(1, n + 1):
+        img = np.full((H, W, 3), GREY, np.uint8)  # BGR
+        img[:STRIP_ROWS, :, 0] = _strip_blue(f)
+        cv2.imwrite(str(folder / f"plate_{f:04d}.png"), img)
+        frames.append(img)
+    return folder / "plate_0001.png", frames
+
+
+def _pixel(scene, cam, xyz):
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    p = world_to_camera_view(scene, cam, Vector(xyz))
+    col, row = int(p.x * W), int((1.0 - p.y) * H)
+    assert 0 <= col < W and 0 <= row < H and p.z > 0, (xyz, p)
+    return row, col
+
+
+def _scene_with_body(doasido, composite, tmp_path):
+    from doasido.doasido_addon import body
+
+    first, plates = _write_plate(tmp_path)
+    body.add_body(bpy.context)  # T-pose, soles at z = 0, facing −Y
+    sc = bpy.context.scene
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    sc.collection.objects.link(cam)
+    cam.location = (0.0, -7.0, 2.0)
+    cam.rotation_euler = (math.radians(77.0), 0.0, 0.0)
+    sc.camera = cam
+    sc.frame_start, sc.frame_end = 1, 3
+    composite.setup_render(sc, resolution=(W, H), samples=2, denoise=False)
+    bpy.context.view_layer.update()
+    est = composite.estimate_lighting(plates[0][STRIP_ROWS:, :, ::-1])
+    # A sun 30° high behind the body: its shadow falls towards the camera, onto open floor.
+    to_light_world = np.array(SUN_TO_LIGHT_WORLD) / np.linalg.norm(SUN_TO_LIGHT_WORLD)
+    rot_world_from_cam = np.array(cam.matrix_world.to_3x3())
+    est = dataclasses.replace(
+        est, sun_strength=6.0, sun_direction_cam=rot_world_from_cam.T @ to_light_world, ambient=0.3
+    )
+    floor = composite.add_shadow_catcher(sc)
+    lights = composite.apply_lighting(sc, est)
+    tree = composite.build_compositor(sc, first, 3, lighting=est)
+    return sc, cam, plates, floor, lights, tree
+
+
+def test_render_composite_over_plate_to_mp4_and_pngs(doasido, composite, tmp_path):
+    from doasido.solvers.errors import OutputError
+
+    sc, cam, plates, floor, lights, _tree = _scene_with_body(doasido, composite, tmp_path)
+    assert floor.is_shadow_catcher and abs(floor.matrix_world.translation.z) < 1e-9
+    lo, hi = composite.camera_floor_rect(sc)
+    assert lo[0] < -2.0 and hi[0] > 2.0 and lo[1] < -6.5 and hi[1] > 10.0
+    assert 29.0 < lights.sun_elevation_deg < 31.0
+    mp4, pngs = tmp_path / "out.mp4", tmp_path / "png"
+    res = composite.render_video(sc, mp4, png_dir=pngs)
+    assert res.n_frames == 3 and [p.name for p in res.png_paths] == [f"frame_000{f}.png" for f in (1, 2, 3)]
+    assert not list(tmp_path.glob(".*part*"))  # the temporary folder is gone
+
+    frames = [cv2.imread(str(p)) for p in res.png_paths]
+    for f, (img, plate) in enumerate(zip(frames, plates, strict=True), start=1):
+        assert img.shape == (H, W, 3)
+        # Above the horizon, away from the body: the plate, bit-exact, and the right frame of the sequence.
+        np.testing.assert_array_equal(img[:STRIP_ROWS, :20], plate[:STRIP_ROWS, :20])
+        assert int(img[2, 5, 0]) == _strip_blue(f)
+    img = frames[0].astype(int)
+    # The body where it is: skin (R > B) instead of the grey plate.
+    for z in (0.95, 1.3):
+        r, c = _pixel(sc, cam, (0.0, 0.0, z))
+        assert img[r, c, 2] > img[r, c, 0] + 15, img[r, c]  # the plate is neutral grey: R == B
+    # The shadow catcher darkens the floor where the torso's shadow falls...
+    shadow = [img[_pixel(sc, cam, p)].mean() for p in IN_SHADOW]
+    assert max(shadow) < GREY - 25, shadow
+    # ...and leaves the lit floor beside it as it was.
+    lit = [img[_pixel(sc, cam, p)].mean() for p in IN_LIGHT]
+    assert min(lit) > GREY - 4, lit
+
+    cap = cv2.VideoCapture(str(mp4))
+    n, first = 0, None
+    while True:
+        ok, fr = cap.read()
+        if not ok:
+            break
+        first = fr if first is None else first
+        n += 1
+    cap.release()
+    assert n == 3 and first.shape == (H, W, 3)
+    assert abs(int(first[2, 5, 0]) - _strip_blue(1)) < 10  # lossy H.264, but the same picture
+
+    # Never overwrite without overwrite=True; nothing is touched.
+    before = (mp4.read_bytes(), res.png_paths[0].read_bytes())
+    with pytest.raises(OutputError, match="exists"):
+        composite.render_video(sc, mp4)
+    with pytest.raises(OutputError, match="exists"):
+        composite.render_video(sc, tmp_path / "other.mp4", png_dir=pngs)
+    assert not (tmp_path / "other.mp4").exists()
+    assert (mp4.read_bytes(), res.png_paths[0].read_bytes()) == before
+    sc.frame_end = 1
+    again = composite.render_video(sc, mp4, overwrite=True)
+    assert again.n_frames == 1 and mp4.read_bytes() != before[0]
+
+
+def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composite, tmp_path):
+    from doasido.solvers.errors import FootageError, SolverInputError
+
+    first, plates = _write_plate(tmp_path, n=2)
+    sc = bpy.context.scene
+    composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
+    mine = bpy.data.node_groups.new("user comp", "CompositorNodeTree")
+    mine.nodes.new("CompositorNodeRLayers")
+    t1 = composite.build_compositor(sc, first, 2)
+    n_nodes = len(t1.nodes)
+    t2 = composite.build_compositor(sc, first, 2, shadow="alpha")
+    assert t1 == t2 and sc.compositing_node_group == t2
+    assert sorted(g.name for g in bpy.data.node_groups) == sorted([composite.TREE_NAME, "user comp"])
+    assert len(mine.nodes) == 1 and len(t2.nodes) == n_nodes - 3  # no shadow clamp, multiply, region mask
+    assert not sc.view_layers[0].cycles.use_pass_shadow_catcher
+    assert len([i for i in bpy.data.images if i.filepath.endswith("plate_0001.png")]) == 1
+    plate = t2.nodes["Plate"]
+    assert (plate.frame_start, plate.frame_duration, plate.frame_offset) == (1, 2, 0)
+    assert plate.image.source == "SEQUENCE"
+    later = tmp_path / "plate_000005.jpg"  # a sequence numbered from 5, as JPEG with 6 digits
+    cv2.imwrite(str(later), plates[0])
+    t3 = composite.build_compositor(sc, later, 2)
+    assert t3 == t1 and (t3.nodes["Plate"].frame_start, t3.nodes["Plate"].frame_offset) == (1, 4)
+    with pytest.raises(FootageError, match="not found"):
+        composite.build_compositor(sc, tmp_path / "nope_0001.png", 2)
+    with pytest.raises(SolverInputError, match="shadow"):
+        composite.build_compositor(sc, first, 2, shadow="soft")
+
+
+def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, composite, tmp_path):
+    from doasido.doasido_addon import render
+
+    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    composite.build_compositor(sc, tmp_path / "plate_0001.png", 3, shadow="alpha")
+    sc.frame_set(1)
+    out = render.render_still(sc, tmp_path / "still.png")
+    img = cv2.imread(str(out)).astype(int)
+    np.testing.assert_array_equal(img[:STRIP_ROWS, :20], plates[0][:STRIP_ROWS, :20])
+    shadow = [img[_pixel(sc, cam, p)].mean() for p in IN_SHADOW]
+    assert max(shadow) < GREY - 25, shadow
+
+
+def test_failed_render_leaves_nothing(doasido, composite, tmp_path, monkeypatch):
+    first, _plates = _write_plate(tmp_path, n=1)
+    sc = bpy.context.scene
+    sc.camera = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    sc.collection.objects.link(sc.camera)
+    composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
+    composite.build_compositor(sc, first, 1)
+    before = sorted(tmp_path.rglob("*"))
+
+    class _Ops:  # a render that writes part of its output, then fails
+        def render(self, **_kw):
+            Path(bpy.context.scene.render.filepath + "0001-0001.mp4").write_bytes(b"partial")
+            raise RuntimeError("Error: simulated render failure")
+
+    monkeypatch.setattr(composite.bpy.ops, "render", _Ops())
+    with pytest.raises(RuntimeError, match="simulated"):
+        composite.render_video(sc, tmp_path / "out" / "v.mp4", png_dir=tmp_path / "out" / "png")
+    monkeypatch.undo()
+    assert sorted(p for p in tmp_path.rglob("*") if p.name != "out") == before
+    assert not list((tmp_path / "out").iterdir())
+    assert sc.render.image_settings.media_type == "IMAGE" and len(sc.compositing_node_group.nodes) == 11
+
+
+def test_render_border_traces_only_around_body_and_shadow(doasido, composite, tmp_path):
+    from doasido.doasido_addon import body
+
+    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
+    border = composite.fit_render_border(sc, [mesh], margin_px=2)
+    assert border is not None and 0.1 < border.fraction < 0.8
+    assert sc.render.use_border and not sc.render.use_crop_to_border
+    for p in (*IN_SHADOW, (0.0, 0.0, 1.3)):  # the shadow and the body are inside the region
+        r, c = _pixel(sc, cam, p)
+        assert border.min_x * W <= c <= border.max_x * W and border.min_y * H <= H - r <= border.max_y * H
+    sc.frame_end = 1
+    res = composite.render_video(sc, tmp_path / "b.mp4", png_dir=tmp_path / "png")
+    img = cv2.imread(str(res.png_paths[0])).astype(int)
+    x0, x1 = int(border.min_x * W), int(np.ceil(border.max_x * W))
+    y0, y1 = H - int(np.ceil(border.max_y * H)), H - int(border.min_y * H)  # rows, top down
+    outside = np.ones((H, W), bool)
+    outside[y0:y1, x0:x1] = False
+    assert outside.any()
+    # Outside the border: the plate exactly (the Shadow Catcher pass is 0 there and must not blacken it).
+    np.testing.assert_array_equal(img[outside], plates[0].astype(int)[outside])
+    assert max(img[_pixel(sc, cam, p)].mean() for p in IN_SHADOW) < GREY - 25
+    r, c = _pixel(sc, cam, (0.0, 0.0, 1.3))
+    assert img[r, c, 2] > img[r, c, 0] + 15
+    # Bodies filling the frame: no border.
+    body.add_body(bpy.context, location=(0.0, -6.0, 0.0), name="Near")
+    near = next(o for o in sc.objects if o.type == "MESH" and o.name.startswith("Near"))
+    assert composite.fit_render_border(sc, [mesh, near]) is None and not sc.render.use_border
+
+
+def test_render_settings_and_checks_before_rendering(doasido, composite, tmp_path):
+    from doasido.solvers.errors import OutputError, SceneError, SolverInputError
+
+    sc = bpy.context.scene
+    assert composite.setup_render(sc)  # the defaults: 720p, 8 samples, OIDN FAST on the CPU
+    c = sc.cycles
+    assert (sc.render.resolution_x, sc.render.resolution_y, c.samples, c.device) == (1280, 720, 8, "CPU")
+    assert c.use_denoising and (c.denoiser, c.denoising_quality) == ("OPENIMAGEDENOISE", "FAST")
+    assert sc.render.film_transparent and sc.view_settings.view_transform == "Standard"
+    with pytest.raises(SolverInputError, match="AgX"):
+        composite.setup_render(sc, view_transform="Filmic")
+    composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
+    assert not c.use_denoising
+    with pytest.raises(OutputError, match=r"\.mp4"):
+        composite.render_video(sc, tmp_path / "x.avi")
+    with pytest.raises(SceneError, match="camera"):
+        composite.render_video(sc, tmp_path / "x.mp4")
+    sc.camera = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    sc.collection.objects.link(sc.camera)
+    with pytest.raises(SceneError, match="build_compositor"):
+        composite.render_video(sc, tmp_path / "x.mp4")
+    assert not list(tmp_path.iterdir())

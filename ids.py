@@ -15,12 +15,14 @@ OP_ESTIMATE_MOTION = "doasido.estimate_motion"
 OP_ADD_CONTACT = "doasido.add_contact"
 OP_DETECT_CONTACTS = "doasido.detect_contacts"
 OP_RETARGET = "doasido.retarget"
+OP_BUILD_TARGET = "doasido.build_target"
 
 PT_MAIN = "DOASIDO_PT_main"
 PT_BODY = "DOASIDO_PT_body"
 PT_SETUP = "DOASIDO_PT_setup"
 PT_SOURCE = "DOASIDO_PT_source"
 PT_RETARGET = "DOASIDO_PT_retarget"
+PT_TARGET = "DOASIDO_PT_target"
 UL_CONTACTS = "DOASIDO_UL_contacts"
 
 #: Sidebar tab of the 3D viewport.

@@ -11,7 +11,9 @@ Commands:
     bvh    retarget a BVH file onto a new body, key it (root motion too), save; optionally export BVH/FBX.
     bench-motion  render a BVH on a textured body with a known camera, estimate the motion back, score it.
     bench-multiview  triangulate BlazePose from calibrated views, score the monocular estimate against it.
+    build-target  fit a textured target body to one or more videos of the person; save the .blend + PNG.
     retarget  retarget a scene's Source motion onto a target body with contacts; save the .blend.
+    bench-target  render a synthetic textured turnaround, build the target back, score shape and texture.
     bench-retarget  retarget a BVH onto a body of another height, score it against the naive copy.
     bench-contacts  detect foot contacts in a .trc marker file, score them against force plates (.mot).
 
@@ -138,6 +140,16 @@ def build_parser():
     bc.add_argument("--grf", required=True, type=Path, help="ground reaction forces .mot (+ .xml beside it)")
     bc.add_argument("--out", required=True, type=Path, help="output folder for report.json")
     bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    bt = sub.add_parser("build-target", help="fit a textured target body to videos of the person")
+    bt.add_argument("--video", required=True, type=Path, action="append", help="a video (repeat for views)")
+    bt.add_argument("--height", type=float, default=None, help="the person's standing height, m")
+    bt.add_argument("--calibration", type=Path, default=None, help="Qualisys .qca of synchronised views")
+    bt.add_argument(
+        "--focal-length", type=float, default=28.0, help="35 mm-equiv. focal of uncalibrated videos"
+    )
+    bt.add_argument("--texture-size", type=int, default=1024, choices=(1024, 2048))
+    bt.add_argument("--out", required=True, type=Path, help="output .blend (the texture PNG goes beside it)")
+    bt.add_argument("--overwrite", action="store_true", help="replace existing output files")
     rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
     rt.add_argument(
         "--scene", required=True, type=Path, help="input .blend with a Source body that has motion"
@@ -154,6 +166,16 @@ def build_parser():
     rt.add_argument("--window", type=float, default=2.0, help="window length, seconds (default 2)")
     rt.add_argument("--out", required=True, type=Path, help="output .blend")
     rt.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    bg = sub.add_parser(
+        "bench-target", help="synthetic turnaround: build the target back, score shape/texture"
+    )
+    bg.add_argument("--out", required=True, type=Path, help="folder for clip.avi and report.json")
+    bg.add_argument(
+        "--shape", default=None, help="true macros, e.g. 'gender=0.2,height=0.3' (default: a short woman)"
+    )
+    bg.add_argument("--frames", type=int, default=48, help="frames of the turnaround (default 48)")
+    bg.add_argument("--samples", type=int, default=8, help="Cycles samples (default 8)")
+    bg.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
     br = sub.add_parser(
         "bench-retarget", help="retarget a BVH onto another body: our solver vs the naive copy"
     )
@@ -547,6 +569,59 @@ def cmd_bench_contacts(pkg, args):
     return _bench_module(pkg, "bench_contacts").run(pkg, args)
 
 
+def texture_path_for(blend):
+    """Where build-target writes the texture: ``<name>_texture.png`` beside the .blend."""
+    blend = Path(blend)
+    return blend.with_name(f"{blend.stem}_texture.png")
+
+
+def cmd_build_target(pkg, args):
+    """Decode, track, fit and texture the target person from one or more videos; save the .blend."""
+    import bpy
+
+    render = sub(pkg, "doasido_addon.render")
+    target = sub(pkg, "doasido_addon.target")
+    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
+    tex_path = texture_path_for(args.out)
+    render.check_output(tex_path, overwrite=args.overwrite, suffixes=(".png",))
+    job = target.BuildTargetJob(
+        args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
+        texture_size=args.texture_size,
+    )  # fmt: skip
+    for _ in job.steps():
+        pass
+    _new_scene()
+    arm, summary = target.apply_target(bpy.context, job, tex_path)
+    render.save_blend(args.out)
+    build = job.result
+    fit = build.fit
+    return {
+        "command": "build-target",
+        "videos": [str(Path(v).resolve()) for v in args.video],
+        "blend": str(args.out.resolve()),
+        "texture": str(tex_path.resolve()),
+        "height_m": round(fit.height_m, 4),
+        "height_given_m": args.height,
+        "shape": dict(
+            zip(
+                sub(pkg, "solvers.makehuman").SHAPE_NAMES,
+                [round(float(v), 4) for v in fit.shape],
+                strict=True,
+            )
+        ),
+        "silhouette_iou": [round(v.silhouette_iou, 4) for v in fit.views],
+        "keypoint_rms_px": [round(v.keypoint_rms_px, 3) for v in fit.views],
+        "frames_fitted": [len(v.frames) for v in fit.views],
+        "texture_size": int(build.texture.image.shape[0]),
+        "texture_unseen_fraction": round(float(build.texture.unseen_fraction), 4),
+        "face_enhanced": build.face is not None,
+        "warnings": build.warnings,
+        "timings_s": {k: round(v, 3) for k, v in build.timings.items()},
+        "summary": summary,
+        "armature": arm.name,
+    }
+
+
 def cmd_retarget(pkg, args):
     """Open a scene, retarget its source motion onto a target body (new or existing), save."""
     import bpy
@@ -629,6 +704,14 @@ def cmd_retarget(pkg, args):
     }
 
 
+def cmd_bench_target(pkg, args):
+    """Render a textured turnaround of a known body, build the target back, score it (bench/bench_target)."""
+    bench = _bench_module(pkg, "bench_target")
+    if args.shape is None:
+        args.shape = bench.DEFAULT_SHAPE
+    return bench.run(pkg, args)
+
+
 def cmd_bench_retarget(pkg, args):
     """Retarget a BVH onto a body of another height; score ours and the naive copy (bench/bench_retarget)."""
     return _bench_module(pkg, "bench_retarget").run(pkg, args)
@@ -641,7 +724,9 @@ COMMANDS = {
     "bench-motion": cmd_bench_motion,
     "bench-multiview": cmd_bench_multiview,
     "bench-contacts": cmd_bench_contacts,
+    "build-target": cmd_build_target,
     "retarget": cmd_retarget,
+    "bench-target": cmd_bench_target,
     "bench-retarget": cmd_bench_retarget,
 }
 

@@ -92,6 +92,25 @@ class DOASIDO_PT_source(bpy.types.Panel):
             layout.label(text=src.doasido.status, icon="INFO")
 
 
+class DOASIDO_PT_target(bpy.types.Panel):
+    """Build the target character from videos of the person."""
+
+    bl_idname = ids.PT_TARGET
+    bl_label = "Target"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+    bl_parent_id = ids.PT_MAIN
+
+    def draw(self, context):
+        """The Build Target button and the last build's numbers."""
+        layout = self.layout
+        layout.operator(ids.OP_BUILD_TARGET, icon="OUTLINER_OB_ARMATURE")
+        ob = bpy.data.objects.get("Target")
+        if ob is not None and ob.doasido.role == "BODY" and ob.doasido.status:
+            layout.label(text=ob.doasido.status, icon="INFO")
+
+
 class DOASIDO_UL_contacts(bpy.types.UIList):
     """The scene's contact empties with their residual after the last Retarget."""
 
@@ -162,5 +181,12 @@ class DOASIDO_PT_retarget(bpy.types.Panel):
             layout.label(text=d.retarget_status, icon="INFO")
 
 
-CLASSES = (DOASIDO_PT_main, DOASIDO_PT_source, DOASIDO_PT_body, DOASIDO_UL_contacts, DOASIDO_PT_retarget)
+CLASSES = (
+    DOASIDO_PT_main,
+    DOASIDO_PT_source,
+    DOASIDO_PT_body,
+    DOASIDO_PT_target,
+    DOASIDO_UL_contacts,
+    DOASIDO_PT_retarget,
+)
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

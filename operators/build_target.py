@@ -1,0 +1,127 @@
+"""Build Target: the target person's shaped, textured body from one or more videos (paper §3.3)."""
+
+import time
+from pathlib import Path
+
+import bpy
+from bpy.props import CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from .. import ids
+from ..doasido_addon import target
+from ..solvers.errors import DoAsIDoError
+
+
+class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
+    """Fit a body and a texture to videos of the target person (several files = several views; Esc cancels)"""
+
+    bl_idname = ids.OP_BUILD_TARGET
+    bl_label = "Build Target"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filter_glob: StringProperty(default="*.mp4;*.mov;*.avi;*.mkv;*.webm;*.m4v", options={"HIDDEN"})
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"HIDDEN", "SKIP_SAVE"})
+    directory: StringProperty(subtype="DIR_PATH", options={"HIDDEN", "SKIP_SAVE"})
+    height: FloatProperty(
+        name="Height",
+        description="Standing height of the target person; 0 estimates it from the videos",
+        default=0.0,
+        min=0.0,
+        max=2.6,
+        unit="LENGTH",
+    )
+    texture_size: EnumProperty(
+        name="Texture",
+        items=(("1024", "1024²", "Default"), ("2048", "2048²", "Sharper, slower")),
+        default="1024",
+    )
+    calibration: StringProperty(
+        name="Calibration", subtype="FILE_PATH", description="Optional Qualisys .qca of synchronised views"
+    )
+
+    @classmethod
+    def poll(cls, context):
+        """Object Mode only."""
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode")
+            return False
+        return True
+
+    def _videos(self):
+        if self.files and self.directory:
+            return [Path(self.directory) / f.name for f in self.files if f.name]
+        return [Path(self.filepath)]
+
+    def execute(self, context):
+        """Headless: run synchronously. In the UI: a worker thread, progress in the status bar."""
+        self.t0 = time.perf_counter()
+        try:
+            self.job = target.BuildTargetJob(
+                self._videos(),
+                height_m=self.height if self.height > 0 else None,
+                calibration=self.calibration or None,
+                texture_size=int(self.texture_size),
+            )
+            if bpy.app.background or context.window is None:
+                for _ in self.job.steps():
+                    pass
+                return self._finish(context)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.thread = self.job.run_in_thread()
+        wm = context.window_manager
+        self.timer = wm.event_timer_add(0.2, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _finish(self, context):
+        arm, summary = target.apply_target(context, self.job)
+        for ob in context.view_layer.objects.selected:
+            ob.select_set(False)
+        arm.select_set(True)
+        context.view_layer.objects.active = arm
+        context.scene.doasido.retarget_target = arm
+        self.report({"INFO"}, f"{summary} ({time.perf_counter() - self.t0:.1f} s)")
+        for w in self.job.result.warnings:
+            self.report({"WARNING"}, w)
+        return {"FINISHED"}
+
+    def modal(self, context, event):
+        """Poll the worker; ESC cancels and leaves the scene unchanged."""
+        wm = context.window_manager
+        if event.type == "ESC":
+            self.job.cancelled.set()
+            self._end(context)
+            self.report({"WARNING"}, "Build Target cancelled; the scene is unchanged")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        wm.progress_update(int(100 * self.job.progress))
+        context.workspace.status_text_set(
+            f"doasido: {self.job.stage} {100 * self.job.progress:.0f}% (Esc cancels)"
+        )
+        if self.thread.is_alive():
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        if self.job.error is not None:
+            if isinstance(self.job.error, DoAsIDoError):
+                self.report({"ERROR"}, str(self.job.error))
+                return {"CANCELLED"}
+            raise self.job.error
+        try:
+            return self._finish(context)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+
+    def _end(self, context):
+        wm = context.window_manager
+        wm.event_timer_remove(self.timer)
+        wm.progress_end()
+        context.workspace.status_text_set(None)
+
+
+CLASSES = (DOASIDO_OT_build_target,)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,0 +1,1819 @@
+"""Body shape of the target person from video: keypoints and silhouettes of one or several views.
+
+No bpy. Frames and units:
+    * camera frame: OpenCV's, x right, y down, z forward, metres; image pixels with the origin at the
+      top-left corner of the top-left pixel (u right, v down); mask pixels are image pixels times
+      ``mask_scale`` (mask pixel (row i, column j) has its centre at image pixel ``(j + ½, i + ½) / s``).
+    * fit frame: the frame the body's root pose lives in. For a calibrated view (``T_cam_from_world``
+      given) it is the world, metres; for an uncalibrated (monocular) view it is the body space of
+      :mod:`solvers.motion_fit`, seen by the camera as ``q_cam = R_CAM_FROM_BODY @ p_fit``.
+    * body space: MakeHuman / SMPL, Y up, facing +Z, left +X, metres. Poses are SMPL axis-angle
+      (24, 3) radians, each joint in its parent's frame; translations are the root translation.
+
+Inputs: one or several :class:`TargetView`. Synchronised calibrated views share one pose per frame (in
+the world); every other view has its own poses. Only up to ``max_frames`` frames per pose group are
+fitted (:func:`select_frames`: evenly spread, the best-seen frame of each run).
+
+Unknowns: one shape β (the six MakeHuman macros in [0, 1], :mod:`solvers.makehuman`) shared by every
+frame and view, and per selected frame a pose block of D = 75 parameters ``(τ (3), ω_0 … ω_23 (72))``;
+τ is the root translation, or for a block seen by one camera the root joint's position relative to
+that camera over the body scale (:class:`ShapeProblem`), so that a change of height slides the body
+along the camera's rays. Parameters: ``x = (β (6), block_0 (75), …, block_{B-1} (75))``.
+
+Energy (residual rows, all unitless):
+    1. keypoints, (K, 2): ``s_k (π(K (R q_l + t)) − x_l) / σ_kp`` for the BlazePose landmarks the body
+       carries (:func:`solvers.landmarks.makehuman_correspondence`), Cauchy-robust; s_k² = visibility ×
+       trust. Joint-centre landmarks are the shaped joints; the mesh landmarks (nose, eyes, ears,
+       heels, toes) are anchored to a rest vertex by index plus a fixed offset, so they follow β.
+    2. model contour → observed silhouette, (A,): ``s_a (d(π(v_a)) − o_a) / σ_sil`` with d the signed
+       distance (image pixels, + outside) to the observed mask's boundary, bilinear on the mask grid,
+       over the posed mesh's contour-generator vertices that project onto the outer boundary of the
+       rendered model silhouette; o_a is the vertex's own signed distance to the rendered model outline
+       (contour vertices of a polygon mesh lie up to a pixel inside it; without o the term inflated the
+       body). Cauchy-robust.
+    3. observed silhouette → model contour, (C,): ``s_c (n_c · (π(v_c) − c) − o_c) / σ_sil`` for the
+       observed boundary points c (outward normal n_c), each matched to its nearest model contour
+       vertex v_c. 2 and 3 are a symmetric chamfer between the two outlines; each (frame, view) weighs
+       as ``contour_points`` rows per direction whatever its sampling.
+    4. pose prior, (B, 69): ``sqrt(λ_prior) ω_j`` for j ≥ 1 (joint limits are box constraints).
+    5. shape prior, (6,): ``sqrt(λ_shape) (β − β_0)``; and when the height H is given, (1,):
+       ``(height(β) − H) / σ_h`` (σ_h = 1 mm). At the end the height macro is re-solved exactly
+       (:meth:`MakeHumanBody.solve_height`, the other macros kept) so the body has height H to 0.1 mm;
+       the poses are not refitted after that sub-millimetre change.
+
+Solver: each frame is initialised from its keypoints alone (several headings from an A-pose, batched
+per-frame LM of :func:`solvers.motion_fit.fit_frames`, linear root translations over all its views);
+then three stages of ICP-style Gauss-Newton / Levenberg-Marquardt: keypoints with β free; keypoints and
+silhouettes with β fixed; both with β free. Each linearisation renders the model silhouettes
+(:func:`render_silhouette`), picks the contour vertices and the observed-to-model matches (held fixed
+for that step), and forms the normal equations with exact pose derivatives (skinning × FK × projection
+× distance-field gradient) and β derivatives from forward differences of the rest body; the pose
+blocks are eliminated (Schur complement) to a 6 × 6 system in β. A joint step rather than an
+alternation (poses by LM, β by a derivative-free search, which was not tried): β and the depths are
+coupled, and each β trial would need the poses re-fitted. The τ reparametrisation brought the
+monocular height macro to its plateau in about 5 linearisations instead of about 20.
+
+Measured (synthetic, 360 × 480 images, masks at scale 0.5, 1 px keypoint noise, 2 shared cores; the
+test settings ``contour_points=150``, 8/4/10 iterations, ≈ 6-8 s a fit):
+    * turnaround, one uncalibrated camera, 12 frames, height given: height exact, rest-vertex error
+      0.5-3.4 mm after rigid alignment (the default macros with that height: 8.5 mm), IoU 0.97;
+    * the same without the height: the shape up to scale is found (0.8-2.3 mm after a similarity
+      alignment) but not the size: height −2.5 to −7.4 cm. One camera sees a body and a larger one
+      farther away alike, and MakeHuman's height macro is close to a pure scale (the 2.05 m body and
+      a 1.96 m one differ by 3.4 mm after scaling): give the height, or use calibrated views;
+    * two calibrated views, 6 frames, height not given: height within 0.4 cm, vertex error 0.9-1.7 mm.
+
+Not done: free-form vertex offsets for clothing or hair (``TargetFit.offsets`` is None); lens
+distortion (undistort the keypoints and masks first).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from .body_model import RestBody
+from .camera import MIN_DEPTH_M, R_CAM_FROM_BODY, project
+from .errors import SolverInputError, TrackingError
+from .kinematic_jacobian import AttachedPoints, ancestors, attached_positions, so3_left_jacobian
+from .kinematics import FKResult, FloatArray, forward_kinematics
+from .landmarks import N_LANDMARKS, makehuman_correspondence
+from .makehuman import SHAPE_NAMES, MakeHumanBody
+from .motion_fit import D, FitWeights, LMSettings, SolveStatus, WindowProblem, fit_frames, initial_translation
+from .skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
+
+if TYPE_CHECKING:
+    from .pose_video import PoseTrack
+
+log = logging.getLogger(__name__)
+
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+UInt8Array = npt.NDArray[np.uint8]
+
+S = len(SHAPE_NAMES)
+#: Observed mask pixels >= this are the person.
+MASK_THRESHOLD = 128
+#: A (frame, view) silhouette with fewer person pixels than this is not used.
+MIN_MASK_PIXELS = 20
+_ANCESTORS = ancestors(PARENTS)
+
+
+# --------------------------------------------------------------------------------------------------
+# Public data
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TargetView:
+    """One camera's observations of the target person.
+
+    Attributes:
+        k_matrix: (3, 3) float64 intrinsics, image pixels (undistorted image).
+        T_cam_from_world: (4, 4) float64 rigid transform, world (metres) -> OpenCV camera frame; None
+            for an uncalibrated view (the body is then fitted in this camera's own fit frame).
+        keypoints: (F, 33, 2) float64 BlazePose landmarks, image pixels.
+        visibility: (F, 33) float64 in [0, 1].
+        masks: (F, h, w) uint8 person masks, 0..255 (>= 128 is the person), at ``mask_scale``.
+        mask_scale: mask pixels per image pixel (h ≈ H · mask_scale).
+        image_size: (W, H) image pixels.
+        valid: (F,) bool, the person was tracked in that frame.
+    """
+
+    k_matrix: FloatArray
+    T_cam_from_world: FloatArray | None
+    keypoints: FloatArray
+    visibility: FloatArray
+    masks: UInt8Array
+    mask_scale: float
+    image_size: tuple[int, int]
+    valid: BoolArray
+
+    @property
+    def n_frames(self) -> int:
+        """F."""
+        return int(np.shape(self.keypoints)[0])
+
+    @classmethod
+    def from_track(
+        cls,
+        track: PoseTrack,
+        k_matrix: npt.ArrayLike,
+        T_cam_from_world: npt.ArrayLike | None = None,  # noqa: N803
+    ) -> TargetView:
+        """A view from a BlazePose track (its lost frames are not valid).
+
+        Args:
+            track: the person's pose track (keypoints, visibility, masks).
+            k_matrix: (3, 3) intrinsics, image pixels.
+            T_cam_from_world: (4, 4) world (metres) -> camera, or None for an uncalibrated view.
+        """
+        return cls(
+            k_matrix=np.asarray(k_matrix, dtype=np.float64),
+            T_cam_from_world=None if T_cam_from_world is None else np.asarray(T_cam_from_world, np.float64),
+            keypoints=np.asarray(track.keypoints_2d, dtype=np.float64),
+            visibility=np.asarray(track.visibility, dtype=np.float64),
+            masks=np.asarray(track.masks, dtype=np.uint8),
+            mask_scale=float(track.mask_scale),
+            image_size=(int(track.image_size[0]), int(track.image_size[1])),
+            valid=~np.asarray(track.lost, dtype=bool),
+        )
+
+
+@dataclass(frozen=True)
+class TargetSettings:
+    """Settings of :func:`fit_target_shape`.
+
+    The defaults were chosen on the synthetic turnarounds of ``tests/unit/test_target_shape.py``.
+
+    Attributes:
+        max_frames: frames used per pose group: the usable frames are split into this many equal runs
+            and the best-seen frame of each is kept (a turnaround's headings stay evenly covered).
+        yaw_hypotheses: initial headings tried per frame; the best keypoint fit is kept.
+        init_iterations: linearisations of the per-frame keypoint fit that initialises each frame.
+        init_pose_prior: that fit's pull towards the A-pose guess, per radian² (0.01 left the heading
+            to the spine: root errors up to 58°; 3 kept them within 13°).
+        keypoint_iterations: stage 1, keypoints only, shape free (gives the metric size with several
+            calibrated views: 40 cm of height error otherwise left the poses distorted).
+        pose_iterations: stage 2, keypoints and silhouettes, shape fixed.
+        iterations: stage 3, keypoints and silhouettes, shape free.
+        sigma_keypoint_px: keypoint error that counts as one unit, image pixels.
+        sigma_silhouette_px: contour distance that counts as one unit, image pixels.
+        robust_keypoint: Cauchy scale of the keypoint term, in σ units (3 let a leg stay crossed in a
+            back view, IoU 0.61; 6 did not).
+        robust_silhouette: Cauchy scale of the silhouette terms, in σ units.
+        silhouette: λ of the silhouette terms (0.03 to 1 gave 2.6-4.1 mm vertex error alike; 0.3
+            balances keypoint RMS against IoU).
+        contour_points: samples per (frame, view) and direction; each (frame, view) silhouette weighs
+            as this many rows whatever its sampling.
+        pose_prior: pull of the joint rotations towards zero, per radian².
+        shape_prior: pull of the macros towards the start shape, per macro unit².
+        height_sigma_m: σ of the given-height penalty, metres.
+        min_visibility: keypoints below this visibility are not used.
+        joint_limits: keep the joints within :func:`solvers.skeleton.pose_bounds`.
+        fit_macros: names of the macros fitted (the others keep the start shape's values).
+        xtol: converged after two steps in a row moving no macro more than this and no pose entry more
+            than ten times this (radians, metres).
+    """
+
+    max_frames: int = 24
+    yaw_hypotheses: int = 8
+    init_iterations: int = 12
+    init_pose_prior: float = 3.0
+    keypoint_iterations: int = 10
+    pose_iterations: int = 6
+    iterations: int = 30
+    sigma_keypoint_px: float = 4.0
+    sigma_silhouette_px: float = 2.0
+    robust_keypoint: float = 6.0
+    robust_silhouette: float = 3.0
+    silhouette: float = 0.3
+    contour_points: int = 200
+    pose_prior: float = 0.01
+    shape_prior: float = 1.0
+    height_sigma_m: float = 0.001
+    min_visibility: float = 0.3
+    joint_limits: bool = True
+    fit_macros: tuple[str, ...] = SHAPE_NAMES
+    xtol: float = 1e-3
+
+
+@dataclass(frozen=True)
+class ViewFit:
+    """One view's fitted poses and fit quality.
+
+    Attributes:
+        frames: (F_sel,) int64 indices into the view's frames.
+        pose: (F_sel, 24, 3) float64 radians.
+        trans: (F_sel, 3) float64 metres, fit frame: root translation.
+        T_cam_from_fit: (4, 4) float64 fit frame -> camera (the world transform for a calibrated view,
+            ``R_CAM_FROM_BODY`` for an uncalibrated one).
+        silhouette_iou: mean IoU of the model and observed masks over the frames with a mask.
+        silhouette_iou_frames: (F_sel,) float64, NaN where the frame had no usable mask.
+        keypoint_rms_px: RMS error of the weighted keypoints, image pixels.
+    """
+
+    frames: IntArray
+    pose: FloatArray
+    trans: FloatArray
+    T_cam_from_fit: FloatArray
+    silhouette_iou: float
+    silhouette_iou_frames: FloatArray
+    keypoint_rms_px: float
+
+
+@dataclass(frozen=True)
+class TargetFit:
+    """The target person's body.
+
+    Attributes:
+        shape: (6,) float64 β, MakeHuman macros in [0, 1] (order of ``SHAPE_NAMES``).
+        height_m: standing height of that body, metres.
+        views: per input view, its fitted poses and quality.
+        offsets: (V, 3) float64 metres, rest-space free-form vertex offsets, or None (not fitted).
+        status: how the last stage ended (MAX_ITERATIONS is usual: the re-matched contours keep the
+            steps from shrinking below ``xtol``; FAILED on non-finite parameters).
+        iterations: linearisations of the three stages together.
+        cost: robust objective at the end of the last stage (unitless).
+        timings_s: seconds per stage: "select", "init", "keypoints", "pose", "shape", "metrics",
+            "total".
+    """
+
+    shape: FloatArray
+    height_m: float
+    views: tuple[ViewFit, ...]
+    offsets: FloatArray | None
+    status: SolveStatus
+    iterations: int
+    cost: float
+    timings_s: dict[str, float]
+
+    @property
+    def silhouette_iou(self) -> float:
+        """Mean of the views' silhouette IoU."""
+        return float(np.nanmean([v.silhouette_iou for v in self.views]))
+
+    @property
+    def keypoint_rms_px(self) -> float:
+        """Mean of the views' keypoint RMS, pixels."""
+        return float(np.nanmean([v.keypoint_rms_px for v in self.views]))
+
+
+# --------------------------------------------------------------------------------------------------
+# Silhouettes
+# --------------------------------------------------------------------------------------------------
+
+
+def render_silhouette(
+    vertices_cam: npt.ArrayLike,
+    faces: npt.ArrayLike,
+    k_matrix: npt.ArrayLike,
+    size: tuple[int, int],
+    *,
+    closed: bool = False,
+) -> UInt8Array:
+    """Binary silhouette of a triangle mesh: the union of its projected triangles.
+
+    A pixel is set when its centre lies inside (or on an edge of) a projected triangle; triangles with a
+    vertex behind ``MIN_DEPTH_M`` are skipped. Vectorised edge-function rasterisation (cv2.fillPoly with
+    many polygons fills by parity, so overlapping triangles would cancel). About 10 ms for the MakeHuman
+    body at 180 x 240 with ``closed=True`` (2 cores).
+
+    Args:
+        vertices_cam: (V, 3) float, metres, OpenCV camera frame.
+        faces: (T, 3) int triangle vertex indices (counter-clockwise seen from outside when ``closed``).
+        k_matrix: (3, 3) intrinsics of the output image, pixels (for a mask at scale s of an image with
+            intrinsics K use ``diag(s, s, 1) @ K``).
+        size: (width, height) of the output, pixels.
+        closed: the mesh is closed (watertight, like the MakeHuman body): only the triangles facing the
+            camera are drawn, which gives the same silhouette in half the time.
+
+    Returns:
+        (height, width) uint8, 255 inside, 0 outside.
+
+    Raises:
+        SolverInputError: bad shapes or size.
+    """
+    v = np.asarray(vertices_cam, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    w, h = int(size[0]), int(size[1])
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or w < 1 or h < 1:
+        raise SolverInputError(
+            f"render_silhouette needs vertices (V, 3), faces (T, 3) and a positive size, "
+            f"got {v.shape}, {f.shape}, {size}"
+        )
+    if f.size and (f.min() < 0 or f.max() >= v.shape[0]):
+        raise SolverInputError(f"faces index vertices 0..{v.shape[0] - 1}, got {f.min()}..{f.max()}")
+    out = np.zeros((h, w), dtype=np.uint8)
+    z = v[:, 2] > MIN_DEPTH_M
+    f = f[z[f[:, 0]] & z[f[:, 1]] & z[f[:, 2]]]
+    if closed:
+        f = f[_facing(v, f)]
+    if f.size == 0:
+        return out
+    uv = project(k_matrix, v) - 0.5  # pixel-index coordinates: pixel centres at integers
+    x0, x1, x2 = uv[f[:, 0], 0], uv[f[:, 1], 0], uv[f[:, 2], 0]
+    y0, y1, y2 = uv[f[:, 0], 1], uv[f[:, 1], 1], uv[f[:, 2], 1]
+    lx = np.maximum(np.ceil(np.minimum(np.minimum(x0, x1), x2) - 1e-9), 0).astype(np.int64)
+    ly = np.maximum(np.ceil(np.minimum(np.minimum(y0, y1), y2) - 1e-9), 0).astype(np.int64)
+    hx = np.minimum(np.floor(np.maximum(np.maximum(x0, x1), x2) + 1e-9), w - 1).astype(np.int64)
+    hy = np.minimum(np.floor(np.maximum(np.maximum(y0, y1), y2) + 1e-9), h - 1).astype(np.int64)
+    area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+    keep = np.flatnonzero((hx >= lx) & (hy >= ly) & (np.abs(area) > 1e-12))
+    flip = area[keep] < 0  # make every triangle counter-clockwise in (x right, y down) coordinates
+    tri = np.stack([x0[keep], y0[keep], x1[keep], y1[keep], x2[keep], y2[keep]], axis=1)
+    tri[flip, 2:4], tri[flip, 4:6] = tri[flip, 4:6], tri[flip, 2:4].copy()
+    lx, ly, ex, ey = lx[keep], ly[keep], hx[keep] - lx[keep] + 1, hy[keep] - ly[keep] + 1
+    side = np.maximum(ex, ey)
+    for lo_side, hi_side in ((1, 1), (2, 2), (3, 4), (5, 8), (9, 16), (17, 64), (65, 1 << 30)):
+        sel = np.flatnonzero((side >= lo_side) & (side <= hi_side))
+        if sel.size == 0:
+            continue
+        m = int(side[sel].max())
+        oy, ox = np.divmod(np.arange(m * m), m)
+        step = max(1, 2_000_000 // (m * m))
+        for s0 in range(0, sel.size, step):
+            idx = sel[s0 : s0 + step]
+            px = lx[idx, None] + ox[None]
+            py = ly[idx, None] + oy[None]
+            ok = (ox[None] < ex[idx, None]) & (oy[None] < ey[idx, None])
+            t = tri[idx]
+            for a, b in ((0, 2), (2, 4), (4, 0)):
+                ax, ay, bx, by = t[:, a, None], t[:, a + 1, None], t[:, b, None], t[:, b + 1, None]
+                ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= -1e-9
+            out[py[ok], px[ok]] = 255
+    return out
+    p = project(k_matrix, v)[f] - 0.5  # (T, 3, 2) pixel-index coordinates (pixel centres at integers)
+    lo = np.ceil(p.min(axis=1) - 1e-9).astype(np.int64)
+    hi = np.floor(p.max(axis=1) + 1e-9).astype(np.int64)
+    lo = np.maximum(lo, 0)
+    hi = np.minimum(hi, [w - 1, h - 1])
+    area = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
+        p[:, 2, 0] - p[:, 0, 0]
+    )
+    keep = np.all(hi >= lo, axis=1) & (np.abs(area) > 1e-12)
+    p, lo, hi, area = p[keep], lo[keep], hi[keep], area[keep]
+    flip = area < 0
+    p[flip] = p[flip][:, [0, 2, 1]]  # counter-clockwise in (x right, y down) index coordinates
+    ext = hi - lo + 1  # (T, 2) bounding-box width, height in pixels
+    side = ext.max(axis=1)
+    for lo_side, hi_side in ((1, 1), (2, 2), (3, 4), (5, 8), (9, 16), (17, 64), (65, 1 << 30)):
+        sel = np.flatnonzero((side >= lo_side) & (side <= hi_side))
+        if sel.size == 0:
+            continue
+        m = int(side[sel].max())
+        oy, ox = np.divmod(np.arange(m * m), m)
+        step = max(1, 2_000_000 // (m * m))
+        for s0 in range(0, sel.size, step):
+            idx = sel[s0 : s0 + step]
+            px = lo[idx, 0, None] + ox[None]
+            py = lo[idx, 1, None] + oy[None]
+            ok = (ox[None] < ext[idx, 0, None]) & (oy[None] < ext[idx, 1, None])
+            t = p[idx]
+            for a, b in ((0, 1), (1, 2), (2, 0)):
+                ax, ay = t[:, a, 0, None], t[:, a, 1, None]
+                bx, by = t[:, b, 0, None], t[:, b, 1, None]
+                ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= -1e-9
+            out[py[ok], px[ok]] = 255
+    return out
+
+
+def _facing(v_cam: FloatArray, faces: npt.NDArray[np.int64]) -> BoolArray:
+    """(T,) bool, the triangle's outward normal points towards the camera (counter-clockwise faces)."""
+    a, b, c = v_cam[faces[:, 0]], v_cam[faces[:, 1]], v_cam[faces[:, 2]]
+    # (b - a) × (c - a) · (-a) = -a · (b × c)
+    det = (
+        a[:, 0] * (b[:, 1] * c[:, 2] - b[:, 2] * c[:, 1])
+        + a[:, 1] * (b[:, 2] * c[:, 0] - b[:, 0] * c[:, 2])
+        + a[:, 2] * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    )
+    return np.asarray(det < 0)
+
+
+def silhouette_iou(model_mask: npt.ArrayLike, observed_mask: npt.ArrayLike) -> float:
+    """Intersection over union of two masks of the same size.
+
+    Args:
+        model_mask: (h, w) bool, or uint8 0..255 (>= 128 is inside).
+        observed_mask: (h, w) the same.
+
+    Returns:
+        IoU in [0, 1]; 1.0 when both are empty.
+
+    Raises:
+        SolverInputError: the masks differ in shape.
+    """
+    a, b = _binary(model_mask), _binary(observed_mask)
+    if a.shape != b.shape:
+        raise SolverInputError(f"masks differ in shape: {a.shape} and {b.shape}; render at the mask's size")
+    union = int(np.count_nonzero(a | b))
+    return 1.0 if union == 0 else float(np.count_nonzero(a & b)) / union
+
+
+def _binary(mask: npt.ArrayLike) -> BoolArray:
+    m = np.asarray(mask)
+    if m.dtype == np.bool_:
+        return m
+    return np.asarray(m >= MASK_THRESHOLD)
+
+
+def signed_distance(mask: npt.ArrayLike) -> FloatArray:
+    """Signed distance to a binary mask's boundary, pixels: + outside, − inside, 0 half-way between.
+
+    Args:
+        mask: (h, w) bool, or uint8 (>= 128 is inside).
+
+    Returns:
+        (h, w) float64, at the pixel centres.
+    """
+    m = _binary(mask)
+    if not m.any():
+        return np.full(m.shape, float(np.hypot(m.shape[0], m.shape[1])))
+    if m.all():
+        return np.full(m.shape, -float(np.hypot(m.shape[0], m.shape[1])))
+    m8 = m.astype(np.uint8)
+    outside = cv2.distanceTransform(1 - m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    inside = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    out: FloatArray = np.where(m, 0.5 - inside, outside - 0.5)
+    return out
+
+
+def _bilinear(grid: FloatArray, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Bilinear value (N,) and exact gradient (N, 2) of ``grid`` at index coordinates xy (N, 2) = (col, row).
+
+    Outside the grid the value is clamped and the gradient across that border is zero.
+    """
+    h, w = grid.shape
+    x = np.clip(xy[:, 0], 0.0, w - 1.0)
+    y = np.clip(xy[:, 1], 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(np.floor(y).astype(np.int64), max(h - 2, 0))
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = x - x0, y - y0
+    g00, g01, g10, g11 = grid[y0, x0], grid[y0, x1], grid[y1, x0], grid[y1, x1]
+    val = (1 - fy) * ((1 - fx) * g00 + fx * g01) + fy * ((1 - fx) * g10 + fx * g11)
+    gx = (1 - fy) * (g01 - g00) + fy * (g11 - g10)
+    gy = (1 - fx) * (g10 - g00) + fx * (g11 - g01)
+    inside_x = (xy[:, 0] >= 0.0) & (xy[:, 0] <= w - 1.0)
+    inside_y = (xy[:, 1] >= 0.0) & (xy[:, 1] <= h - 1.0)
+    return val, np.stack([gx * inside_x, gy * inside_y], axis=1)
+
+
+def _observed_contour(sdf: FloatArray, n_max: int) -> tuple[FloatArray, FloatArray]:
+    """Boundary points (N, 2) of an observed mask and their outward normals (N, 2), mask index coords.
+
+    Inside pixels with an outside 4-neighbour, moved half a pixel outwards; pixels on the image border
+    are left out (the person is cut there, not outlined). At most ``n_max``, evenly strided.
+    """
+    inside = sdf < 0
+    edge = np.zeros_like(inside)
+    edge[1:-1, 1:-1] = inside[1:-1, 1:-1] & ~(
+        inside[:-2, 1:-1] & inside[2:, 1:-1] & inside[1:-1, :-2] & inside[1:-1, 2:]
+    )
+    rows, cols = np.nonzero(edge)
+    if rows.size == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    stride = max(1, int(np.ceil(rows.size / n_max)))
+    pts = np.stack([cols, rows], axis=1).astype(np.float64)[::stride]
+    val, grad = _bilinear(sdf, pts)
+    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    n = grad / np.maximum(norm, 1e-9)
+    return pts - val[:, None] * n, n
+
+
+# --------------------------------------------------------------------------------------------------
+# Skinned sample points and the fixed structure of one linearisation
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SkinnedPoints:
+    """Body points that follow both pose and shape: ``q = Σ_k w_k (p_jk + R_jk (r(β) − J_jk(β)))``.
+
+    ``r(β) = A(β)[source] + delta`` with ``A = [rest vertices (V); rest joints (24)]`` (a joint centre is
+    source ``V + j``). Mesh vertices carry their skinning weights; landmarks ride on one joint.
+
+    Attributes:
+        block: (N,) int64 pose block of each point.
+        unit: (N,) int64 observation unit (frame, view) of each point.
+        source: (N,) int64 row of A.
+        delta: (N, 3) float64 metres, body space, fixed rest offset from that row.
+        joints: (N, 4) int64 influencing joints.
+        weights: (N, 4) float64 influence weights (rows sum to 1; unused slots 0).
+    """
+
+    block: IntArray
+    unit: IntArray
+    source: IntArray
+    delta: FloatArray
+    joints: IntArray
+    weights: FloatArray
+
+    @property
+    def size(self) -> int:
+        """N."""
+        return int(self.block.size)
+
+    @staticmethod
+    def concat(parts: list[SkinnedPoints]) -> SkinnedPoints:
+        """Stack several point sets."""
+        if not parts:
+            return _empty_points()
+        return SkinnedPoints(
+            block=np.concatenate([p.block for p in parts]),
+            unit=np.concatenate([p.unit for p in parts]),
+            source=np.concatenate([p.source for p in parts]),
+            delta=np.concatenate([p.delta for p in parts]),
+            joints=np.concatenate([p.joints for p in parts]),
+            weights=np.concatenate([p.weights for p in parts]),
+        )
+
+
+def _empty_points() -> SkinnedPoints:
+    z = np.zeros(0, dtype=np.int64)
+    return SkinnedPoints(z, z, z, np.zeros((0, 3)), np.zeros((0, 4), np.int64), np.zeros((0, 4)))
+
+
+@dataclass(frozen=True)
+class _Landmarks:
+    """The 33 BlazePose landmarks as skinned-point templates (trusted ones only)."""
+
+    ids: IntArray  # (P,) landmark indices used
+    trust: FloatArray  # (P,)
+    source: IntArray  # (P,)
+    delta: FloatArray  # (P, 3)
+    joint: IntArray  # (P,)
+
+
+def _landmarks(model: MakeHumanBody, rest: RestBody) -> _Landmarks:
+    corr = makehuman_correspondence(model, rest)
+    ids = np.flatnonzero(corr.trust > 0)
+    n_v = rest.vertices.shape[0]
+    src = np.zeros(ids.size, dtype=np.int64)
+    delta = np.zeros((ids.size, 3))
+    joint = corr.points.joints[ids].astype(np.int64)
+    for k, i in enumerate(ids):
+        off = corr.points.offsets[i]
+        if np.allclose(off, 0.0):
+            src[k] = n_v + joint[k]
+        else:
+            p = rest.joints[joint[k]] + off
+            nearest = int(np.argmin(np.sum((rest.vertices - p) ** 2, axis=1)))
+            src[k], delta[k] = nearest, p - rest.vertices[nearest]
+    return _Landmarks(ids=ids.astype(np.int64), trust=corr.trust[ids], source=src, delta=delta, joint=joint)
+
+
+@dataclass(frozen=True)
+class ShapeProblem:
+    """Everything one linearisation of the energy holds fixed (see the module docstring for the terms).
+
+    U observation units, each one (pose block, view). Units index the per-unit arrays.
+
+    Attributes:
+        model: the MakeHuman body.
+        n_blocks: B pose blocks.
+        unit_block: (U,) int64 pose block of each unit.
+        R_cam_from_fit: (U, 3, 3) float64.
+        t_cam_from_fit: (U, 3) float64 metres.
+        k_matrix: (U, 3, 3) float64 intrinsics, image pixels.
+        mask_scale: (U,) float64 mask pixels per image pixel.
+        sdf: per unit, (h, w) float64 signed distance to the observed mask boundary, mask pixels (an
+            empty (0, 0) array when the unit has no silhouette).
+        kp_points: landmark points observed (one per unit and used landmark).
+        kp_target: (Nk, 2) float64 observed keypoints, image pixels.
+        kp_scale: (Nk,) float64 ``sqrt(weight) / σ_kp``.
+        a_points: model contour points (term 2).
+        a_scale: (Na,) float64 their ``sqrt(weight) / σ_sil``.
+        a_offset: (Na,) float64 image pixels, each point's signed distance to the rendered model outline
+            when it was picked (≤ 0: contour-generator vertices of a polygon mesh lie on or just inside
+            the outline); subtracted so that the term compares outlines, not vertices, and is unbiased.
+        b_points: model vertices matched to observed boundary points (term 3).
+        b_target: (Nb, 2) float64 observed boundary points, image pixels.
+        b_normal: (Nb, 2) float64 their outward unit normals.
+        b_scale: (Nb,) float64.
+        b_offset: (Nb,) float64 image pixels, the matched vertices' outline offsets (as a_offset).
+        robust_keypoint: Cauchy scale of term 1, σ units.
+        robust_silhouette: Cauchy scale of terms 2 and 3, σ units.
+        pose_prior: sqrt(λ_prior).
+        shape_center: (6,) β_0.
+        shape_prior: sqrt(λ_shape).
+        height_m: the given height, or None.
+        height_sigma_m: σ_h.
+        free_shape: (6,) bool, macros being fitted.
+        pose_bounds: (24, 3, 2) joint limits, or None.
+        scaled_blocks: (B,) bool, blocks seen by a single camera. Their first three parameters are
+            ``τ = (J_0(β) + t − c) / ρ(β)``: the root joint's position relative to that camera's centre
+            c, over the body scale ``ρ(β) = height(β) / height_ref_m``. A change of height then moves the
+            body along the camera's rays, which keeps its image: the monocular size/depth valley becomes
+            a single parameter direction, which the damped steps follow far better than a diagonal one.
+        scale_centre: (B, 3) float64 metres, fit frame: c of each block (the origin for an uncalibrated
+            view, whose fit frame has the camera at its origin; unused where not scaled).
+        height_ref_m: the body scale's reference height, metres.
+    """
+
+    model: MakeHumanBody
+    n_blocks: int
+    unit_block: IntArray
+    R_cam_from_fit: FloatArray
+    t_cam_from_fit: FloatArray
+    k_matrix: FloatArray
+    mask_scale: FloatArray
+    sdf: tuple[FloatArray, ...]
+    kp_points: SkinnedPoints
+    kp_target: FloatArray
+    kp_scale: FloatArray
+    a_points: SkinnedPoints
+    a_scale: FloatArray
+    a_offset: FloatArray
+    b_points: SkinnedPoints
+    b_target: FloatArray
+    b_normal: FloatArray
+    b_scale: FloatArray
+    b_offset: FloatArray
+    robust_keypoint: float
+    robust_silhouette: float
+    pose_prior: float
+    shape_center: FloatArray
+    shape_prior: float
+    height_m: float | None
+    height_sigma_m: float
+    free_shape: BoolArray
+    pose_bounds: FloatArray | None
+    scaled_blocks: BoolArray
+    scale_centre: FloatArray
+    height_ref_m: float
+
+    @property
+    def n_parameters(self) -> int:
+        """6 + 75 B."""
+        return S + D * self.n_blocks
+
+
+def pack(shape: npt.ArrayLike, pose: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
+    """(6,) β, (B, 24, 3) pose and (B, 3) translation -> (6 + 75 B,) parameters."""
+    p = np.asarray(pose, dtype=np.float64)
+    blocks = np.concatenate([np.asarray(trans, np.float64), p.reshape(p.shape[0], -1)], axis=1)
+    return np.concatenate([np.asarray(shape, np.float64).reshape(S), blocks.ravel()])
+
+
+def unpack(x: npt.ArrayLike, n_blocks: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(6 + 75 B,) parameters -> (6,) β, (B, 24, 3) pose, (B, 3) translation."""
+    a = np.asarray(x, dtype=np.float64)
+    blocks = a[S:].reshape(n_blocks, D)
+    return a[:S].copy(), blocks[:, 3:].reshape(n_blocks, N_JOINTS, 3), blocks[:, :3]
+
+
+def _rest_array(rest: RestBody) -> FloatArray:
+    return np.concatenate([rest.vertices, rest.joints])
+
+
+def _rest_derivative(
+    model: MakeHumanBody, shape: FloatArray, free: BoolArray, base: FloatArray, step: float = 1e-2
+) -> FloatArray:
+    """(V + 24, 3, 6) d A / d β by forward differences (backward at the upper bound); 0 for fixed macros.
+
+    ``base`` is A at ``shape``. The macro rule is piecewise linear in β, so a one-sided difference is the
+    exact slope on its side of a kink (central differences would average two slopes at the kinks).
+    """
+    out = np.zeros((base.shape[0], 3, S))
+    for i in np.flatnonzero(free):
+        b = shape.copy()
+        b[i] = shape[i] + step if shape[i] + step <= 1.0 else shape[i] - step
+        out[..., i] = (_rest_array(model.rest(b)) - base) / (b[i] - shape[i])
+    return out
+
+
+def _positions(pts: SkinnedPoints, rest_a: FloatArray, fk: FKResult) -> tuple[FloatArray, FloatArray]:
+    """Per-influence positions (N, 4, 3) and blended positions (N, 3), fit frame."""
+    j = pts.joints
+    r = rest_a[pts.source] + pts.delta  # (N, 3)
+    joints_rest = rest_a[-N_JOINTS:]
+    rot = fk.rotations[pts.block[:, None], j]  # (N, 4, 3, 3)
+    lever = r[:, None, :] - joints_rest[j]
+    qk = fk.joints[pts.block[:, None], j] + np.einsum("nkab,nkb->nka", rot, lever)
+    q = np.einsum("nk,nka->na", pts.weights, qk)
+    return qk, q
+
+
+def _point_jacobians(
+    pts: SkinnedPoints,
+    qk: FloatArray,
+    fk: FKResult,
+    axes: FloatArray,
+    d_rest: FloatArray,
+    d_joint_pos: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Derivatives d q / d block (N, 3, 75) and d q / d β (N, 3, 6) of skinned points.
+
+    With u_{a,i} the world axis of ω_a's component i, ``d q / d ω_a,i = u_{a,i} × L_a``,
+    ``L_a = Σ_k w_k [a is j_k or above] (q_k − p_a)``; translation moves every point one to one.
+    """
+    n = pts.size
+    m = _ANCESTORS[pts.joints]  # (N, 4, 24)
+    wm = pts.weights[..., None] * m  # (N, 4, 24)
+    big_w = wm.sum(axis=1)  # (N, 24)
+    big_q = np.einsum("nkj,nka->nja", wm, qk)  # (N, 24, 3)
+    lever = big_q - big_w[..., None] * fk.joints[pts.block]  # (N, 24, 3)
+    u = axes[pts.block]  # (N, 24, 3 xyz, 3 i)
+    jr = np.empty((n, N_JOINTS, 3, 3))  # (N, J, xyz, i)
+    for i in range(3):
+        jr[..., i] = np.cross(u[..., i], lever)
+    d_block = np.empty((n, 3, D))
+    d_block[:, :, :3] = np.eye(3)
+    d_block[:, :, 3:] = jr.transpose(0, 2, 1, 3).reshape(n, 3, 3 * N_JOINTS)
+    j = pts.joints
+    rot = fk.rotations[pts.block[:, None], j]  # (N, 4, 3, 3)
+    dr = d_rest[pts.source][:, None] - d_rest[-N_JOINTS:][j]  # (N, 4, 3, S)
+    dqk = np.einsum("nkab,nkbs->nkas", rot, dr) + d_joint_pos[pts.block[:, None], j]
+    d_shape = np.einsum("nk,nkas->nas", pts.weights, dqk)
+    return d_block, d_shape
+
+
+def _joint_position_derivative(fk: FKResult, d_rest: FloatArray) -> FloatArray:
+    """(B, 24, 3, 6) d p_j / d β of the posed joints (FK is linear in the rest joints)."""
+    dj = d_rest[-N_JOINTS:]  # (24, 3, S)
+    out = np.empty((fk.joints.shape[0], N_JOINTS, 3, S))
+    out[:, 0] = dj[0]
+    for j in range(1, N_JOINTS):
+        k = int(PARENTS[j])
+        out[:, j] = out[:, k] + fk.rotations[:, k] @ (dj[j] - dj[k])
+    return out
+
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """Residual rows, their Jacobian blocks and robust grouping at one x."""
+
+    r: FloatArray  # (R,)
+    jx: FloatArray | None  # (R, 75) derivative by the row's pose block (zero rows for block -1)
+    jb: FloatArray | None  # (R, 6)
+    block: IntArray  # (R,) pose block, -1 for shape-only rows
+    group: IntArray  # (R,) robust group (keypoint pairs share one)
+    scale: FloatArray  # (R,) Cauchy scale in residual units (inf = plain least squares)
+    kind: IntArray  # (R,) 0 keypoint, 1 model contour, 2 observed contour, 3 prior
+
+
+def physical_translation(
+    tau: npt.ArrayLike,
+    rest: RestBody,
+    scaled_blocks: npt.ArrayLike,
+    scale_centre: npt.ArrayLike,
+    height_ref_m: float,
+) -> FloatArray:
+    """Root translations from the blocks' first three parameters (see :class:`ShapeProblem`).
+
+    Args:
+        tau: (B, 3) float, the blocks' first three parameters.
+        rest: the shaped rest body.
+        scaled_blocks: (B,) bool.
+        scale_centre: (B, 3) float metres, fit frame.
+        height_ref_m: reference height of the body scale, metres.
+
+    Returns:
+        (B, 3) float64 root translations, metres, fit frame.
+    """
+    t = np.asarray(tau, dtype=np.float64)
+    c = np.asarray(scale_centre, dtype=np.float64)
+    rho = rest.standing_height / height_ref_m
+    out: FloatArray = np.where(np.asarray(scaled_blocks)[:, None], c + rho * t - rest.joints[0], t)
+    return out
+
+
+def _block_parameters(
+    trans: FloatArray, rest: RestBody, scaled_blocks: BoolArray, scale_centre: FloatArray, height_ref_m: float
+) -> FloatArray:
+    """Inverse of :func:`physical_translation`."""
+    rho = rest.standing_height / height_ref_m
+    out: FloatArray = np.where(scaled_blocks[:, None], (trans + rest.joints[0] - scale_centre) / rho, trans)
+    return out
+
+
+def _evaluate(x: FloatArray, prob: ShapeProblem, jac: bool) -> _Evaluation:
+    beta, pose, tau = unpack(x, prob.n_blocks)
+    beta = np.clip(beta, 0.0, 1.0)
+    rest = prob.model.rest(beta)
+    rest_a = _rest_array(rest)
+    trans = physical_translation(tau, rest, prob.scaled_blocks, prob.scale_centre, prob.height_ref_m)
+    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
+    pts = SkinnedPoints.concat([prob.kp_points, prob.a_points, prob.b_points])
+    nk, na, nb = prob.kp_points.size, prob.a_points.size, prob.b_points.size
+    qk, q = _positions(pts, rest_a, fk)
+    u = pts.unit
+    rc, tc, kc = prob.R_cam_from_fit[u], prob.t_cam_from_fit[u], prob.k_matrix[u]
+    qc = np.einsum("nab,nb->na", rc, q) + tc
+    uv = _project_each(kc, qc)
+
+    rows_r: list[FloatArray] = []
+    # keypoints: 2 rows each
+    e_kp = (uv[:nk] - prob.kp_target) * prob.kp_scale[:, None]
+    rows_r.append(e_kp.ravel())
+    # model contour: signed distance of the observed mask, image pixels
+    e_a = np.zeros(na)
+    g_a = np.zeros((na, 2))
+    ua = u[nk : nk + na]
+    for unit in np.unique(ua):
+        sel = np.flatnonzero(ua == unit)
+        s = prob.mask_scale[unit]
+        val, grad = _bilinear(prob.sdf[unit], uv[nk + sel] * s - 0.5)
+        e_a[sel], g_a[sel] = val / s, grad
+    rows_r.append((e_a - prob.a_offset) * prob.a_scale)
+    e_b = (np.sum((uv[nk + na :] - prob.b_target) * prob.b_normal, axis=1) - prob.b_offset) * prob.b_scale
+    rows_r.append(e_b)
+    s_pri = prob.pose_prior
+    r_pri = (pose[:, 1:].reshape(prob.n_blocks, -1) * s_pri).ravel()
+    rows_r.append(r_pri)
+    r_shape = (beta - prob.shape_center) * prob.shape_prior * prob.free_shape
+    rows_r.append(r_shape)
+    if prob.height_m is not None:
+        rows_r.append(np.array([(rest.standing_height - prob.height_m) / prob.height_sigma_m]))
+    r = np.concatenate(rows_r)
+
+    n_pri = r_pri.size
+    n_tail = S + (1 if prob.height_m is not None else 0)
+    block = np.concatenate(
+        [
+            np.repeat(pts.block[:nk], 2),
+            pts.block[nk:],
+            np.repeat(np.arange(prob.n_blocks), 3 * (N_JOINTS - 1)),
+            np.full(n_tail, -1),
+        ]
+    ).astype(np.int64)
+    n_rows = r.size
+    group = np.arange(n_rows, dtype=np.int64)
+    group[: 2 * nk] = np.repeat(np.arange(nk), 2)
+    inf = np.inf
+    scale = np.concatenate(
+        [
+            np.repeat(prob.robust_keypoint * prob.kp_scale, 2),
+            prob.robust_silhouette * prob.a_scale,
+            prob.robust_silhouette * prob.b_scale,
+            np.full(n_pri + n_tail, inf),
+        ]
+    )
+    kind = np.concatenate([np.zeros(2 * nk), np.ones(na), np.full(nb, 2), np.full(n_pri + n_tail, 3)]).astype(
+        np.int64
+    )
+    if not jac:
+        return _Evaluation(r, None, None, block, group, scale, kind)
+
+    parent_rot = np.concatenate(
+        [np.broadcast_to(np.eye(3), (prob.n_blocks, 1, 3, 3)), fk.rotations[:, PARENTS[1:]]], axis=1
+    )
+    axes = parent_rot @ so3_left_jacobian(pose)  # (B, 24, 3, 3)
+    free = prob.free_shape
+    d_rest = _rest_derivative(prob.model, beta, free, rest_a)
+    d_jpos = _joint_position_derivative(fk, d_rest)
+    dpi = _project_jacobian_each(kc, qc) @ rc  # (N, 2, 3): d uv / d q_fit
+    # d residual / d q_fit per point row, then chain with the point Jacobians, in chunks
+    lin = np.zeros((nk * 2 + na + nb, 3))
+    lin[: 2 * nk] = (dpi[:nk] * prob.kp_scale[:, None, None]).reshape(-1, 3)
+    lin[2 * nk : 2 * nk + na] = np.einsum("na,nab->nb", g_a, dpi[nk : nk + na]) * prob.a_scale[:, None]
+    lin[2 * nk + na :] = np.einsum("na,nab->nb", prob.b_normal, dpi[nk + na :]) * prob.b_scale[:, None]
+    row_point = np.concatenate([np.repeat(np.arange(nk), 2), nk + np.arange(na + nb)])
+    jx = np.zeros((n_rows, D))
+    jb = np.zeros((n_rows, S))
+    n_pt_rows = row_point.size
+    chunk = 4096
+    for c0 in range(0, pts.size, chunk):
+        c1 = min(c0 + chunk, pts.size)
+        sub = SkinnedPoints(
+            pts.block[c0:c1],
+            pts.unit[c0:c1],
+            pts.source[c0:c1],
+            pts.delta[c0:c1],
+            pts.joints[c0:c1],
+            pts.weights[c0:c1],
+        )
+        d_block, d_shape = _point_jacobians(sub, qk[c0:c1], fk, axes, d_rest, d_jpos)
+        rows = np.flatnonzero((row_point >= c0) & (row_point < c1))
+        loc = row_point[rows] - c0
+        jx[rows] = np.einsum("ra,rad->rd", lin[rows], d_block[loc])
+        jb[rows] = np.einsum("ra,ras->rs", lin[rows], d_shape[loc])
+    scaled = prob.scaled_blocks[np.maximum(block, 0)] & (block >= 0)
+    if scaled.any():
+        # t = ρ(β) τ − J_0(β): d r / d τ = ρ d r / d t, and d r / d β gains d r / d t (τ dρ/dβ − dJ_0/dβ)
+        top, bottom = int(np.argmax(rest.vertices[:, 1])), int(np.argmin(rest.vertices[:, 1]))
+        d_rho = (d_rest[top, 1] - d_rest[bottom, 1]) / prob.height_ref_m  # (S,)
+        rho = rest.standing_height / prob.height_ref_m
+        rows = np.flatnonzero(scaled)
+        dt = jx[rows, :3].copy()
+        d_t_beta = tau[block[rows]][:, :, None] * d_rho[None, None, :] - d_rest[-N_JOINTS][None]  # (n, 3, S)
+        jb[rows] += np.einsum("ra,ras->rs", dt, d_t_beta)
+        jx[rows, :3] = rho * dt
+    pri_rows = n_pt_rows + np.arange(n_pri)
+    jx[pri_rows, 6 + np.arange(n_pri) % (3 * (N_JOINTS - 1))] = s_pri
+    shape_rows = n_pt_rows + n_pri + np.arange(S)
+    jb[shape_rows, np.arange(S)] = prob.shape_prior * free
+    if prob.height_m is not None:
+        top, bottom = int(np.argmax(rest.vertices[:, 1])), int(np.argmin(rest.vertices[:, 1]))
+        jb[-1] = (d_rest[top, 1] - d_rest[bottom, 1]) / prob.height_sigma_m
+    return _Evaluation(r, jx, jb, block, group, scale, kind)
+
+
+def _project_each(k: FloatArray, q: FloatArray) -> FloatArray:
+    """(N, 2) pixels of camera points q (N, 3) under per-point intrinsics k (N, 3, 3)."""
+    z = np.maximum(q[:, 2], MIN_DEPTH_M)
+    x, y = q[:, 0] / z, q[:, 1] / z
+    return np.stack([k[:, 0, 0] * x + k[:, 0, 1] * y + k[:, 0, 2], k[:, 1, 1] * y + k[:, 1, 2]], axis=1)
+
+
+def _project_jacobian_each(k: FloatArray, q: FloatArray) -> FloatArray:
+    """(N, 2, 3) derivative of :func:`_project_each` by the camera point, pixels per metre."""
+    z = np.maximum(q[:, 2], MIN_DEPTH_M)
+    iz = 1.0 / z
+    out = np.zeros((q.shape[0], 2, 3))
+    out[:, 0, 0] = k[:, 0, 0] * iz
+    out[:, 0, 1] = k[:, 0, 1] * iz
+    out[:, 0, 2] = -(k[:, 0, 0] * q[:, 0] + k[:, 0, 1] * q[:, 1]) * iz * iz
+    out[:, 1, 1] = k[:, 1, 1] * iz
+    out[:, 1, 2] = -k[:, 1, 1] * q[:, 1] * iz * iz
+    return out
+
+
+def residuals(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
+    """Stacked residual rows of the energy (plain least squares, before the Cauchy weights).
+
+    Args:
+        x: (6 + 75 B,) parameters.
+        problem: the fixed structure of this linearisation.
+
+    Returns:
+        (R,) float64: keypoints (2 Nk), model contour (Na), observed contour (Nb), pose prior (69 B),
+        shape prior (6), then the height row when a height is given.
+    """
+    return _evaluate(np.asarray(x, dtype=np.float64), problem, jac=False).r
+
+
+def jacobian(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
+    """Jacobian of :func:`residuals` (exact in the pose; forward differences of the rest body in β).
+
+    Args:
+        x: (6 + 75 B,) parameters.
+        problem: the fixed structure of this linearisation.
+
+    Returns:
+        (R, 6 + 75 B) float64, dense (tests and debugging; the solver uses the per-block rows).
+    """
+    ev = _evaluate(np.asarray(x, dtype=np.float64), problem, jac=True)
+    if ev.jx is None or ev.jb is None:
+        raise RuntimeError("internal: _evaluate(jac=True) returned no Jacobian")
+    out = np.zeros((ev.r.size, problem.n_parameters))
+    out[:, :S] = ev.jb
+    rows = np.flatnonzero(ev.block >= 0)
+    cols = S + ev.block[rows, None] * D + np.arange(D)[None]
+    out[rows[:, None], cols] = ev.jx[rows]
+    return out
+
+
+def jacobian_sparsity(problem: ShapeProblem) -> BoolArray:
+    """(R, 6 + 75 B) bool pattern: a row may depend on β and on its own pose block only."""
+    ev = _evaluate(np.zeros(problem.n_parameters) + _neutral(problem), problem, jac=False)
+    out = np.zeros((ev.r.size, problem.n_parameters), dtype=bool)
+    out[:, :S] = True
+    rows = np.flatnonzero(ev.block >= 0)
+    out[rows[:, None], S + ev.block[rows, None] * D + np.arange(D)[None]] = True
+    return out
+
+
+def _neutral(problem: ShapeProblem) -> FloatArray:
+    x = np.zeros(problem.n_parameters)
+    x[:S] = problem.shape_center
+    return x
+
+
+def _robust(ev: _Evaluation) -> tuple[float, FloatArray]:
+    """Robust cost ``0.5 Σ_groups c² log(1 + |r_g|² / c²)`` (plain where c = inf) and row IRLS weights."""
+    r2 = np.bincount(ev.group, weights=ev.r**2)
+    c = np.full(r2.size, np.inf)
+    c[ev.group] = ev.scale
+    plain = ~np.isfinite(c)
+    cc = np.where(plain, 1.0, c) ** 2
+    rho = np.where(plain, r2, cc * np.log1p(r2 / cc))
+    w = np.where(plain, 1.0, 1.0 / (1.0 + r2 / cc))
+    return 0.5 * float(rho.sum()), w[ev.group]
+
+
+# --------------------------------------------------------------------------------------------------
+# Correspondences (the ICP step): model contour vertices and observed-to-model matches
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Unit:
+    """One (pose block, view) observation and its fixed data."""
+
+    block: int
+    view: int
+    frame: int
+    R_cam_from_fit: FloatArray  # (3, 3)
+    t_cam_from_fit: FloatArray  # (3,)
+    k_matrix: FloatArray  # (3, 3)
+    mask_scale: float
+    mask_size: tuple[int, int]  # (w, h)
+    kp: FloatArray  # (P, 2) observed keypoints of the used landmarks
+    kp_weight: FloatArray  # (P,)
+    sdf: FloatArray  # (h, w) or (0, 0)
+    observed: BoolArray  # (h, w) mask, or (0, 0)
+    contour: FloatArray  # (M, 2) observed boundary points, mask index coords
+    normal: FloatArray  # (M, 2)
+
+
+@dataclass(frozen=True)
+class _Mesh:
+    """Mesh data for contour extraction."""
+
+    faces: npt.NDArray[np.int64]  # (T, 3)
+    edge_vertices: npt.NDArray[np.int64]  # (E, 2)
+    edge_faces: npt.NDArray[np.int64]  # (E, 2)
+    skin_joints: IntArray  # (V, 4)
+    skin_weights: FloatArray  # (V, 4)
+
+
+def _mesh(model: MakeHumanBody) -> _Mesh:
+    f = model.faces.astype(np.int64)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    face_of = np.tile(np.arange(f.shape[0]), 3)
+    key = np.sort(e, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, face_of = key[order], face_of[order]
+    first = np.ones(key.shape[0], dtype=bool)
+    first[1:] = np.any(key[1:] != key[:-1], axis=1)
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.append(starts, key.shape[0]))
+    second = np.where(counts >= 2, face_of[np.minimum(starts + 1, key.shape[0] - 1)], -1)
+    w = model.weights.tocsr()
+    n_v = w.shape[0]
+    joints = np.zeros((n_v, 4), dtype=np.int64)
+    weights = np.zeros((n_v, 4))
+    nnz = np.diff(w.indptr)
+    rows = np.repeat(np.arange(n_v), nnz)
+    slot = np.arange(w.indices.size) - np.repeat(w.indptr[:-1], nnz)
+    keep = slot < 4
+    joints[rows[keep], slot[keep]] = w.indices[keep]
+    weights[rows[keep], slot[keep]] = w.data[keep]
+    weights /= np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    return _Mesh(
+        faces=f,
+        edge_vertices=key[starts],
+        edge_faces=np.stack([face_of[starts], second], axis=1),
+        skin_joints=joints,
+        skin_weights=weights,
+    )
+
+
+def _vertex_points(mesh: _Mesh, verts: IntArray, block: int, unit: int) -> SkinnedPoints:
+    n = verts.size
+    return SkinnedPoints(
+        block=np.full(n, block, dtype=np.int64),
+        unit=np.full(n, unit, dtype=np.int64),
+        source=verts.astype(np.int64),
+        delta=np.zeros((n, 3)),
+        joints=mesh.skin_joints[verts],
+        weights=mesh.skin_weights[verts],
+    )
+
+
+def _contour_vertices(
+    mesh: _Mesh, v_cam: FloatArray, unit: _Unit
+) -> tuple[IntArray, FloatArray, FloatArray, UInt8Array]:
+    """Contour-generator vertices on the rendered silhouette's outer boundary.
+
+    Returns the vertex ids (n,), their mask index coordinates (n, 2), their signed distance to the
+    rendered model outline (n,), mask pixels, and the rendered model mask (h, w).
+    """
+    s = unit.mask_scale
+    k_mask = np.diag([s, s, 1.0]) @ unit.k_matrix
+    facing = _facing(v_cam, mesh.faces)
+    model_mask = render_silhouette(v_cam, mesh.faces[facing], k_mask, unit.mask_size)
+    ef = mesh.edge_faces
+    sil = (ef[:, 1] < 0) | (facing[ef[:, 0]] != facing[np.maximum(ef[:, 1], 0)])
+    cand = np.unique(mesh.edge_vertices[sil])
+    cand = cand[v_cam[cand, 2] > MIN_DEPTH_M]
+    xy = project(k_mask, v_cam[cand]) - 0.5
+    sd_model = signed_distance(model_mask)
+    val, _ = _bilinear(sd_model, xy)
+    on = val > -1.5
+    return cand[on].astype(np.int64), xy[on], val[on], model_mask
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What stays fixed through the whole solve."""
+
+    units: list[_Unit]
+    lms: _Landmarks
+    mesh: _Mesh
+    model: MakeHumanBody
+    n_blocks: int
+    st: TargetSettings
+    shape_center: FloatArray
+    height_m: float | None
+    scaled_blocks: BoolArray
+    scale_centre: FloatArray
+    height_ref_m: float
+
+
+def _build_problem(x: FloatArray, ctx: _Context, free_shape: BoolArray, use_silhouette: bool) -> ShapeProblem:
+    """Render the model at x, pick contour vertices and matches, and freeze them in a ShapeProblem."""
+    units, lms, mesh, model, n_blocks, st = ctx.units, ctx.lms, ctx.mesh, ctx.model, ctx.n_blocks, ctx.st
+    scaled_blocks, height_ref_m, scale_centre = ctx.scaled_blocks, ctx.height_ref_m, ctx.scale_centre
+    beta, pose, tau = unpack(x, n_blocks)
+    rest = model.rest(np.clip(beta, 0.0, 1.0))
+    trans = physical_translation(tau, rest, scaled_blocks, scale_centre, height_ref_m)
+    posed = model.pose(rest, pose, trans).vertices if use_silhouette else None
+    kp_parts, kp_t, kp_s = [], [], []
+    a_parts, a_s, a_o, b_parts, b_t, b_n, b_s, b_o = [], [], [], [], [], [], [], []
+    n_ref = float(st.contour_points)
+    sig_kp, sig_sil = st.sigma_keypoint_px, st.sigma_silhouette_px
+    lam = np.sqrt(st.silhouette)
+    for ui, un in enumerate(units):
+        used = un.kp_weight > 0
+        if used.any():
+            p = int(used.sum())
+            kp_parts.append(
+                SkinnedPoints(
+                    block=np.full(p, un.block, dtype=np.int64),
+                    unit=np.full(p, ui, dtype=np.int64),
+                    source=lms.source[used],
+                    delta=lms.delta[used],
+                    joints=np.pad(lms.joint[used, None], ((0, 0), (0, 3))),
+                    weights=np.pad(np.ones((p, 1)), ((0, 0), (0, 3))),
+                )
+            )
+            kp_t.append(un.kp[used])
+            kp_s.append(np.sqrt(un.kp_weight[used]) / sig_kp)
+        if posed is None or un.sdf.size == 0:
+            continue
+        v_cam = posed[un.block] @ un.R_cam_from_fit.T + un.t_cam_from_fit
+        cand, xy, off, _ = _contour_vertices(mesh, v_cam, un)
+        if cand.size == 0:
+            continue
+        stride = max(1, int(np.ceil(cand.size / st.contour_points)))
+        va = cand[::stride]
+        a_parts.append(_vertex_points(mesh, va, un.block, ui))
+        a_o.append(off[::stride] / un.mask_scale)
+        a_s.append(np.full(va.size, lam * np.sqrt(n_ref / va.size) / sig_sil))
+        if un.contour.shape[0]:
+            _, nearest = cKDTree(xy).query(un.contour)
+            nearest = np.asarray(nearest, dtype=np.int64)
+            vb = cand[nearest]
+            b_parts.append(_vertex_points(mesh, vb, un.block, ui))
+            b_t.append((un.contour + 0.5) / un.mask_scale)
+            b_n.append(un.normal)
+            b_o.append(off[nearest] / un.mask_scale)
+            b_s.append(np.full(vb.size, lam * np.sqrt(n_ref / vb.size) / sig_sil))
+
+    def cat(parts: list[FloatArray], shape: tuple[int, ...]) -> FloatArray:
+        return np.concatenate(parts) if parts else np.zeros(shape)
+
+    return ShapeProblem(
+        model=model,
+        n_blocks=n_blocks,
+        unit_block=np.array([u.block for u in units], dtype=np.int64),
+        R_cam_from_fit=np.stack([u.R_cam_from_fit for u in units]),
+        t_cam_from_fit=np.stack([u.t_cam_from_fit for u in units]),
+        k_matrix=np.stack([u.k_matrix for u in units]),
+        mask_scale=np.array([u.mask_scale for u in units]),
+        sdf=tuple(u.sdf for u in units),
+        kp_points=SkinnedPoints.concat(kp_parts),
+        kp_target=cat(kp_t, (0, 2)),
+        kp_scale=cat(kp_s, (0,)),
+        a_points=SkinnedPoints.concat(a_parts),
+        a_scale=cat(a_s, (0,)),
+        a_offset=cat(a_o, (0,)),
+        b_points=SkinnedPoints.concat(b_parts),
+        b_target=cat(b_t, (0, 2)),
+        b_normal=cat(b_n, (0, 2)),
+        b_scale=cat(b_s, (0,)),
+        b_offset=cat(b_o, (0,)),
+        robust_keypoint=st.robust_keypoint,
+        robust_silhouette=st.robust_silhouette,
+        pose_prior=float(np.sqrt(st.pose_prior)),
+        shape_center=ctx.shape_center,
+        shape_prior=float(np.sqrt(st.shape_prior)),
+        height_m=ctx.height_m,
+        height_sigma_m=st.height_sigma_m,
+        free_shape=free_shape,
+        pose_bounds=pose_bounds() if st.joint_limits else None,
+        scaled_blocks=scaled_blocks,
+        scale_centre=scale_centre,
+        height_ref_m=height_ref_m,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# Levenberg-Marquardt with the pose blocks eliminated
+# --------------------------------------------------------------------------------------------------
+
+
+def _normal_equations(
+    ev: _Evaluation, w: FloatArray, n_blocks: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """H_xx (B, 75, 75), H_xβ (B, 75, 6), H_ββ (6, 6), g_x (B, 75), g_β (6,) of the IRLS-weighted rows."""
+    if ev.jx is None or ev.jb is None:
+        raise RuntimeError("internal: normal equations need the Jacobian rows")
+    sw = np.sqrt(w)
+    jx, jb, r = ev.jx * sw[:, None], ev.jb * sw[:, None], ev.r * sw
+    hxx = np.zeros((n_blocks, D, D))
+    hxb = np.zeros((n_blocks, D, S))
+    gx = np.zeros((n_blocks, D))
+    order = np.argsort(ev.block, kind="stable")
+    bounds = np.searchsorted(ev.block[order], np.arange(-1, n_blocks + 1))
+    for b in range(n_blocks):
+        rows = order[bounds[b + 1] : bounds[b + 2]]
+        jxb = jx[rows]
+        hxx[b] = jxb.T @ jxb
+        hxb[b] = jxb.T @ jb[rows]
+        gx[b] = jxb.T @ r[rows]
+    return hxx, hxb, jb.T @ jb, gx, jb.T @ r
+
+
+def _solve_step(
+    hxx: FloatArray,
+    hxb: FloatArray,
+    hbb: FloatArray,
+    gx: FloatArray,
+    gb: FloatArray,
+    damp_x: FloatArray,
+    damp_b: FloatArray,
+    free: BoolArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Damped step (h_β (6,), h_x (B, 75)) by eliminating the pose blocks (Schur complement on β)."""
+    n_blocks = hxx.shape[0]
+    idx = np.arange(D)
+    a = hxx.copy()
+    a[:, idx, idx] += damp_x
+    fi = np.flatnonzero(free)
+    rhs = np.concatenate([hxb[:, :, fi], gx[..., None]], axis=2)  # (B, 75, S_free + 1)
+    sol = np.linalg.solve(a, rhs)
+    hb = np.zeros(S)
+    if fi.size:
+        xb, xg = sol[..., :-1], sol[..., -1]
+        schur = hbb[np.ix_(fi, fi)] + np.diag(damp_b[fi]) - np.einsum("bds,bdt->st", hxb[:, :, fi], xb)
+        rhs_b = -gb[fi] + np.einsum("bds,bd->s", hxb[:, :, fi], xg)
+        hb[fi] = np.linalg.solve(schur, rhs_b)
+        hx = -(xg + np.einsum("bds,s->bd", xb, hb[fi]))
+    else:
+        hx = -sol[..., -1]
+    return hb, hx.reshape(n_blocks, D)
+
+
+def _clip(x: FloatArray, n_blocks: int, bounds: FloatArray | None) -> FloatArray:
+    out = x.copy()
+    out[:S] = np.clip(out[:S], 0.0, 1.0)
+    if bounds is not None:
+        blocks = out[S:].reshape(n_blocks, D)
+        blocks[:, 3:] = np.clip(blocks[:, 3:], bounds[..., 0].ravel(), bounds[..., 1].ravel())
+    return out
+
+
+def _lm(
+    x0: FloatArray, ctx: _Context, free: BoolArray, use_silhouette: bool, iterations: int
+) -> tuple[FloatArray, int, bool, float]:
+    """ICP-style Levenberg-Marquardt: re-render and re-match at every linearisation.
+
+    Each linearisation freezes the correspondences (:func:`_build_problem`), takes one damped step on
+    the robust cost with those (the damping raised until the cost drops), then re-matches. Converged
+    after two accepted steps in a row that move no macro by more than ``xtol`` and no pose entry by more
+    than ``10 xtol``, or when no step lowers the cost.
+
+    Returns x, linearisations, converged, and the final robust cost.
+    """
+    n_blocks, st = ctx.n_blocks, ctx.st
+    x = x0.copy()
+    lam = 1e-3
+    dmax_x = np.zeros((n_blocks, D))
+    dmax_b = np.zeros(S)
+    cost = np.inf
+    converged = False
+    it = 0
+    n_small = 0
+    for it in range(1, iterations + 1):
+        prob = _build_problem(x, ctx, free, use_silhouette)
+        ev = _evaluate(x, prob, jac=True)
+        cost, w = _robust(ev)
+        hxx, hxb, hbb, gx, gb = _normal_equations(ev, w, n_blocks)
+        idx = np.arange(D)
+        dmax_x = np.maximum(dmax_x, hxx[:, idx, idx])
+        dmax_b = np.maximum(dmax_b, np.diag(hbb))
+        floor = 1e-9 * max(float(dmax_x.max()), float(dmax_b.max()), 1e-12)
+        accepted = False
+        for _ in range(10):
+            try:
+                hb, hx = _solve_step(
+                    hxx,
+                    hxb,
+                    hbb,
+                    gx,
+                    gb,
+                    lam * np.maximum(dmax_x, floor),
+                    lam * np.maximum(dmax_b, floor),
+                    free,
+                )
+            except np.linalg.LinAlgError:
+                lam *= 4.0
+                continue
+            x_new = _clip(x + np.concatenate([hb, hx.ravel()]), n_blocks, prob.pose_bounds)
+            cost_new, _ = _robust(_evaluate(x_new, prob, jac=False))
+            if np.isfinite(cost_new) and cost_new < cost:
+                step = x_new - x
+                x = x_new
+                lam = max(lam / 3.0, 1e-9)
+                accepted = True
+                small = np.max(np.abs(step[:S])) < st.xtol and np.max(np.abs(step[S:])) < 10.0 * st.xtol
+                n_small = n_small + 1 if small else 0
+                log.debug(
+                    "target shape it %d cost %.4g -> %.4g lam %.2g beta %s",
+                    it,
+                    cost,
+                    cost_new,
+                    lam,
+                    x[:S].round(4),
+                )
+                cost = cost_new
+                converged = n_small >= 2
+                break
+            lam *= 4.0
+        if not accepted:
+            converged = True
+        if converged:
+            break
+    return x, it, converged, cost
+
+
+# --------------------------------------------------------------------------------------------------
+# Input checks, frame selection, initialisation
+# --------------------------------------------------------------------------------------------------
+
+
+def _check_view(i: int, v: TargetView) -> None:
+    name = f"view {i}"
+    f = v.n_frames
+    k = np.asarray(v.k_matrix)
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
+        raise SolverInputError(
+            f"{name}: k_matrix must be a finite (3, 3) intrinsic matrix, got shape {k.shape}"
+        )
+    if v.T_cam_from_world is not None:
+        t = np.asarray(v.T_cam_from_world)
+        if t.shape != (4, 4) or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6):
+            raise SolverInputError(f"{name}: T_cam_from_world must be a (4, 4) rigid transform (metres)")
+    expect = {
+        "keypoints": (np.shape(v.keypoints), (f, N_LANDMARKS, 2)),
+        "visibility": (np.shape(v.visibility), (f, N_LANDMARKS)),
+        "valid": (np.shape(v.valid), (f,)),
+    }
+    for arr, (got, want) in expect.items():
+        if got != want:
+            raise SolverInputError(f"{name}: {arr} has shape {got}, expected {want} (F = {f} frames)")
+    m = np.asarray(v.masks)
+    if m.ndim != 3 or m.shape[0] != f or m.dtype != np.uint8:
+        raise SolverInputError(f"{name}: masks must be (F = {f}, h, w) uint8, got {m.shape} {m.dtype}")
+    w, h = v.image_size
+    if w <= 0 or h <= 0 or not v.mask_scale > 0:
+        raise SolverInputError(
+            f"{name}: image_size {v.image_size} and mask_scale {v.mask_scale} must be positive"
+        )
+    exp_h, exp_w = h * v.mask_scale, w * v.mask_scale
+    if abs(m.shape[1] - exp_h) > 1.5 or abs(m.shape[2] - exp_w) > 1.5:
+        raise SolverInputError(
+            f"{name}: masks are {m.shape[2]}x{m.shape[1]} px, but image_size {w}x{h} at mask_scale "
+            f"{v.mask_scale:g} gives {exp_w:.0f}x{exp_h:.0f}; pass the scale the masks were made at"
+        )
+    if m.shape[1] < 8 or m.shape[2] < 8:
+        raise SolverInputError(f"{name}: masks of {m.shape[2]}x{m.shape[1]} px are too small (need >= 8x8)")
+    if f < 1 or not np.any(v.valid):
+        raise TrackingError(
+            f"{name}: the person is not tracked in any frame (valid is all False); nothing to fit"
+        )
+    if not np.all(np.isfinite(np.asarray(v.keypoints)[np.asarray(v.valid)])):
+        raise SolverInputError(f"{name}: keypoints of valid frames must be finite (found NaN or inf)")
+    area = np.count_nonzero(m >= MASK_THRESHOLD, axis=(1, 2))
+    if not np.any(area[np.asarray(v.valid)] >= MIN_MASK_PIXELS):
+        raise TrackingError(
+            f"{name}: every person mask of the tracked frames is empty; track with segmentation masks on "
+            "(or check mask_scale / thresholding: the person is >= 128)"
+        )
+
+
+def _frame_scores(v: TargetView, lms: _Landmarks, st: TargetSettings) -> FloatArray:
+    """(F,) usefulness of each frame: mean visibility of the used landmarks, 0 if unusable."""
+    vis = np.asarray(v.visibility, dtype=np.float64)[:, lms.ids]
+    seen = vis >= st.min_visibility
+    area = np.count_nonzero(np.asarray(v.masks) >= MASK_THRESHOLD, axis=(1, 2))
+    ok = np.asarray(v.valid) & (seen.sum(axis=1) >= 8) & (area >= MIN_MASK_PIXELS)
+    return np.where(ok, np.where(seen, vis, 0.0).mean(axis=1) + 1e-3, 0.0)
+
+
+def select_frames(scores: npt.ArrayLike, max_frames: int) -> IntArray:
+    """Up to ``max_frames`` frames spread evenly over the usable ones, the best-scored in each bin.
+
+    Args:
+        scores: (F,) float >= 0, 0 = unusable.
+        max_frames: the most frames to keep (>= 1).
+
+    Returns:
+        (F_sel,) int64 increasing frame indices; empty when no frame is usable.
+    """
+    s = np.asarray(scores, dtype=np.float64)
+    cand = np.flatnonzero(s > 0)
+    if cand.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    n = min(max(1, max_frames), cand.size)
+    out = [int(b[np.argmax(s[b])]) for b in np.array_split(cand, n)]
+    return np.asarray(out, dtype=np.int64)
+
+
+def _rigid(r: FloatArray, t: FloatArray) -> FloatArray:
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = r, t
+    return out
+
+
+@dataclass(frozen=True)
+class _Group:
+    views: tuple[int, ...]
+    frames: IntArray
+    T_cam_from_fit: tuple[FloatArray, ...]  # per view of the group
+
+
+def _attached(lms: _Landmarks, rest: RestBody) -> AttachedPoints:
+    r = _rest_array(rest)[lms.source] + lms.delta
+    return AttachedPoints(
+        joints=lms.joint, offsets=r - rest.joints[lms.joint], names=tuple(map(str, lms.ids))
+    )
+
+
+def _a_pose_guess(yaw: float) -> FloatArray:
+    pose = np.zeros((N_JOINTS, 3))
+    pose[0] = [0.0, yaw, 0.0]
+    pose[joint_index("left_shoulder")] = [0.0, 0.0, -np.radians(45.0)]
+    pose[joint_index("right_shoulder")] = [0.0, 0.0, np.radians(45.0)]
+    return pose
+
+
+def _init_view_frames(
+    v: TargetView, frames: IntArray, lms: _Landmarks, rest: RestBody, st: TargetSettings
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Keypoints-only per-frame fit in the camera's own fit frame, best of several headings.
+
+    Returns pose (n, 24, 3), trans (n, 3) in that frame (``q_cam = R_CAM_FROM_BODY p``), and the per-frame
+    robust keypoint cost (n,).
+    """
+    n, h = frames.size, max(1, st.yaw_hypotheses)
+    pts = _attached(lms, rest)
+    vis = np.asarray(v.visibility, dtype=np.float64)[frames][:, lms.ids]
+    kw = np.where(vis >= st.min_visibility, vis, 0.0) * lms.trust[None]
+    kp = np.asarray(v.keypoints, dtype=np.float64)[frames][:, lms.ids]
+    kw_h, kp_h = np.tile(kw, (h, 1)), np.tile(kp, (h, 1, 1))
+    yaws = 2.0 * np.pi * np.arange(h) / h
+    pose0 = np.stack([_a_pose_guess(float(y)) for y in yaws for _ in range(n)])
+    prior = np.broadcast_to(_a_pose_guess(0.0), pose0.shape).copy()
+    prob = WindowProblem(
+        rest_joints=rest.joints,
+        points=pts,
+        k_matrix=np.asarray(v.k_matrix, dtype=np.float64),
+        keypoints=kp_h,
+        keypoint_weights=kw_h,
+        bones=np.array([[0, 1]], dtype=np.int64),
+        directions=np.tile([[[1.0, 0.0, 0.0]]], (n * h, 1, 1)),
+        direction_weights=np.zeros((n * h, 1)),
+        prior_pose=prior,
+        weights=FitWeights(direction=0.0, pose_prior=st.init_pose_prior, sigma_px=st.sigma_keypoint_px),
+        pose_bounds=pose_bounds() if st.joint_limits else None,
+    )
+    res = fit_frames(
+        prob,
+        pose0,
+        initial_translation(prob, pose0),
+        robust_scale_px=st.robust_keypoint * st.sigma_keypoint_px,
+        lm_settings=LMSettings(max_iterations=st.init_iterations),
+    )
+    fk = forward_kinematics(PARENTS, rest.joints, res.pose, res.trans)
+    uv = project(v.k_matrix, attached_positions(fk, pts) @ R_CAM_FROM_BODY.T)
+    e2 = np.sum((uv - kp_h) ** 2, axis=-1) / st.sigma_keypoint_px**2
+    c2 = st.robust_keypoint**2
+    cost = np.sum(kw_h * c2 * np.log1p(e2 / c2), axis=1).reshape(h, n)
+    best = np.argmin(cost, axis=0)
+    pick = best * n + np.arange(n)
+    return res.pose[pick], res.trans[pick], cost[best, np.arange(n)]
+
+
+def _to_fit_frame(
+    pose: FloatArray,
+    trans: FloatArray,
+    rest: RestBody,
+    T_fit_from_mono: FloatArray,  # noqa: N803
+) -> None:
+    """Re-express root poses from a camera's mono fit frame in another frame (in place)."""
+    r, t = T_fit_from_mono[:3, :3], T_fit_from_mono[:3, 3]
+    root = Rotation.from_matrix(r @ Rotation.from_rotvec(pose[:, 0]).as_matrix()).as_rotvec()
+    j0 = rest.joints[0]
+    trans[:] = (j0 + trans) @ r.T + t - j0
+    pose[:, 0] = root
+
+
+def _linear_translation(
+    units: list[_Unit], lms: _Landmarks, rest: RestBody, pose: FloatArray, trans: FloatArray
+) -> None:
+    """Root translations that best reproject the keypoints over all of a block's views (linear, in place)."""
+    pts = _attached(lms, rest)
+    fk = forward_kinematics(PARENTS, rest.joints, pose)
+    p0 = attached_positions(fk, pts)  # (B, P, 3) at zero translation
+    rows: dict[int, list[tuple[FloatArray, FloatArray]]] = {}
+    for un in units:
+        ok = un.kp_weight > 0
+        if ok.sum() < 2:
+            continue
+        xn = np.linalg.solve(un.k_matrix, np.concatenate([un.kp[ok], np.ones((int(ok.sum()), 1))], 1).T).T
+        x, y = xn[:, 0], xn[:, 1]
+        r, tc = un.R_cam_from_fit, un.t_cam_from_fit
+        q = p0[un.block, ok] @ r.T + tc
+        ax = r[0][None] - x[:, None] * r[2][None]
+        ay = r[1][None] - y[:, None] * r[2][None]
+        sw = np.sqrt(un.kp_weight[ok])
+        a = np.concatenate([ax, ay]) * np.tile(sw, 2)[:, None]
+        b = np.concatenate([x * q[:, 2] - q[:, 0], y * q[:, 2] - q[:, 1]]) * np.tile(sw, 2)
+        rows.setdefault(un.block, []).append((a, b))
+    for blk, parts in rows.items():
+        a = np.concatenate([p[0] for p in parts])
+        b = np.concatenate([p[1] for p in parts])
+        trans[blk] = np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# The solve
+# --------------------------------------------------------------------------------------------------
+
+
+def fit_target_shape(
+    model: MakeHumanBody,
+    views: list[TargetView] | tuple[TargetView, ...],
+    *,
+    height_m: float | None = None,
+    shape0: npt.ArrayLike | None = None,
+    synchronized: bool | None = None,
+    settings: TargetSettings | None = None,
+) -> TargetFit:
+    """Fit the target person's MakeHuman shape (and a pose per selected frame) to keypoints and masks.
+
+    Stages: select up to ``max_frames`` frames per pose group (:func:`select_frames`); initialise each
+    frame from its keypoints alone (``yaw_hypotheses`` headings from an A-pose, batched per-frame LM of
+    :func:`solvers.motion_fit.fit_frames` in the best-seeing view, then linear root translations over all
+    of a frame's views); fit the poses with the shape fixed (``pose_iterations``); then shape and poses
+    together (``iterations``). See the module docstring for the energy.
+
+    Args:
+        model: the MakeHuman body.
+        views: one or more views of the same person.
+        height_m: the person's standing height in metres when known (the height macro is then solved so
+            the body has exactly this height); None to estimate it.
+        shape0: (6,) β to start from and to regularise towards (None: MakeHuman's defaults).
+        synchronized: the views film the same moments (frame k of every view is one pose in the world);
+            needs every view calibrated and the same frame count. None: True when that holds and there
+            are several views.
+        settings: solver settings.
+
+    Returns:
+        TargetFit.
+
+    Raises:
+        SolverInputError: inconsistent arrays, an unknown macro name, an unreachable height, or
+            ``synchronized`` with uncalibrated views.
+        TrackingError: a view has no tracked frame, no usable mask or too few visible keypoints.
+    """
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    st = settings or TargetSettings()
+    views = tuple(views)
+    if not views:
+        raise SolverInputError("give at least one TargetView")
+    for i, v in enumerate(views):
+        _check_view(i, v)
+    unknown = [n for n in st.fit_macros if n not in SHAPE_NAMES]
+    if unknown:
+        raise SolverInputError(f"unknown macro(s) {unknown}; available: {', '.join(SHAPE_NAMES)}")
+    free = np.array([n in st.fit_macros for n in SHAPE_NAMES])
+    calibrated = [v.T_cam_from_world is not None for v in views]
+    same_f = len({v.n_frames for v in views}) == 1
+    if synchronized is None:
+        synchronized = len(views) > 1 and all(calibrated) and same_f
+    if synchronized and not (all(calibrated) and same_f):
+        raise SolverInputError(
+            "synchronized views need T_cam_from_world on every view and the same frame count; "
+            "pass synchronized=False to fit each view's poses separately"
+        )
+    beta0 = model.check_shape(shape0)
+    if height_m is not None:
+        beta0 = model.solve_height(float(height_m), beta0).shape
+    rest0 = model.rest(beta0)
+    lms = _landmarks(model, rest0)
+    mesh = _mesh(model)
+
+    # frame selection: one group of shared poses (synchronised) or one group per view
+    scores = [_frame_scores(v, lms, st) for v in views]
+    groups: list[_Group] = []
+    if synchronized:
+        sel = select_frames(np.sum(scores, axis=0), st.max_frames)
+        groups.append(_Group(tuple(range(len(views))), sel, tuple(_view_transform(v) for v in views)))
+    else:
+        for i, v in enumerate(views):
+            groups.append(_Group((i,), select_frames(scores[i], st.max_frames), (_view_transform(v),)))
+    for g in groups:
+        if g.frames.size == 0:
+            raise TrackingError(
+                f"view(s) {list(g.views)}: no frame has the person tracked with >= 8 landmarks seen at "
+                f"visibility >= {st.min_visibility} and a non-empty mask"
+            )
+    timings["select"] = time.perf_counter() - t_start
+
+    # units and initial poses
+    t0 = time.perf_counter()
+    units: list[_Unit] = []
+    pose_blocks: list[FloatArray] = []
+    trans_blocks: list[FloatArray] = []
+    group_blocks: list[IntArray] = []
+    for g in groups:
+        start = len(pose_blocks)
+        n = g.frames.size
+        pose = np.zeros((n, N_JOINTS, 3))
+        trans = np.zeros((n, 3))
+        best = np.full(n, np.inf)
+        for gi, vi in enumerate(g.views):
+            v = views[vi]
+            ok = np.asarray(v.valid)[g.frames]
+            if not ok.any():
+                continue
+            fr = np.flatnonzero(ok)
+            p, t, c = _init_view_frames(v, g.frames[fr], lms, rest0, st)
+            t_cam_from_mono = _rigid(R_CAM_FROM_BODY, np.zeros(3))
+            _to_fit_frame(p, t, rest0, np.linalg.inv(g.T_cam_from_fit[gi]) @ t_cam_from_mono)
+            better = c < best[fr]
+            pose[fr[better]], trans[fr[better]], best[fr[better]] = p[better], t[better], c[better]
+        for k in range(n):
+            blk = start + k
+            for gi, vi in enumerate(g.views):
+                v = views[vi]
+                f = int(g.frames[k])
+                if not v.valid[f]:
+                    continue
+                units.append(_make_unit(v, vi, f, blk, g.T_cam_from_fit[gi], lms, st))
+        pose_blocks.append(pose)
+        trans_blocks.append(trans)
+        group_blocks.append(np.arange(start, start + n))
+    pose_all = np.concatenate(pose_blocks)
+    trans_all = np.concatenate(trans_blocks)
+    n_blocks = pose_all.shape[0]
+    _linear_translation(units, lms, rest0, pose_all, trans_all)
+    scaled = np.zeros(n_blocks, dtype=bool)
+    centre = np.zeros((n_blocks, 3))
+    for g, blocks in zip(groups, group_blocks, strict=True):
+        if len(g.views) == 1:
+            t_cf = g.T_cam_from_fit[0]
+            scaled[blocks] = True
+            centre[blocks] = -t_cf[:3, :3].T @ t_cf[:3, 3]
+    h_ref = rest0.standing_height
+    x = pack(beta0, pose_all, _block_parameters(trans_all, rest0, scaled, centre, h_ref))
+    timings["init"] = time.perf_counter() - t0
+
+    ctx = _Context(units, lms, mesh, model, n_blocks, st, beta0, height_m, scaled, centre, h_ref)
+    t0 = time.perf_counter()
+    x, n_kp, _, _ = _lm(x, ctx, free, False, st.keypoint_iterations)
+    timings["keypoints"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    x, n_pose, _, _ = _lm(x, ctx, np.zeros(S, dtype=bool), True, st.pose_iterations)
+    timings["pose"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    x, n_shape, converged, cost = _lm(x, ctx, free, True, st.iterations)
+    timings["shape"] = time.perf_counter() - t0
+    beta, pose_all, tau = unpack(x, n_blocks)
+    beta = np.clip(beta, 0.0, 1.0)
+    if height_m is not None:
+        try:
+            beta = model.solve_height(float(height_m), beta).shape
+        except SolverInputError as err:  # the fitted other macros cannot reach it: keep the penalised fit
+            log.warning("target shape: height not re-solved exactly (%s)", err)
+    status = SolveStatus.CONVERGED if converged else SolveStatus.MAX_ITERATIONS
+    if not np.all(np.isfinite(x)):
+        status = SolveStatus.FAILED
+
+    t0 = time.perf_counter()
+    rest = model.rest(beta)
+    trans_all = physical_translation(tau, rest, scaled, centre, h_ref)
+    posed = model.pose(rest, pose_all, trans_all).vertices
+    view_fits = []
+    for gi_group, g in enumerate(groups):
+        blocks = group_blocks[gi_group]
+        for gi, vi in enumerate(g.views):
+            ious = np.full(g.frames.size, np.nan)
+            err2, wsum = 0.0, 0.0
+            for un in units:
+                if un.view != vi or un.block not in blocks:
+                    continue
+                k = int(np.flatnonzero(blocks == un.block)[0])
+                v_cam = posed[un.block] @ un.R_cam_from_fit.T + un.t_cam_from_fit
+                if un.sdf.size:
+                    s = un.mask_scale
+                    k_mask = np.diag([s, s, 1.0]) @ un.k_matrix
+                    m = render_silhouette(v_cam, mesh.faces, k_mask, un.mask_size, closed=True)
+                    ious[k] = silhouette_iou(m > 0, un.observed)
+                fk = forward_kinematics(PARENTS, rest.joints, pose_all[un.block], trans_all[un.block])
+                q = attached_positions(fk, _attached(lms, rest))[0] @ un.R_cam_from_fit.T + un.t_cam_from_fit
+                e2 = np.sum((project(un.k_matrix, q) - un.kp) ** 2, axis=1)
+                used = un.kp_weight > 0
+                err2 += float(np.sum(e2[used]))
+                wsum += float(used.sum())
+            view_fits.append(
+                ViewFit(
+                    frames=g.frames.copy(),
+                    pose=pose_all[blocks].copy(),
+                    trans=trans_all[blocks].copy(),
+                    T_cam_from_fit=g.T_cam_from_fit[gi].copy(),
+                    silhouette_iou=float(np.nanmean(ious)) if np.any(np.isfinite(ious)) else float("nan"),
+                    silhouette_iou_frames=ious,
+                    keypoint_rms_px=float(np.sqrt(err2 / wsum)) if wsum > 0 else float("nan"),
+                )
+            )
+    timings["metrics"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    return TargetFit(
+        shape=beta,
+        height_m=float(rest.standing_height),
+        views=tuple(view_fits),  # groups hold the views in order
+        offsets=None,
+        status=status,
+        iterations=n_kp + n_pose + n_shape,
+        cost=float(cost),
+        timings_s=timings,
+    )
+
+
+def _view_transform(v: TargetView) -> FloatArray:
+    if v.T_cam_from_world is None:
+        return _rigid(R_CAM_FROM_BODY, np.zeros(3))
+    return np.asarray(v.T_cam_from_world, dtype=np.float64)
+
+
+def _make_unit(
+    v: TargetView,
+    vi: int,
+    f: int,
+    blk: int,
+    T_cam_from_fit: FloatArray,  # noqa: N803
+    lms: _Landmarks,
+    st: TargetSettings,
+) -> _Unit:
+    vis = np.asarray(v.visibility, dtype=np.float64)[f, lms.ids]
+    kw = np.where(vis >= st.min_visibility, vis, 0.0) * lms.trust
+    mask = np.asarray(v.masks)[f]
+    observed = mask >= MASK_THRESHOLD
+    if np.count_nonzero(observed) >= MIN_MASK_PIXELS:
+        sdf = signed_distance(observed)
+        contour, normal = _observed_contour(sdf, st.contour_points)
+    else:
+        sdf, observed = np.zeros((0, 0)), np.zeros((0, 0), dtype=bool)
+        contour, normal = np.zeros((0, 2)), np.zeros((0, 2))
+    return _Unit(
+        block=blk,
+        view=vi,
+        frame=f,
+        R_cam_from_fit=T_cam_from_fit[:3, :3].copy(),
+        t_cam_from_fit=T_cam_from_fit[:3, 3].copy(),
+        k_matrix=np.asarray(v.k_matrix, dtype=np.float64),
+        mask_scale=float(v.mask_scale),
+        mask_size=(int(mask.shape[1]), int(mask.shape[0])),
+        kp=np.asarray(v.keypoints, dtype=np.float64)[f, lms.ids],
+        kp_weight=kw,
+        sdf=sdf,
+        observed=observed,
+        contour=contour,
+        normal=normal,
+    )

@@ -1,0 +1,440 @@
+"""solvers.plate: actor masks, the masked temporal median, inpainting, camera motion, the plate cache.
+
+All inputs are synthetic (no footage, no models): known-answer tests in the house style.
+"""
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+
+from solvers import plate as pl  # noqa: E402
+from solvers import video  # noqa: E402
+from solvers.errors import FootageError, SolverInputError  # noqa: E402
+
+
+# ------------------------------------------------------------------------------------------ helpers
+def textured(h, w, seed=0):
+    """(h, w, 3) uint8 background with structure at several scales (smoothed noise + gradient)."""
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.normal(0, 1, (h, w, 3)), (0, 0), 2.0)
+    y, x = np.mgrid[0:h, 0:w]
+    img = 110 + 50 * noise / noise.std() + 30 * np.sin(x / 9.0)[..., None] + 20 * (y / h)[..., None]
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+def regular(h, w):
+    """(h, w, 3) uint8 smooth, periodic background: horizontal stripes (period 12 px) on a gradient."""
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    g = 110 + 45 * np.sin(2 * np.pi * y / 12.0) + 40 * x / w
+    return np.clip(np.rint(np.stack([0.9 * g, g, 1.05 * g], axis=2)), 0, 255).astype(np.uint8)
+
+
+def occluded_clip(n=24, h=48, w=80, still=None, seed=0):
+    """A static background, a 14x30 block sweeping left to right, and optionally a still block.
+
+    Returns (frames (n, h, w, 3) uint8, masks (n, h, w) bool, background (h, w, 3) uint8).
+    ``still`` = (y0, y1, x0, x1) is covered (and masked) in every frame: never seen.
+    """
+    bg = textured(h, w, seed)
+    frames = np.repeat(bg[None], n, axis=0)
+    masks = np.zeros((n, h, w), bool)
+    for t in range(n):
+        x0 = round(t * (w - 14) / (n - 1))
+        frames[t, 10:40, x0 : x0 + 14] = (20, 200, 40)
+        masks[t, 8:42, max(0, x0 - 2) : x0 + 16] = True
+        if still is not None:
+            y0, y1, xa, xb = still
+            frames[t, y0:y1, xa:xb] = (250, 0, 250)
+            masks[t, y0:y1, xa:xb] = True
+    return frames, masks, bg
+
+
+def lower_median_brute(frames, masks, s=0, e=None):
+    """Lower median of the unmasked samples per pixel-channel, and the seen count (NaN-sort)."""
+    f = frames[s:e].astype(np.float64)
+    m = masks[s:e]
+    f[np.broadcast_to(m[..., None], f.shape)] = np.nan
+    srt = np.sort(f, axis=0)  # NaN last
+    seen = (~m).sum(axis=0)
+    k = np.maximum((seen - 1) // 2, 0)
+    med = np.take_along_axis(srt, np.broadcast_to(k[None, ..., None], (1, *f.shape[1:])), axis=0)[0]
+    return med, seen
+
+
+# ------------------------------------------------------------------------------------------ median
+@pytest.mark.parametrize("window_s", [None, 0.2])
+@pytest.mark.parametrize("memory_mb", [1, 64])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_masked_median_is_the_exact_lower_median(window_s, memory_mb, threads):
+    """The 255/0 substitution gives the exact lower median of the unmasked samples.
+
+    In every band layout (memory_mb=1 forces 3 row bands here), global and windowed.
+    """
+    rng = np.random.default_rng(1)
+    n, h, w = 61, 23, 620  # 1 MiB holds 9 rows of 61 x 620 x 3 samples: 3 bands
+    frames = rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8)
+    frames[:, :3] = 0  # ties with the substitutes
+    frames[:, 3:6] = 255
+    masks = rng.random((n, h, w)) < np.linspace(0.0, 0.97, w)[None, None, :]
+    opts = pl.PlateOptions(window_s=window_s, keyframe_s=0.1, detect_camera=False, memory_mb=memory_mb,
+                           threads=threads)  # fmt: skip
+    job = pl.PlateBuild(frames, masks, fps=30.0, options=opts)
+    res = job.run()
+    med, seen = lower_median_brute(frames, masks)
+    np.testing.assert_array_equal(res.seen, seen)
+    ok = seen > 0
+    np.testing.assert_array_equal(res.plate[ok], med[ok].astype(np.uint8))
+    keys, wins = job.windows()
+    if window_s is None:
+        assert res.key_plates is None and keys.size == 0
+        return
+    assert res.key_plates is not None and len(keys) == len(wins) >= 3
+    for j, (s, e) in enumerate(wins):
+        med_w, seen_w = lower_median_brute(frames, masks, s, e)
+        okw = seen_w > 0
+        np.testing.assert_array_equal(res.key_plates[j][okw], med_w[okw].astype(np.uint8))
+        # Where the window saw nothing, the keyframe takes the global plate.
+        np.testing.assert_array_equal(res.key_plates[j][~okw], res.plate[~okw])
+        np.testing.assert_array_equal(res.frame(int(keys[j])), res.key_plates[j])
+
+
+def test_static_scene_recovers_the_background_exactly_where_seen():
+    frames, masks, bg = occluded_clip()
+    res = pl.build_plate(frames, masks, fps=30.0)
+    assert res.seen_fraction == 1.0 and res.inpainted_fraction == 0.0
+    np.testing.assert_array_equal(res.plate, bg)
+    assert res.static and res.frame(5) is not None
+    np.testing.assert_array_equal(res.frame(23), bg)
+    assert res.camera is not None and not res.camera.moving
+
+
+def test_actor_leaking_outside_its_mask_in_a_few_frames_is_voted_out():
+    """The median tolerates an actor the mask misses in a minority of frames (lost poses)."""
+    frames, masks, bg = occluded_clip(n=25)
+    masks[3:8] = False  # five frames with no mask at all
+    res = pl.build_plate(frames, masks, fps=30.0)
+    np.testing.assert_array_equal(res.plate, bg)
+
+
+@pytest.mark.parametrize("method", ["EXEMPLAR", "TELEA", "NS", "FSR_FAST", "SHIFTMAP"])
+def test_never_seen_pixels_are_inpainted(method):
+    """A block covered in every frame is filled spatially, close to the truth on a regular background.
+
+    The PSNR bounds in the hole sit under the measured values (EXEMPLAR 68.7 dB, FSR_FAST 49.1,
+    SHIFTMAP 21.2, NS 20.8, TELEA 20.0 on this case): the exemplar fill copies the stripes.
+    """
+    bound = {"EXEMPLAR": 50.0, "FSR_FAST": 40.0, "SHIFTMAP": 17.0, "NS": 17.0, "TELEA": 17.0}[method]
+    n, h, w = 12, 64, 96
+    bg = regular(h, w)
+    frames = np.repeat(bg[None], n, axis=0)
+    masks = np.zeros((n, h, w), bool)
+    frames[:, 24:40, 40:52] = 0
+    masks[:, 24:40, 40:52] = True
+    res = pl.build_plate(
+        frames, masks, fps=30.0, options=pl.PlateOptions(inpaint=method, detect_camera=False)
+    )
+    hole = masks[0]
+    np.testing.assert_array_equal(res.inpainted, hole)
+    np.testing.assert_array_equal(res.seen[hole], 0)
+    np.testing.assert_array_equal(res.plate[~hole], bg[~hole])
+    assert pl.hole_psnr(res.plate, bg, hole) > bound
+    assert pl.hole_ssim(res.plate, bg, hole) > 0.5
+
+
+def test_windowed_plate_follows_a_lighting_ramp():
+    """A slow global brightening: the windowed plate tracks it, the global median does not."""
+    n, h, w = 90, 24, 32
+    bg = textured(h, w).astype(np.float64)
+    gain = np.linspace(0.8, 1.2, n)
+    frames = np.clip(np.rint(bg[None] * gain[:, None, None, None]), 0, 255).astype(np.uint8)
+    masks = np.zeros((n, h, w), bool)
+    glob = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(detect_camera=False))
+    win = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(window_s=0.5, detect_camera=False))
+    err_g = np.mean([np.abs(glob.frame(t).astype(float) - frames[t]).mean() for t in range(n)])
+    err_w = np.mean([np.abs(win.frame(t).astype(float) - frames[t]).mean() for t in range(n)])
+    assert err_w < 0.25 * err_g
+    assert not win.static and len(win.keyframes) == 4  # frames 0, 30, 60, 89
+
+
+# ------------------------------------------------------------------------------------------ masks
+def test_actor_masks_hysteresis_margin_and_extra():
+    h, w = 40, 64  # image; the probabilities come at mask_scale 0.5
+    prob = np.zeros((20, 32), np.uint8)
+    prob[4:12, 4:10] = 200  # strong blob
+    prob[12:16, 4:10] = 80  # weak, touching the strong one: kept
+    prob[4:10, 22:28] = 80  # weak-only blob: dropped
+    extra = np.zeros((h, w), bool)
+    extra[30:34, 50:54] = True
+    m0 = pl.actor_mask(prob, (w, h), options=pl.MaskOptions(margin_px=0))
+    assert m0[10, 14] and m0[26, 14]  # strong and weak-attached parts (image pixels)
+    assert not m0[14, 50]  # the weak-only blob
+    assert not m0[31, 51]
+    m = pl.actor_mask(prob, (w, h), extra=extra, options=pl.MaskOptions(margin_px=3))
+    assert m[31, 51] and m[30 - 3, 51] and not m[30 - 5, 51]  # extra, dilated by 3 px
+    assert m0.sum() < m.sum()
+    seq = pl.actor_masks(np.stack([prob, np.zeros_like(prob)]), (w, h), extra=np.stack([extra, extra]))
+    assert len(seq) == 2 and seq.array().shape == (2, h, w)
+    np.testing.assert_array_equal(seq[0], pl.actor_mask(prob, (w, h), extra=extra))
+    assert seq[1].any() and not seq[1][10, 14]  # only the extra mask
+    assert seq.options.margin_for((w, h)) == round(0.01 * 64, 1)
+
+
+def test_actor_masks_reject_bad_input():
+    prob = np.zeros((3, 20, 32), np.uint8)
+    with pytest.raises(SolverInputError, match="uint8"):
+        pl.actor_masks(prob.astype(np.float32), (64, 40))
+    with pytest.raises(SolverInputError, match="aspect ratio"):
+        pl.actor_masks(prob, (40, 64))
+    with pytest.raises(SolverInputError, match="have 2 frames but the person masks have 3"):
+        pl.actor_masks(prob, (64, 40), extra=np.zeros((2, 40, 64), bool))
+    with pytest.raises(SolverInputError, match=r"\(H, W\) = \(40, 64\)"):
+        pl.actor_masks(prob, (64, 40), extra=np.zeros((3, 20, 32), bool))
+    with pytest.raises(SolverInputError, match="low <= high"):
+        pl.MaskOptions(low=0.6, high=0.5)
+
+
+# ------------------------------------------------------------------------------------------ inpaint
+@pytest.mark.parametrize("method", list(pl.InpaintMethod))
+def test_inpaint_touches_only_the_hole(method):
+    img = regular(40, 48)
+    hole = np.zeros((40, 48), bool)
+    hole[15:22, 20:27] = True
+    hole[2:5, 2:5] = True  # a second component at the border
+    src = img.copy()
+    src[hole] = 0
+    out = pl.inpaint(src, hole, method)
+    np.testing.assert_array_equal(out[~hole], img[~hole])
+    assert out[hole].mean() > 40  # filled, not left black
+
+
+def test_exemplar_continues_stripes_through_a_person_shaped_hole():
+    img = regular(96, 96)
+    hole = np.zeros((96, 96), np.uint8)
+    cv2.ellipse(hole, (48, 48), (10, 28), 0, 0, 360, 1, -1)
+    cv2.circle(hole, (48, 14), 7, 1, -1)
+    hole = hole > 0
+    out = pl.inpaint(img, hole, "EXEMPLAR")
+    assert pl.hole_psnr(out, img, hole) > 40.0
+
+
+def test_exemplar_falls_back_to_a_smooth_fill_without_complete_source_patches(caplog):
+    img = regular(14, 14)
+    hole = np.ones((14, 14), bool)
+    hole[0, :] = hole[-1, :] = hole[:, 0] = hole[:, -1] = False  # a 1-px frame of known pixels
+    out = pl.inpaint(img, hole, "EXEMPLAR", patch_size=5)
+    assert "smooth fill" in caplog.text
+    np.testing.assert_array_equal(out[~hole], img[~hole])
+    assert np.all(out[hole] > 0)
+
+
+def test_inpaint_rejects_bad_input():
+    img = regular(16, 16)
+    with pytest.raises(SolverInputError, match="available: EXEMPLAR"):
+        pl.inpaint(img, np.zeros((16, 16), bool), "MAGIC")
+    with pytest.raises(SolverInputError, match="hole mask"):
+        pl.inpaint(img, np.zeros((8, 8), bool))
+    with pytest.raises(SolverInputError, match="odd"):
+        pl.inpaint(img, np.zeros((16, 16), bool), patch_size=8)
+    with pytest.raises(FootageError, match="whole image"):
+        pl.inpaint(img, np.ones((16, 16), bool))
+
+
+def test_hole_metrics():
+    a = regular(32, 32)
+    hole = np.zeros((32, 32), bool)
+    hole[8:16, 8:16] = True
+    assert pl.hole_psnr(a, a, hole) == math.inf
+    assert pl.hole_ssim(a, a, hole) == pytest.approx(1.0)
+    b = a.copy()
+    b[hole] = np.clip(b[hole].astype(int) + 10, 0, 255).astype(np.uint8)
+    assert pl.hole_psnr(b, a, hole) == pytest.approx(10 * math.log10(255**2 / 100), abs=0.3)
+
+
+# ------------------------------------------------------------------------------------------ camera
+def scene(h, w, seed=3):
+    """A large textured world (blobs at several scales) to cut camera views from."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w, 3))
+    for sigma, amp in ((1.0, 40), (3.0, 60), (8.0, 60)):
+        n = cv2.GaussianBlur(rng.normal(0, 1, (h, w, 3)), (0, 0), sigma)
+        img += amp * n / n.std()
+    return np.clip(128 + img, 0, 255).astype(np.uint8)
+
+
+def test_camera_motion_detects_a_pan_and_not_a_static_camera():
+    rng = np.random.default_rng(4)
+    world = scene(200, 400)
+    n, h, w = 20, 160, 240
+    pan = np.stack([world[20 : 20 + h, 2 * t : 2 * t + w] for t in range(n)])  # 2 px/frame to the left
+    static = np.stack(
+        [np.clip(world[20 : 20 + h, 40 : 40 + w] + rng.normal(0, 2, (h, w, 3)), 0, 255).astype(np.uint8)
+         for _ in range(n)]
+    )  # fmt: skip
+    masks = np.zeros((n, h, w), bool)
+    for t in range(n):  # a moving "actor" painted over both clips and masked
+        x = 10 + 8 * t
+        pan[t, 40:120, x : x + 30] = 255 - pan[t, 40:120, x : x + 30]
+        static[t, 40:120, x : x + 30] = 255 - static[t, 40:120, x : x + 30]
+        masks[t, 36:124, x - 4 : x + 34] = True
+    moving = pl.detect_camera_motion(pan, masks)
+    assert moving.moving
+    assert moving.drift_px == pytest.approx(2.0 * (n - 1), rel=0.05)
+    assert moving.median_px_per_frame == pytest.approx(2.0, rel=0.05)
+    assert moving.per_frame_px.shape == (n - 1,) and moving.n_failed == 0
+    assert moving.warning is not None and moving.warning.startswith("the camera moves (38 px over the clip)")
+    still = pl.detect_camera_motion(static, masks)
+    assert not still.moving and still.drift_px < 0.5 and still.warning is None
+    # The plate build measures the same during its first pass.
+    res = pl.build_plate(pan, masks, fps=30.0)
+    assert res.camera is not None and res.camera.moving
+    assert any(wm.startswith("the camera moves") for wm in res.warnings)
+
+
+def test_camera_motion_rejects_bad_input():
+    f = np.zeros((3, 16, 16, 3), np.uint8)
+    with pytest.raises(SolverInputError, match="at least 2 frames"):
+        pl.detect_camera_motion(f[:1])
+    with pytest.raises(SolverInputError, match="2 masks for 3 frames"):
+        pl.detect_camera_motion(f, np.zeros((2, 16, 16), bool))
+
+
+def test_camera_motion_on_a_textureless_clip_warns():
+    f = np.full((4, 32, 32, 3), 90, np.uint8)
+    res = pl.detect_camera_motion(f)
+    assert not res.moving and res.n_failed == 3
+    assert res.warning is not None and "could not be measured" in res.warning
+
+
+# ------------------------------------------------------------------------------------------ bad input
+def test_build_rejects_mismatched_input():
+    frames, masks, _ = occluded_clip(n=6)
+    with pytest.raises(SolverInputError, match="5 actor masks for 6 frames"):
+        pl.build_plate(frames, masks[:5], fps=30.0)
+    with pytest.raises(SolverInputError, match="actor mask 0 is"):
+        pl.build_plate(frames, masks[:, :-1], fps=30.0)
+    odd = [f for f in frames]
+    odd[3] = odd[3][:-2]
+    with pytest.raises(SolverInputError, match="frame 3 is 80x46 but frame 0 is 80x48"):
+        pl.build_plate(odd, masks, fps=30.0)
+    with pytest.raises(SolverInputError, match="uint8"):
+        pl.build_plate(frames.astype(np.float32), masks, fps=30.0)
+    with pytest.raises(SolverInputError, match="positive"):
+        pl.build_plate(frames, masks, fps=0.0)
+    with pytest.raises(SolverInputError, match="window_s"):
+        pl.PlateOptions(window_s=-1.0)
+    with pytest.raises(SolverInputError, match="available: EXEMPLAR"):
+        pl.PlateOptions(inpaint="MAGIC")
+    with pytest.raises(SolverInputError, match="'jpg' or 'png'"):
+        pl.PlateOptions(image_format="tiff")
+    seq = pl.actor_masks(np.zeros((6, 24, 40), np.uint8), (160, 96))
+    with pytest.raises(SolverInputError, match="actor masks are for 160x96 footage"):
+        pl.build_plate(frames, seq, fps=30.0)
+
+
+def test_everything_masked_in_every_frame_is_a_clear_error():
+    frames, masks, _ = occluded_clip(n=5)
+    with pytest.raises(FootageError, match=r"covers every pixel .* no background"):
+        pl.build_plate(frames, np.ones_like(masks), fps=30.0)
+
+
+def test_a_mostly_hidden_background_warns():
+    frames, masks, _ = occluded_clip(n=5, still=(0, 48, 0, 48))
+    res = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(inpaint="TELEA"))
+    assert any("never visible" in wm for wm in res.warnings)
+
+
+# ------------------------------------------------------------------------------------------ cache
+def fake_footage(tmp_path, frames, digest="ab" * 32):
+    """Write frames as a footage cache folder (JPEG q95) and describe it like import_footage does."""
+    d = tmp_path / "footage" / f"{digest}-v1-jpg95"
+    d.mkdir(parents=True)
+    for i, f in enumerate(frames, start=1):
+        assert cv2.imwrite(str(d / video.frame_name(i)), f, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    n, h, w, _ = frames.shape
+    return video.FootageInfo(
+        path=tmp_path / "clip.mp4", hash=digest, width=w, height=h, fps=30.0, n_frames=n, frames_dir=d,
+        first_frame=d / video.frame_name(1), rotation=0, vfr=False,
+    )  # fmt: skip
+
+
+def snapshot(folder):
+    return {p.name: (p.stat().st_mtime_ns, p.stat().st_ino) for p in sorted(folder.iterdir())}
+
+
+def test_plate_sequence_is_cached_and_reused(tmp_path):
+    frames, masks, bg = occluded_clip(n=8)
+    info = fake_footage(tmp_path, frames)
+    root = tmp_path / "plates"
+    seq = pl.write_plate_sequence(info, masks, cache_root=root)
+    assert not seq.cached and seq.n_frames == 8
+    assert seq.frames_dir == pl.plate_cache_dir(info.hash, seq.key, cache_root=root)
+    assert seq.frames_dir.name == f"{info.hash}-{seq.key}"
+    assert sorted(p.name for p in root.iterdir()) == [seq.frames_dir.name]  # no temporary left
+    names = sorted(p.name for p in seq.frames_dir.iterdir())
+    assert names == [pl.plate_frame_name(i) for i in range(1, 9)] + [pl.PLATE_MANIFEST_NAME]
+    assert seq.first_frame == seq.frames_dir / "frame_000001.jpg"
+    plate1 = cv2.imread(str(seq.first_frame)).astype(float)
+    err = np.abs(plate1 - bg).mean(axis=2)  # footage and plate are JPEG q95 of a noisy texture
+    assert err.mean() < 12.0
+    assert err[10:40].mean() < 1.5 * err[40:].mean() + 2.0  # no trace of the occluder's sweep
+    last = seq.frames_dir / pl.plate_frame_name(8)
+    assert last.read_bytes() == seq.first_frame.read_bytes()
+    before = snapshot(seq.frames_dir)
+
+    again = pl.write_plate_sequence(info, masks, cache_root=root)
+    assert again.cached and again.key == seq.key and again.frames_dir == seq.frames_dir
+    assert snapshot(seq.frames_dir) == before  # nothing rewritten
+    assert again.seen_fraction == seq.seen_fraction and again.camera == seq.camera
+
+    other = pl.write_plate_sequence(info, masks, cache_root=root, options=pl.PlateOptions(image_format="png"))
+    assert not other.cached and other.key != seq.key
+    assert other.first_frame.suffix == ".png"
+    moved = masks.copy()
+    moved[0, 0, 0] = not moved[0, 0, 0]
+    assert pl.plate_cache_key(moved) != pl.plate_cache_key(masks)
+
+
+def test_plate_sequence_key_of_actor_masks_hashes_their_inputs(tmp_path):
+    frames, _, _ = occluded_clip(n=4)
+    info = fake_footage(tmp_path, frames)
+    probs = np.zeros((4, 24, 40), np.uint8)
+    probs[:, 5:15, 10:17] = 255
+    a = pl.actor_masks(probs, (80, 48))
+    b = pl.actor_masks(probs, (80, 48), options=pl.MaskOptions(margin_px=5))
+    assert pl.plate_cache_key(a) == pl.plate_cache_key(pl.actor_masks(probs.copy(), (80, 48)))
+    assert pl.plate_cache_key(a) != pl.plate_cache_key(b)
+    seq = pl.write_plate_sequence(info, a, cache_root=tmp_path / "plates")
+    assert seq.n_frames == 4 and not seq.cached
+    with pytest.raises(SolverInputError, match="3 actor masks for 4 footage frames"):
+        pl.write_plate_sequence(info, a.array()[:3], cache_root=tmp_path / "plates")
+
+
+def test_windowed_sequence_writes_one_image_per_frame(tmp_path):
+    frames, masks, _ = occluded_clip(n=10)
+    frames = np.clip(frames.astype(int) + np.arange(10)[:, None, None, None] * 3, 0, 255).astype(np.uint8)
+    info = fake_footage(tmp_path, frames)
+    opts = pl.PlateOptions(window_s=0.1, keyframe_s=0.1, image_format="png")
+    seq = pl.write_plate_sequence(info, masks, cache_root=tmp_path / "plates", options=opts)
+    files = sorted(seq.frames_dir.glob("frame_*.png"))
+    assert len(files) == 10 and len({os.stat(p).st_ino for p in files}) == 10
+    first, last = (cv2.imread(str(p)).astype(float).mean() for p in (files[0], files[-1]))
+    assert last - first > 15  # follows the brightening (3 levels a frame)
+
+
+def test_missing_footage_frame_is_a_footage_error(tmp_path):
+    frames, masks, _ = occluded_clip(n=4)
+    info = fake_footage(tmp_path, frames)
+    (info.frames_dir / video.frame_name(3)).unlink()
+    with pytest.raises(FootageError, match="import the footage again"):
+        pl.write_plate_sequence(info, masks, cache_root=tmp_path / "plates")
+    assert not any(Path(tmp_path / "plates").glob(".part-*"))
+
+
+def test_plate_cache_dir_rejects_non_hex_names(tmp_path):
+    with pytest.raises(SolverInputError, match="hex"):
+        pl.plate_cache_dir("../etc", "abc", cache_root=tmp_path)

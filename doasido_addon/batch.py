@@ -148,6 +148,7 @@ def build_parser():
         "--focal-length", type=float, default=28.0, help="35 mm-equiv. focal of uncalibrated videos"
     )
     bt.add_argument("--texture-size", type=int, default=1024, choices=(1024, 2048))
+    bt.add_argument("--face-model", type=Path, default=None, help="your ONNX face-restoration model (README)")
     bt.add_argument("--out", required=True, type=Path, help="output .blend (the texture PNG goes beside it)")
     bt.add_argument("--overwrite", action="store_true", help="replace existing output files")
     rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
@@ -586,7 +587,7 @@ def cmd_build_target(pkg, args):
     render.check_output(tex_path, overwrite=args.overwrite, suffixes=(".png",))
     job = target.BuildTargetJob(
         args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
-        texture_size=args.texture_size,
+        texture_size=args.texture_size, face_model=args.face_model,
     )  # fmt: skip
     for _ in job.steps():
         pass

@@ -79,7 +79,11 @@ class BuildTargetJob:
             raise SolverInputError(f"calibration {self.calibration} does not exist (a Qualisys .qca file)")
         self.pose_model = pose_model
         self.texture_size = int(texture_size)
-        self.face_model = face_model
+        self.face_model = None if face_model is None else Path(face_model)
+        if self.face_model is not None and not self.face_model.is_file():
+            raise SolverInputError(
+                f"face model {self.face_model} does not exist (an .onnx file, see the README)"
+            )
         self.progress = 0.0
         self.stage = "starting"
         self.cancelled = threading.Event()

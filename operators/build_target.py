@@ -38,6 +38,11 @@ class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
     calibration: StringProperty(
         name="Calibration", subtype="FILE_PATH", description="Optional Qualisys .qca of synchronised views"
     )
+    face_model: StringProperty(
+        name="Face Model",
+        subtype="FILE_PATH",
+        description="Optional ONNX face-restoration model of your own (see the README); none is bundled",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -61,6 +66,7 @@ class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
                 height_m=self.height if self.height > 0 else None,
                 calibration=self.calibration or None,
                 texture_size=int(self.texture_size),
+                face_model=self.face_model or None,
             )
             if bpy.app.background or context.window is None:
                 for _ in self.job.steps():

@@ -188,7 +188,9 @@ class BuildTargetJob:
             )
         out = []
         for cam, info in zip(cams, infos, strict=True):
-            if tuple(cam.image_size) != (info.width, info.height):
+            # The calibrated field of view may be padded by a few pixels (Pose2Sim: 1088 for 1080 wide).
+            cw, ch = cam.image_size
+            if abs(cw - info.width) > 0.02 * cw or abs(ch - info.height) > 0.02 * ch:
                 raise SolverInputError(
                     f"camera {cam.name} is calibrated for {cam.image_size[0]}x{cam.image_size[1]} but "
                     f"{info.path.name} is {info.width}x{info.height}: "

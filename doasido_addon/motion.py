@@ -191,18 +191,23 @@ class SourceMotionJob:
 
     def run_in_thread(self):
         """Start :meth:`steps` in a daemon thread; errors land in :attr:`error`."""
+        return run_steps_in_thread(self, "doasido-source-motion")
 
-        def work():
-            try:
-                for _ in self.steps():
-                    if self.cancelled.is_set():
-                        return
-            except Exception as err:  # handed to the main thread, which reports or re-raises it
-                self.error = err
 
-        thread = threading.Thread(target=work, name="doasido-source-motion", daemon=True)
-        thread.start()
-        return thread
+def run_steps_in_thread(job, name):
+    """Drain ``job.steps()`` in a daemon thread until done or cancelled; errors go to ``job.error``."""
+
+    def work():
+        try:
+            for _ in job.steps():
+                if job.cancelled.is_set():
+                    return
+        except Exception as err:  # handed to the main thread, which reports or re-raises it
+            job.error = err
+
+    thread = threading.Thread(target=work, name=name, daemon=True)
+    thread.start()
+    return thread
 
 
 def apply_estimate(context, job: SourceMotionJob):

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..solvers.errors import DoAsIDoError, TrackingError
 from . import body
-from .motion import pose_track, read_frames
+from .motion import pose_track, read_frames, run_steps_in_thread
 
 TARGET_NAME = "Target"
 
@@ -158,18 +158,7 @@ class BuildTargetJob:
 
     def run_in_thread(self):
         """Start :meth:`steps` in a daemon thread; errors land in :attr:`error`."""
-
-        def work():
-            try:
-                for _ in self.steps():
-                    if self.cancelled.is_set():
-                        return
-            except Exception as err:  # handed to the main thread, which reports or re-raises it
-                self.error = err
-
-        th = threading.Thread(target=work, name="doasido-build-target", daemon=True)
-        th.start()
-        return th
+        return run_steps_in_thread(self, "doasido-build-target")
 
     def _cameras(self, infos):
         """Per view: (K, distortion or None, T_cam_from_world in metres or None)."""

@@ -9,14 +9,15 @@ from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
 from ..doasido_addon import target
-from ..solvers.errors import DoAsIDoError
+from ._worker import WorkerModal
 
 
-class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
+class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
     """Fit a body and a texture to videos of the target person (several files = several views; Esc cancels)"""
 
     bl_idname = ids.OP_BUILD_TARGET
     bl_label = "Build Target"
+    _cancel_message = "Build Target cancelled; the scene is unchanged"
     bl_options = {"REGISTER", "UNDO"}
 
     filter_glob: StringProperty(default="*.mp4;*.mov;*.avi;*.mkv;*.webm;*.m4v", options={"HIDDEN"})
@@ -57,30 +58,14 @@ class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
             return [Path(self.directory) / f.name for f in self.files if f.name]
         return [Path(self.filepath)]
 
-    def execute(self, context):
-        """Headless: run synchronously. In the UI: a worker thread, progress in the status bar."""
-        self.t0 = time.perf_counter()
-        try:
-            self.job = target.BuildTargetJob(
-                self._videos(),
-                height_m=self.height if self.height > 0 else None,
-                calibration=self.calibration or None,
-                texture_size=int(self.texture_size),
-                face_model=self.face_model or None,
-            )
-            if bpy.app.background or context.window is None:
-                for _ in self.job.steps():
-                    pass
-                return self._finish(context)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        self.thread = self.job.run_in_thread()
-        wm = context.window_manager
-        self.timer = wm.event_timer_add(0.2, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
+    def _job(self, context):
+        return target.BuildTargetJob(
+            self._videos(),
+            height_m=self.height if self.height > 0 else None,
+            calibration=self.calibration or None,
+            texture_size=int(self.texture_size),
+            face_model=self.face_model or None,
+        )
 
     def _finish(self, context):
         arm, summary = target.apply_target(context, self.job)
@@ -93,40 +78,6 @@ class DOASIDO_OT_build_target(bpy.types.Operator, ImportHelper):
         for w in self.job.result.warnings:
             self.report({"WARNING"}, w)
         return {"FINISHED"}
-
-    def modal(self, context, event):
-        """Poll the worker; ESC cancels and leaves the scene unchanged."""
-        wm = context.window_manager
-        if event.type == "ESC":
-            self.job.cancelled.set()
-            self._end(context)
-            self.report({"WARNING"}, "Build Target cancelled; the scene is unchanged")
-            return {"CANCELLED"}
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        wm.progress_update(int(100 * self.job.progress))
-        context.workspace.status_text_set(
-            f"doasido: {self.job.stage} {100 * self.job.progress:.0f}% (Esc cancels)"
-        )
-        if self.thread.is_alive():
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        if self.job.error is not None:
-            if isinstance(self.job.error, DoAsIDoError):
-                self.report({"ERROR"}, str(self.job.error))
-                return {"CANCELLED"}
-            raise self.job.error
-        try:
-            return self._finish(context)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-
-    def _end(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self.timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
 
 
 CLASSES = (DOASIDO_OT_build_target,)

@@ -7,17 +7,19 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from .. import ids
 from ..doasido_addon import body, motion
-from ..solvers.errors import DoAsIDoError, SolverInputError
+from ..solvers.errors import SolverInputError
+from ._worker import WorkerModal
 
 #: The tracker can start from a pick only within its start-up buffer (PoseVideoOptions.max_buffer).
 PICK_FRAMES = 48
 
 
-class DOASIDO_OT_estimate_motion(bpy.types.Operator):
+class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
     """Track the person through the imported footage and key their motion on a Source body (Esc cancels)"""
 
     bl_idname = ids.OP_ESTIMATE_MOTION
     bl_label = "Estimate Motion"
+    _cancel_message = "Estimate Motion cancelled; the scene is unchanged"
     bl_options = {"REGISTER"}
 
     height: FloatProperty(
@@ -89,59 +91,6 @@ class DOASIDO_OT_estimate_motion(bpy.types.Operator):
         if lost:
             self.report({"WARNING"}, f"Person lost in frames {lost}: those frames are interpolated")
         return {"FINISHED"}
-
-    def execute(self, context):
-        """Headless: run synchronously. In the UI: a worker thread, progress in the status bar."""
-        self.t0 = time.perf_counter()
-        try:
-            self.job = self._job(context)
-            if bpy.app.background or context.window is None:
-                for _ in self.job.steps():
-                    pass
-                return self._finish(context)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        self.thread = self.job.run_in_thread()
-        wm = context.window_manager
-        self.timer = wm.event_timer_add(0.2, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        return {"RUNNING_MODAL"}
-
-    def modal(self, context, event):
-        """Poll the worker; ESC cancels and leaves the scene unchanged."""
-        wm = context.window_manager
-        if event.type == "ESC":
-            self.job.cancelled.set()
-            self._end(context)
-            self.report({"WARNING"}, "Estimate Motion cancelled; the scene is unchanged")
-            return {"CANCELLED"}
-        if event.type != "TIMER":
-            return {"PASS_THROUGH"}
-        wm.progress_update(int(100 * self.job.progress))
-        context.workspace.status_text_set(
-            f"doasido: {self.job.stage} {100 * self.job.progress:.0f}% (Esc cancels)"
-        )
-        if self.thread.is_alive():
-            return {"RUNNING_MODAL"}
-        self._end(context)
-        if self.job.error is not None:
-            if isinstance(self.job.error, DoAsIDoError):
-                self.report({"ERROR"}, str(self.job.error))
-                return {"CANCELLED"}
-            raise self.job.error
-        try:
-            return self._finish(context)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-
-    def _end(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self.timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
 
 
 CLASSES = (DOASIDO_OT_estimate_motion,)

@@ -18,6 +18,7 @@ from mathutils import Matrix
 from ..solvers.errors import SceneError
 from ..solvers.skeleton import JOINT_NAMES
 from . import body, bridge
+from .mocap import animated_range
 
 CONTACT_COLLECTION = "doasido Contacts"
 KIND_TO_SOLVER = {"FIXED": "fixed", "MOVING": "moving", "FLOOR": "fixed"}
@@ -221,7 +222,7 @@ def retarget(context, source, target, *, settings=None, grounding=False):
 
     t0 = time.perf_counter()
     _check_bodies(source, target)
-    lo, hi = _action_range(source)
+    lo, hi = animated_range(source)
     if hi <= lo:
         raise SceneError(f"source '{source.name}' has a motion of one frame: nothing to retarget")
     pose, trans = read_motion(source, lo, hi)
@@ -262,12 +263,6 @@ def _check_bodies(source, target):
         raise SceneError(f"'{target.name}' is both source and target: pick another Target body")
 
 
-def _action_range(arm):
-    from .mocap import animated_range
-
-    return animated_range(arm)
-
-
 def detect_contacts(context, source, target, *, mode="auto", replace=True):
     """Create contact empties for the source motion's foot and hand contacts (for review).
 
@@ -283,7 +278,7 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True):
     from ..solvers.skeleton import PARENTS
 
     _check_bodies(source, target)
-    lo, hi = _action_range(source)
+    lo, hi = animated_range(source)
     if hi <= lo:
         raise SceneError(f"source '{source.name}' has a motion of one frame: no contacts to detect")
     pose, trans = read_motion(source, lo, hi)

@@ -51,6 +51,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
+from .contacts import mask_to_intervals
 from .errors import SolverInputError
 from .kinematic_jacobian import AttachedPoints, ancestors, point_jacobian
 from .kinematics import FloatArray, forward_kinematics
@@ -1407,16 +1408,14 @@ def retarget_grounded(
     if not (np.isfinite(tolerance_m) and tolerance_m >= 0.0) or rounds < 0:
         raise SolverInputError(f"tolerance_m must be >= 0 and rounds >= 0, got {tolerance_m}, {rounds}")
     user = list(constraints)
-    src = _array("source_rest", source_rest, (N_JOINTS, 3))
-    tgt = _array("target_rest", target_rest, (N_JOINTS, 3))
-    pose = _array("source_pose", source_pose, (None, N_JOINTS, 3))
-    trans = _array("source_trans", source_trans, (pose.shape[0], 3))
     cfg = settings or RetargetSettings()
-    scale = leg_length(tgt) / leg_length(src) if cfg.scale_displacements else 1.0
+    clip = _prepare(source_rest, source_pose, source_trans, target_rest, user, cfg.scale_displacements)
+    src = _array("source_rest", source_rest, (N_JOINTS, 3))
+    pose, trans = clip.source_pose, _array("source_trans", source_trans, (clip.n_frames, 3))
+    tgt = clip.target_rest
+    # The "floor" constraints' defaults: the scaled source's lowest foot joint, each joint's rest height.
     floor = (
-        float(scaled_source_joints(src, pose, trans, scale)[:, FOOT_JOINTS, 1].min())
-        if floor_height is None
-        else float(floor_height)
+        float(clip.scaled_source[:, FOOT_JOINTS, 1].min()) if floor_height is None else float(floor_height)
     )
     rest_foot = float(tgt[FOOT_JOINTS, 1].min())
     lowest = {j: floor + float(tgt[j, 1] - rest_foot) for j in joints}
@@ -1426,7 +1425,7 @@ def retarget_grounded(
         pos = forward_kinematics(PARENTS, tgt, res.pose, res.trans).joints
         added = 0
         for j, y_min in lowest.items():
-            for a, b in _runs(pos[:, j, 1] < y_min - tolerance_m):
+            for a, b in mask_to_intervals(pos[:, j, 1] < y_min - tolerance_m):
                 held = pos[a : b + 1, j].copy()
                 held[:, 1] = y_min
                 extra.append(Constraint("moving", int(j), a, b, position=held))
@@ -1442,13 +1441,6 @@ def retarget_grounded(
         timings_s=res.timings_s,
         scale=res.scale,
     )
-
-
-def _runs(mask: npt.NDArray[np.bool_]) -> list[tuple[int, int]]:
-    """Inclusive (start, end) runs of True."""
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.diff(m.astype(np.int8))
-    return list(zip(np.flatnonzero(d == 1).tolist(), (np.flatnonzero(d == -1) - 1).tolist(), strict=True))
 
 
 def naive_retarget(

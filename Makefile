@@ -6,7 +6,7 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv test lint typecheck pytest demo extension assets models bench bench-fit clean distclean
+.PHONY: venv test lint typecheck pytest demo demo-still extension assets models bench bench-fit clean distclean
 
 ## venv: create/refresh .venv from constraints.txt (a no-op when nothing changed)
 venv:
@@ -19,9 +19,20 @@ test: venv extension
 	$(VENV)/bin/mypy
 	$(PY) -m pytest
 
-## demo: render the demo into out/demo
-demo: venv
-	$(PY) doasido_addon/batch.py demo --out-dir out/demo --overwrite
+DEMO := data/demo
+DEMO_VIEWS := $(foreach c,01 02 03 04,--target $(DEMO)/pose2sim/cam$(c).mp4)
+
+## demo: the transfer on real footage (Sports2D clip -> the Pose2Sim person, 4 calibrated views), into out/demo
+demo: venv models
+	@$(PY) scripts/fetch_demo.py --out $(DEMO) >/dev/null && mkdir -p out/demo
+	$(PY) doasido_addon/batch.py transfer --source $(DEMO)/sports2d/demo.mp4 $(DEMO_VIEWS) \
+		--calibration $(DEMO)/pose2sim/Calib.qca.txt --out out/demo/result.mp4 --report out/demo/report.json \
+		--blend out/demo/result.blend --png-dir out/demo/frames --overwrite > out/demo/stdout.json
+	@echo "demo: wrote out/demo/result.mp4, out/demo/report.json, out/demo/result.blend and out/demo/frames/"
+
+## demo-still: the quick still of two differently shaped bodies (no footage), into out/demo-still
+demo-still: venv
+	$(PY) doasido_addon/batch.py demo --out-dir out/demo-still --overwrite
 
 ## extension: wheels + data + validated dist/doasido-<version>-linux_x64.zip
 extension: venv models

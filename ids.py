@@ -16,6 +16,7 @@ OP_ADD_CONTACT = "doasido.add_contact"
 OP_DETECT_CONTACTS = "doasido.detect_contacts"
 OP_RETARGET = "doasido.retarget"
 OP_BUILD_TARGET = "doasido.build_target"
+OP_RUN_ALL = "doasido.run_all"
 
 PT_MAIN = "DOASIDO_PT_main"
 PT_BODY = "DOASIDO_PT_body"
@@ -23,6 +24,7 @@ PT_SETUP = "DOASIDO_PT_setup"
 PT_SOURCE = "DOASIDO_PT_source"
 PT_RETARGET = "DOASIDO_PT_retarget"
 PT_TARGET = "DOASIDO_PT_target"
+PT_TRANSFER = "DOASIDO_PT_transfer"
 UL_CONTACTS = "DOASIDO_UL_contacts"
 
 #: Sidebar tab of the 3D viewport.

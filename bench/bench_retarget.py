@@ -10,7 +10,7 @@ root translation scaled by the leg-length ratio), and both are scored against th
 * ``contact_err_mm``: mean distance of constrained joints from their constraint positions over the
   constrained frames (frame-weighted over all constraints);
 * ``foot_skate_mm_per_frame``: mean horizontal (x, z) motion per frame of each floor-constrained joint
-  during its contact;
+  during its contact (``solvers.quality.foot_skate``);
 * ``bone_len_err_mm``: largest deviation of any bone's length from the target rest's, over all frames;
 * ``angle_dev_deg``: mean rotation angle between the target's and the source's local joint rotations;
 * ``solve_fps``: frames / seconds of ``retarget_motion``; ``scaling_ratio``: time of 3000 frames over
@@ -64,7 +64,13 @@ def to_constraints(retarget: Any, contacts: Any, found: tuple, scaled: np.ndarra
 
 
 def score(
-    kin: Any, skel: Any, res: Any, constraints: list, target_rest: np.ndarray, source_pose: np.ndarray
+    kin: Any,
+    skel: Any,
+    quality: Any,
+    res: Any,
+    constraints: list,
+    target_rest: np.ndarray,
+    source_pose: np.ndarray,
 ) -> dict:
     """The four quality figures of one result."""
     from scipy.spatial.transform import Rotation
@@ -72,13 +78,11 @@ def score(
     fk = kin.forward_kinematics(skel.PARENTS, target_rest, res.pose, res.trans)
     frames = sum(r.frames for r in res.constraint_residuals)
     err = sum(r.mean_m * r.frames for r in res.constraint_residuals) / max(frames, 1)
-    skate = []
+    floor = np.zeros(fk.joints.shape[:2], dtype=bool)
     for c in constraints:
-        if c.kind != "floor" or c.end <= c.start:
-            continue
-        p = fk.joints[c.start : c.end + 1, c.joint][:, [0, 2]]
-        skate.append(np.linalg.norm(np.diff(p, axis=0), axis=1))
-    skate_mm = 1000.0 * float(np.mean(np.concatenate(skate))) if skate else 0.0
+        if c.kind == "floor":
+            floor[c.start : c.end + 1, c.joint] = True
+    skate_mm = quality.foot_skate(fk.joints, floor, up_axis="y").mean_mm_per_frame
     par = skel.PARENTS[1:]
     bone = np.linalg.norm(fk.joints[:, 1:] - fk.joints[:, par], axis=-1)
     rest_bone = np.linalg.norm(target_rest[1:] - target_rest[par], axis=-1)
@@ -102,6 +106,7 @@ def run(pkg: Any, args: Any) -> dict:
     kin = _sub(pkg, "solvers.kinematics")
     skel = _sub(pkg, "solvers.skeleton")
     mh = _sub(pkg, "solvers.makehuman")
+    quality = _sub(pkg, "solvers.quality")
 
     path = Path(args.motion)
     if not path.is_file():
@@ -145,8 +150,8 @@ def run(pkg: Any, args: Any) -> dict:
     detect_s = time.perf_counter() - t0
     ours = retarget.retarget_motion(source_rest, pose, trans, target_rest, FPS, constraints)
     naive = retarget.naive_retarget(source_rest, pose, trans, target_rest, constraints)
-    q_ours = score(kin, skel, ours, constraints, target_rest, pose)
-    q_naive = score(kin, skel, naive, constraints, target_rest, pose)
+    q_ours = score(kin, skel, quality, ours, constraints, target_rest, pose)
+    q_naive = score(kin, skel, quality, naive, constraints, target_rest, pose)
 
     timings = {}
     for frames in (300, 3000):

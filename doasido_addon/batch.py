@@ -16,6 +16,8 @@ Commands:
     bench-target  render a synthetic textured turnaround, build the target back, score shape and texture.
     bench-retarget  retarget a BVH onto a body of another height, score it against the naive copy.
     bench-contacts  detect foot contacts in a .trc marker file, score them against force plates (.mot).
+    transfer  source video + target video(s) -> the target performing the source motion in the source
+              scene: MP4 (+ PNGs), report.json with the quality measures, optionally the .blend.
 
 Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
 and no output file written or changed.
@@ -167,6 +169,28 @@ def build_parser():
     rt.add_argument("--window", type=float, default=2.0, help="window length, seconds (default 2)")
     rt.add_argument("--out", required=True, type=Path, help="output .blend")
     rt.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    tr = sub.add_parser("transfer", help="the whole transfer: source + target videos -> MP4 + report.json")
+    tr.add_argument("--source", required=True, type=Path, help="the source video (motion and scene)")
+    tr.add_argument("--target", required=True, type=Path, action="append",
+                    help="a video of the target person (repeat for several views or clips)")  # fmt: skip
+    tr.add_argument("--target-height", type=float, default=None, help="the target's standing height, m")
+    tr.add_argument("--calibration", type=Path, default=None, help="Qualisys .qca of the target views")
+    tr.add_argument("--contacts", default="auto", help="auto (detected), none, or a contacts JSON file")
+    tr.add_argument("--foot-lock", default="auto", choices=("auto", "always", "never", "grounding"))
+    tr.add_argument(
+        "--height", dest="render_height", type=int, default=720, help="output height (default 720)"
+    )
+    tr.add_argument("--samples", type=int, default=None, help="Cycles samples (default: the render default)")
+    tr.add_argument("--no-denoise", action="store_true", help="turn OpenImageDenoise off")
+    tr.add_argument("--blend-mode", default="over", choices=("over", "poisson"),
+                    help="alpha over (default) or the paper's Poisson blending post-pass")  # fmt: skip
+    tr.add_argument("--frames", type=int, default=None, help="render only the first N frames")
+    tr.add_argument("--no-quality", action="store_true", help="skip the pose-model pass over the output")
+    tr.add_argument("--out", required=True, type=Path, help="output .mp4")
+    tr.add_argument("--png-dir", type=Path, default=None, help="also write the frames as PNGs here")
+    tr.add_argument("--report", required=True, type=Path, help="output report.json")
+    tr.add_argument("--blend", type=Path, default=None, help="also save the scene as this .blend")
+    tr.add_argument("--overwrite", action="store_true", help="replace existing output files")
     bg = sub.add_parser(
         "bench-target", help="synthetic turnaround: build the target back, score shape/texture"
     )
@@ -705,6 +729,38 @@ def cmd_retarget(pkg, args):
     }
 
 
+def cmd_transfer(pkg, args):
+    """Run the end-to-end transfer on a new scene; the report is written and returned."""
+    import bpy
+
+    tf = sub(pkg, "doasido_addon.transfer")
+    settings = tf.TransferSettings(
+        target_height_m=args.target_height, calibration=args.calibration,
+        contacts=args.contacts,
+        foot_lock=args.foot_lock, render_height=args.render_height, denoise=not args.no_denoise,
+        blend=args.blend_mode, frames=args.frames, quality=not args.no_quality,
+    )  # fmt: skip
+    if args.samples is not None:
+        settings.samples = args.samples
+    outputs = tf.TransferOutputs(
+        mp4=args.out, report=args.report, blend=args.blend, png_dir=args.png_dir, overwrite=args.overwrite
+    )
+    job = tf.TransferJob(args.source, args.target, settings, outputs)
+    _new_scene()
+    last = [None]
+
+    def progress(j):
+        if j.stage != last[0]:
+            last[0] = j.stage
+            sys.stderr.write(f"doasido: {j.stage} ...\n")
+
+    report = job.run_blocking(bpy.context, progress)
+    for name in tf.STAGES:
+        st = job.status[name]
+        sys.stderr.write(f"doasido: {tf.STAGE_LABELS[name]}: {st.state}, {st.seconds:.1f} s. {st.summary}\n")
+    return report
+
+
 def cmd_bench_target(pkg, args):
     """Render a textured turnaround of a known body, build the target back, score it (bench/bench_target)."""
     bench = _bench_module(pkg, "bench_target")
@@ -729,6 +785,7 @@ COMMANDS = {
     "retarget": cmd_retarget,
     "bench-target": cmd_bench_target,
     "bench-retarget": cmd_bench_retarget,
+    "transfer": cmd_transfer,
 }
 
 

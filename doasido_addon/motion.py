@@ -216,26 +216,7 @@ def apply_estimate(context, job: SourceMotionJob):
     Returns:
         (armature object, summary string).
     """
-    from ..solvers.poses import Motion
-
     track, est = job.result
-    scene = context.scene
-    old = bpy.data.objects.get("Source")
-    if old is not None and old.doasido.role == "BODY":
-        body.remove_body(old)
-    objs = body.add_body(context, job.shape, name="Source", color=(0.35, 0.55, 0.85))
-    arm = objs.armature
-    try:
-        arm.matrix_world = Matrix(est.T_world_from_fit.tolist())
-        body.apply_motion(
-            arm, Motion(est.pose, est.trans, job.footage.fps), frame_start=1, action_name="Source motion"
-        )
-        cam = scene.doasido.source_camera
-        if cam is not None:
-            cam.matrix_world = Matrix((est.T_world_from_cam @ _CV_TO_BLENDER_CAMERA).tolist())
-    except BaseException:
-        body.remove_body(arm)
-        raise
     rms = float(np.median([w.reprojection_rms_px for w in est.windows]))
     fitted = job.shape_estimate
     size = f"height {fitted.height_m:.2f} m (estimated), " if fitted is not None else ""
@@ -245,8 +226,49 @@ def apply_estimate(context, job: SourceMotionJob):
         f"jitter {est.jitter_before:.2f} -> {est.jitter_after:.2f} m/s², "
         f"pose {job.timings.get('pose_s', 0):.1f} s, fit {job.timings.get('fit_s', 0):.1f} s"
     )
-    arm.doasido.status = summary
+    arm = apply_source_motion(
+        context, job.shape, est.pose, est.trans, job.footage.fps, est.T_world_from_fit, est.T_world_from_cam,
+        summary,
+    )  # fmt: skip
+    arm["doasido_footage_hash"] = job.footage.hash  # Run All keeps this Source for the same footage
     return arm, summary
+
+
+def apply_source_motion(context, shape, pose, trans, fps, T_world_from_fit, T_world_from_cam, summary=""):  # noqa: N803
+    """Build (or replace) the "Source" body keyed with a motion, and move the Source Camera (main thread).
+
+    Args:
+        context: Blender context.
+        shape: (6,) body shape β.
+        pose: (F, 24, 3) radians, keyed from scene frame 1.
+        trans: (F, 3) metres, fit frame: root translation.
+        fps: frames per second.
+        T_world_from_fit: (4, 4) the armature's object transform (world Z up, floor z = 0).
+        T_world_from_cam: (4, 4) the OpenCV camera frame in the world (the Source Camera's placement).
+        summary: the status line stored on the body.
+
+    Returns:
+        The armature object. On failure the scene keeps its earlier Source body.
+    """
+    from ..solvers.poses import Motion
+
+    scene = context.scene
+    old = bpy.data.objects.get("Source")
+    if old is not None and old.doasido.role == "BODY":
+        body.remove_body(old)
+    objs = body.add_body(context, shape, name="Source", color=(0.35, 0.55, 0.85))
+    arm = objs.armature
+    try:
+        arm.matrix_world = Matrix(np.asarray(T_world_from_fit).tolist())
+        body.apply_motion(arm, Motion(pose, trans, fps), frame_start=1, action_name="Source motion")
+        cam = scene.doasido.source_camera
+        if cam is not None:
+            cam.matrix_world = Matrix((np.asarray(T_world_from_cam) @ _CV_TO_BLENDER_CAMERA).tolist())
+    except BaseException:
+        body.remove_body(arm)
+        raise
+    arm.doasido.status = summary
+    return arm
 
 
 def lost_frame_ranges(lost) -> str:

@@ -4,7 +4,12 @@ import bpy
 
 from .. import ids
 from . import body
-from .props import SHAPE_SLIDERS
+from .props import SHAPE_SLIDERS, STAGE_ICONS
+
+#: ``ids.PT_TRANSFER`` once ids.py has it (every bl_idname lives there).
+PT_TRANSFER = ids.PT_TRANSFER
+#: ``ids.OP_RUN_ALL`` (operators/run_all.py).
+OP_RUN_ALL = ids.OP_RUN_ALL
 
 
 class DOASIDO_PT_main(bpy.types.Panel):
@@ -181,6 +186,72 @@ class DOASIDO_PT_retarget(bpy.types.Panel):
             layout.label(text=d.retarget_status, icon="INFO")
 
 
+def _measured(value, fmt):
+    return fmt.format(value) if value >= 0 else "–"
+
+
+class DOASIDO_PT_transfer(bpy.types.Panel):
+    """The whole transfer: every step's status and numbers, the output settings, Run All."""
+
+    bl_idname = PT_TRANSFER
+    bl_label = "Transfer"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+    bl_parent_id = ids.PT_MAIN
+
+    def draw(self, context):
+        """Stage rows (state icon, seconds, summary), settings, Run All, the last run's quality numbers."""
+        from .transfer import LPIPS_UNAVAILABLE, STAGE_LABELS, STAGES
+
+        layout = self.layout
+        d = context.scene.doasido
+        rows = {r.name: r for r in d.transfer_stages}
+        col = layout.column(align=True)
+        for name in STAGES:
+            r = rows.get(name)
+            state = r.state if r is not None else "pending"
+            row = col.row(align=True)
+            row.label(text=STAGE_LABELS[name], icon=STAGE_ICONS[state])
+            row.label(
+                text=f"{r.seconds:.1f} s" if r is not None and state not in ("pending", "skipped") else ""
+            )
+            if r is not None and r.summary:
+                sub = col.row()
+                sub.enabled = False
+                sub.label(text=r.summary)
+        box = layout.box()
+        box.prop(d, "transfer_output")
+        row = box.row(align=True)
+        row.prop(d, "transfer_height")
+        row.prop(d, "transfer_samples")
+        row = box.row(align=True)
+        row.prop(d, "transfer_frames")
+        row.prop(d, "transfer_blend", text="")
+        row = box.row(align=True)
+        row.prop(d, "transfer_denoise")
+        row.prop(d, "transfer_quality")
+        layout.operator(OP_RUN_ALL, icon="RENDER_ANIMATION")
+        res = d.transfer_result
+        if not res.summary:
+            return
+        box = layout.box()
+        box.label(
+            text=f"{res.frames} frames, render {_measured(res.s_per_frame, '{:.2f} s/frame')}", icon="INFO"
+        )
+        col = box.column(align=True)
+        ssim = f"{_measured(res.ssim_mean, '{:.3f}')} (min {_measured(res.ssim_min, '{:.3f}')})"
+        col.label(text=f"SSIM consecutive: {ssim}")
+        col.label(text=f"Missed detections: {_measured(100 * res.missed_rate, '{:.1f}%')}")
+        col.label(text=f"Foot skate: {_measured(res.foot_skate_mm, '{:.2f} mm/frame')}")
+        col.label(text=f"Contact residual: {_measured(res.contact_residual_mm, '{:.1f} mm')}")
+        col.label(text=f"LPIPS: {LPIPS_UNAVAILABLE.split(':')[0]}")
+        if res.mp4:
+            box.label(text=bpy.path.basename(res.mp4), icon="FILE_MOVIE")
+        if d.transfer_report:
+            box.label(text=bpy.path.basename(d.transfer_report), icon="TEXT")
+
+
 CLASSES = (
     DOASIDO_PT_main,
     DOASIDO_PT_source,
@@ -188,5 +259,6 @@ CLASSES = (
     DOASIDO_PT_target,
     DOASIDO_UL_contacts,
     DOASIDO_PT_retarget,
+    DOASIDO_PT_transfer,
 )
 register, unregister = bpy.utils.register_classes_factory(CLASSES)

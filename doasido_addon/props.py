@@ -7,7 +7,15 @@ mesh (role ``BODY_MESH``, which points back). Moving a slider rebuilds mesh and 
 import logging
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
+from bpy.props import (
+    BoolProperty,
+    CollectionProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +35,21 @@ FOOT_LOCK_MODES = (
     ("always", "Always", "Plant feet whenever they are low, even if the tracking slides"),
     ("never", "Never", "No foot contacts"),
     ("grounding", "Grounding", "No planting; feet only kept out of the floor (no empties)"),
+)
+#: State of one transfer stage (doasido_addon/transfer.py StageStatus.state), with the panel's icon.
+STAGE_STATES = (
+    ("pending", "Pending", "Not run yet (or cancelled)", "RADIOBUT_OFF", 0),
+    ("running", "Running", "Running now", "SORTTIME", 1),
+    ("done", "Done", "Computed in the last run", "CHECKMARK", 2),
+    ("cached", "Cached", "Reused: its inputs did not change", "FILE_CACHE", 3),
+    ("skipped", "Skipped", "Not needed in the last run", "FORWARD", 4),
+    ("failed", "Failed", "Stopped with an error", "ERROR", 5),
+)
+#: EnumProperty identifier → icon, for the panel.
+STAGE_ICONS = {item[0]: item[3] for item in STAGE_STATES}
+TRANSFER_BLEND_MODES = (
+    ("over", "Alpha Over", "Alpha over the clean plate, with the shadow pass"),
+    ("poisson", "Poisson", "The paper's Poisson blending post-pass (slower)"),
 )
 MODEL_ITEMS = (("MAKEHUMAN", "MakeHuman", "MakeHuman hm08 (CC0) with macro shape parameters"),)
 
@@ -139,6 +162,45 @@ class DOASIDO_ObjectProps(bpy.types.PropertyGroup):
     contact: PointerProperty(type=DOASIDO_ContactProps)
 
 
+class DOASIDO_TransferStage(bpy.types.PropertyGroup):
+    """One row of the Transfer panel: a stage of the last Run All (``name`` is the stage id)."""
+
+    label: StringProperty(name="Stage", default="")
+    state: EnumProperty(name="State", items=STAGE_STATES, default="pending")
+    seconds: FloatProperty(name="Seconds", default=0.0, min=0.0, precision=2, unit="TIME_ABSOLUTE")
+    summary: StringProperty(name="Summary", default="", description="The stage's one-line result")
+
+
+class DOASIDO_TransferResult(bpy.types.PropertyGroup):
+    """The numbers of the last finished Run All (-1: not measured)."""
+
+    frames: IntProperty(name="Frames", default=0, min=0, description="Frames rendered into the video")
+    s_per_frame: FloatProperty(
+        name="Render s/frame", default=-1.0, precision=2, description="Cycles seconds per rendered frame"
+    )
+    ssim_mean: FloatProperty(
+        name="SSIM Consecutive", default=-1.0, precision=4, description="Mean SSIM of consecutive frames"
+    )
+    ssim_min: FloatProperty(name="SSIM Min", default=-1.0, precision=4, description="Lowest consecutive SSIM")
+    missed_rate: FloatProperty(
+        name="Missed Detections",
+        default=-1.0,
+        precision=4,
+        description="Share of the pose model's keypoints not found in the output frames",
+    )
+    foot_skate_mm: FloatProperty(
+        name="Foot Skate", default=-1.0, precision=3, description="Planted-foot drift, mm per frame"
+    )
+    contact_residual_mm: FloatProperty(
+        name="Contact Residual",
+        default=-1.0,
+        precision=2,
+        description="Mean contact residual after Retarget, mm",
+    )
+    mp4: StringProperty(name="Video", subtype="FILE_PATH", default="", description="The video written")
+    summary: StringProperty(name="Summary", default="", description="The last Run All's one-line result")
+
+
 class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     """Per-scene doasido settings (defaults for new bodies)."""
 
@@ -196,9 +258,52 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     foot_lock: EnumProperty(name="Foot Lock", items=FOOT_LOCK_MODES, default="auto")
     contact_index: IntProperty(name="Contact", default=-1, update=_on_contact_index)
     retarget_status: StringProperty(name="Retarget Status", default="")
+    # What Build Target was last given (Run All builds the Target from these when the scene has none).
+    target_videos: StringProperty(name="Target Videos", default="", description="JSON list of video paths")
+    target_calibration: StringProperty(name="Target Calibration", subtype="FILE_PATH", default="")
+    target_height: FloatProperty(name="Target Height", default=0.0, min=0.0, max=2.6, unit="LENGTH")
+    # The end-to-end transfer, Run All (doasido_addon/transfer.py, operators/run_all.py).
+    transfer_output: StringProperty(
+        name="Output",
+        subtype="FILE_PATH",
+        default="//doasido/result.mp4",
+        description="The H.264 video Run All writes (replaced on each run); its report .json goes beside it",
+    )
+    transfer_blend: EnumProperty(name="Blend", items=TRANSFER_BLEND_MODES, default="over")
+    transfer_samples: IntProperty(
+        name="Samples", default=4, min=1, soft_max=256, description="Cycles samples per pixel"
+    )
+    transfer_height: IntProperty(
+        name="Render Height",
+        default=720,
+        min=64,
+        max=4320,
+        subtype="PIXEL",
+        description="Output height in pixels; the width follows the source video's aspect",
+    )
+    transfer_frames: IntProperty(
+        name="Frames", default=0, min=0, description="Render only the first N frames (0: the whole clip)"
+    )
+    transfer_denoise: BoolProperty(name="Denoise", default=True, description="OpenImageDenoise")
+    transfer_quality: BoolProperty(
+        name="Quality Report",
+        default=True,
+        description="Measure the output (SSIM of consecutive frames, missed detections; runs the pose model)",
+    )
+    transfer_stages: CollectionProperty(type=DOASIDO_TransferStage)
+    transfer_result: PointerProperty(type=DOASIDO_TransferResult)
+    transfer_report: StringProperty(
+        name="Report", subtype="FILE_PATH", default="", description="report.json of the last Run All"
+    )
 
 
-CLASSES = (DOASIDO_ContactProps, DOASIDO_ObjectProps, DOASIDO_SceneProps)
+CLASSES = (
+    DOASIDO_ContactProps,
+    DOASIDO_ObjectProps,
+    DOASIDO_TransferStage,
+    DOASIDO_TransferResult,
+    DOASIDO_SceneProps,
+)
 _register, _unregister = bpy.utils.register_classes_factory(CLASSES)
 
 

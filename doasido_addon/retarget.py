@@ -263,11 +263,24 @@ def _check_bodies(source, target):
         raise SceneError(f"'{target.name}' is both source and target: pick another Target body")
 
 
-def detect_contacts(context, source, target, *, mode="auto", replace=True):
+def detect_contacts(context, source, target, *, mode="auto", replace=True, levels=None, smooth_frames=0.0):
     """Create contact empties for the source motion's foot and hand contacts (for review).
 
     Positions are the source joints' over the contact, scaled onto the target like the solver's warm start
     (so a shorter target plants its feet where its own shorter steps land).
+
+    Args:
+        context: Blender context.
+        source: the source body's armature.
+        target: the target body's armature (the contacts are its).
+        mode: foot-lock preset: "auto", "always", "never" or "grounding".
+        replace: remove the target's earlier contact empties first.
+        levels: the surfaces the source stands on (``solvers.contacts.support_levels`` on the world foot
+            joints, frames from the motion's first keyed frame), or None for one floor at z = 0 ("auto":
+            estimated). Each level's foot contacts are detected against its own height and kept where
+            the contact lies on that level's frames (a man on a box, then on the ground).
+        smooth_frames: Gaussian sigma, frames, applied to the trajectory before detection (monocular
+            estimates jitter; 0 for none).
 
     Returns:
         the new empties.
@@ -290,7 +303,27 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True):
     # Detect in world space (Z up, the floor at z = 0 after Estimate Motion / Import BVH).
     fk = forward_kinematics(PARENTS, src_rest, pose, trans)
     world = fk.joints @ mw[:3, :3].T + mw[:3, 3]
-    found = detect(world, fps, mode=mode, up="z", floor_height=0.0 if mode != "auto" else None)
+    if smooth_frames > 0 and world.shape[0] > 2:
+        from scipy.ndimage import gaussian_filter1d
+
+        world = gaussian_filter1d(world, float(smooth_frames), axis=0, mode="nearest")
+    if levels is None:
+        found = detect(world, fps, mode=mode, up="z", floor_height=0.0 if mode != "auto" else None)
+    else:
+        found = []
+        for lv in levels:
+            # This surface as the floor z = 0; the frames on other surfaces lifted far away (never low).
+            on = np.asarray(lv.frames, dtype=bool)
+            w = world.copy()
+            w[:, :, 2] -= float(lv.height)
+            w[~on, :, 2] += 100.0
+            found += [
+                c
+                for c in detect(w, fps, mode=mode, up="z", floor_height=0.0, hands=False)
+                if on[c.start : c.end + 1].all()
+            ]
+        found += list(detect(world, fps, mode="never", up="z", floor_height=0.0))  # the hands, any surface
+        found.sort(key=lambda c: (c.start, c.joint))
     scaled = scaled_source_joints(src_rest, pose, trans, leg_length(tgt_rest) / leg_length(src_rest))
     scaled_world = scaled @ mw[:3, :3].T + mw[:3, 3]
     if replace:

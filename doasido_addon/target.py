@@ -267,15 +267,40 @@ def apply_target(context, job, texture_path=None):
     Raises:
         SceneError: the job has no result.
     """
-    import bpy
-
     from ..solvers.errors import SceneError
-    from .render import write_atomically
 
     build = job.result
     if build is None:
         raise SceneError("Build Target has no result to apply (it was cancelled or failed)")
     rgb = texture_image(build)
+    fit = build.fit
+    summary = (
+        f"Target: height {fit.height_m:.3f} m, silhouette IoU {fit.silhouette_iou:.3f}, "
+        f"keypoints {fit.keypoint_rms_px:.1f} px, texture {rgb.shape[0]}² "
+        f"({100 * (1 - build.texture.unseen_fraction):.0f}% seen), "
+        f"{len(build.footage)} video(s), {sum(len(v.frames) for v in fit.views)} frames fitted"
+    )
+    arm = apply_target_body(context, fit.shape, rgb, texture_path, summary)
+    return arm, summary
+
+
+def apply_target_body(context, shape, rgb, texture_path=None, summary=""):
+    """Build (or replace) the "Target" body: a doasido body of ``shape`` with ``rgb`` as its texture.
+
+    Args:
+        context: Blender context.
+        shape: (6,) body shape β.
+        rgb: (S, S, 3) uint8 RGB texture on the MakeHuman UV layout, row 0 at the top (V = 1).
+        texture_path: where to write the texture PNG, or None to pack it into the .blend.
+        summary: the status line stored on the body.
+
+    Returns:
+        The armature. On failure the scene is unchanged.
+    """
+    import bpy
+
+    from .render import write_atomically
+
     size = rgb.shape[0]
     made = []
     old = bpy.data.objects.get(TARGET_NAME)
@@ -297,7 +322,7 @@ def apply_target(context, job, texture_path=None):
             img.reload()
         else:
             img.pack()
-        objs = body.add_body(context, build.fit.shape, name="Target build", color=(0.8, 0.8, 0.8))
+        objs = body.add_body(context, shape, name="Target build", color=(0.8, 0.8, 0.8))
         made += [objs.armature, objs.mesh]
         mat = objs.mesh.data.materials[0]
         nodes, links = mat.node_tree.nodes, mat.node_tree.links
@@ -317,12 +342,5 @@ def apply_target(context, job, texture_path=None):
         body.remove_body(old)
     for ob, name in ((objs.armature, TARGET_NAME), (objs.mesh, f"{TARGET_NAME} mesh")):
         ob.name = name
-    fit = build.fit
-    summary = (
-        f"Target: height {fit.height_m:.3f} m, silhouette IoU {fit.silhouette_iou:.3f}, "
-        f"keypoints {fit.keypoint_rms_px:.1f} px, texture {size}² "
-        f"({100 * (1 - build.texture.unseen_fraction):.0f}% seen), "
-        f"{len(build.footage)} video(s), {sum(len(v.frames) for v in fit.views)} frames fitted"
-    )
     objs.armature.doasido.status = summary
-    return objs.armature, summary
+    return objs.armature

@@ -12,6 +12,7 @@ from . import (
     import_video,
     reset_body_shape,
     retarget,
+    run_all,
     set_body_height,
 )
 
@@ -28,4 +29,5 @@ MODULES = (
     add_contact,
     detect_contacts,
     retarget,
+    run_all,
 )

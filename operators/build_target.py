@@ -1,5 +1,6 @@
 """Build Target: the target person's shaped, textured body from one or more videos (paper §3.3)."""
 
+import json
 import time
 from pathlib import Path
 
@@ -73,7 +74,11 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
             ob.select_set(False)
         arm.select_set(True)
         context.view_layer.objects.active = arm
-        context.scene.doasido.retarget_target = arm
+        d = context.scene.doasido
+        d.retarget_target = arm
+        d.target_videos = json.dumps([str(v) for v in self._videos()])
+        d.target_calibration = self.calibration
+        d.target_height = self.height
         self.report({"INFO"}, f"{summary} ({time.perf_counter() - self.t0:.1f} s)")
         for w in self.job.result.warnings:
             self.report({"WARNING"}, w)

@@ -345,6 +345,79 @@ def actor_masks(
     return ActorMasks(person_probs, image_size, extra=extra, options=options)
 
 
+class BodySilhouettes:
+    """The projected silhouettes of a posed body, one per frame (a :class:`MaskSequence`).
+
+    The ``extra`` masks of :func:`actor_masks`: the source body as fitted, seen through the footage
+    camera, so the actor is masked where the segmentation missed part of them. Rendered once at
+    ``scale`` of the image (the mask is dilated afterwards anyway), upsampled on access.
+    ``masks[t]`` is (H, W) bool for frame ``t`` (0-based).
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        rest: Any,
+        pose: npt.ArrayLike,
+        trans: npt.ArrayLike,
+        T_cam_from_fit: npt.ArrayLike,  # noqa: N803 (the house's transform naming)
+        k_matrix: npt.ArrayLike,
+        image_size: tuple[int, int],
+        *,
+        scale: float = 0.25,
+    ) -> None:
+        """Render every frame's silhouette.
+
+        Args:
+            model: the body model (``solvers.body_model.BodyModel``).
+            rest: the body's rest (``model.rest(shape)``).
+            pose: (F, 24, 3) radians, axis-angle per joint.
+            trans: (F, 3) metres, fit frame: root translation.
+            T_cam_from_fit: (4, 4) rigid transform, fit frame -> OpenCV camera frame (x right, y down,
+                z forward), metres.
+            k_matrix: (3, 3) intrinsics of the footage, pixels.
+            image_size: (width, height) of the footage, pixels.
+            scale: render scale in (0, 1].
+
+        Raises:
+            SolverInputError: bad shapes or scale.
+        """
+        from .target_shape import render_silhouette
+
+        self.image_size = _check_size(image_size)
+        p = np.asarray(pose, dtype=np.float64)
+        tr = np.asarray(trans, dtype=np.float64)
+        t = np.asarray(T_cam_from_fit, dtype=np.float64)
+        k = np.asarray(k_matrix, dtype=np.float64)
+        if p.ndim != 3 or p.shape[1:] != (24, 3) or tr.shape != (p.shape[0], 3):
+            raise SolverInputError(f"pose (F, 24, 3) and trans (F, 3) expected, got {p.shape} and {tr.shape}")
+        if t.shape != (4, 4) or k.shape != (3, 3):
+            raise SolverInputError(f"T_cam_from_fit (4, 4) and K (3, 3) expected, got {t.shape}, {k.shape}")
+        if not 0.0 < scale <= 1.0:
+            raise SolverInputError(f"silhouette scale {scale}: use (0, 1]")
+        w, h = self.image_size
+        sw, sh = max(1, round(w * scale)), max(1, round(h * scale))
+        ks = np.diag([sw / w, sh / h, 1.0]) @ k
+        faces = np.asarray(model.faces)
+        small = np.zeros((p.shape[0], sh, sw), dtype=bool)
+        chunk = 32
+        for a in range(0, p.shape[0], chunk):
+            verts = model.pose(rest, p[a : a + chunk], tr[a : a + chunk]).vertices  # (n, V, 3) fit frame
+            cam = verts @ t[:3, :3].T + t[:3, 3]
+            for i, v in enumerate(cam):
+                small[a + i] = render_silhouette(v, faces, ks, (sw, sh), closed=True) > 0
+        self.small: BoolArray = small
+
+    def __len__(self) -> int:
+        return int(self.small.shape[0])
+
+    def __getitem__(self, t: int, /) -> BoolArray:
+        w, h = self.image_size
+        m = cv2.resize(self.small[t].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+        out: BoolArray = m.astype(bool)
+        return out
+
+
 def _check_size(image_size: tuple[int, int]) -> tuple[int, int]:
     try:
         width, height = (int(v) for v in image_size)
@@ -933,6 +1006,10 @@ class PlateOptions:
             to 0.53 MB at 47 dB PSNR against the plate, PNG in 190 ms to 2.5 MB (the footage frames
             are q95 JPEG already).
         jpeg_quality: 1-100.
+        keep_footage: write each frame as the footage with only the actor replaced by the plate (the
+            mask feathered over ``feather_px``), so the rest of the scene stays alive (leaves, passers-by,
+            light changes); False writes the plate itself (a static plate is then one hard-linked file).
+        feather_px: width of the soft edge between footage and plate, pixels (``keep_footage`` only).
         memory_mb: budget for the band of samples held at once, MiB: the frames are read
             ``ceil(F * H * W * 3 / budget)`` times (10 s of 720p, 830 MB of samples, in one pass;
             each extra pass decodes every frame again).
@@ -948,6 +1025,8 @@ class PlateOptions:
     detect_camera: bool = True
     image_format: str = "jpg"
     jpeg_quality: int = 95
+    keep_footage: bool = False
+    feather_px: float = 6.0
     memory_mb: int = 1024
     threads: int = 2
 
@@ -983,6 +1062,7 @@ class PlateOptions:
         return (
             f"{win}-s{self.min_seen}-{InpaintMethod(self.inpaint).value}-p{self.patch_size}"
             f"-r{self.search_radius if self.search_radius is not None else 'auto'}-{fmt}"
+            + (f"-keep{self.feather_px:g}" if self.keep_footage else "")
         )
 
 
@@ -1533,10 +1613,15 @@ class PlateSequenceJob:
             first_file: Path | None = None
             for i in range(1, n + 1):
                 path = frames_dir / plate_frame_name(i, ext)
-                if plate.static and first_file is not None:
+                if plate.static and first_file is not None and not opts.keep_footage:
                     _link_or_copy(first_file, path)  # one encoded image, hard-linked n times
                 else:
-                    ok, buf = cv2.imencode(f".{ext}", plate.frame(i - 1), params)
+                    img = plate.frame(i - 1)
+                    if opts.keep_footage:
+                        img = keep_footage_outside(
+                            self.frames[i - 1], img, self.masks[i - 1], opts.feather_px
+                        )
+                    ok, buf = cv2.imencode(f".{ext}", img, params)
                     if not ok:
                         raise FootageError(f"cannot encode plate frame {i} as {ext.upper()}")
                     path.write_bytes(buf.tobytes())
@@ -1571,6 +1656,39 @@ class PlateSequenceJob:
                 raise FootageError(f"the plate cache at {self.folder} is unreadable right after writing it")
             self._result = replace(res, cached=False)
         yield PlateProgress("done", n, n, 1.0)
+
+
+def keep_footage_outside(
+    frame: npt.ArrayLike, plate: npt.ArrayLike, mask: npt.ArrayLike, feather_px: float = 6.0
+) -> UInt8Array:
+    """The footage frame with the actor (``mask``) replaced by the plate, over a soft edge.
+
+    Args:
+        frame: (H, W, 3) uint8 BGR footage frame.
+        plate: (H, W, 3) uint8 BGR plate for that frame.
+        mask: (H, W) bool, True on the actor (already dilated).
+        feather_px: Gaussian sigma of the edge, pixels; 0 for a hard edge.
+
+    Returns:
+        (H, W, 3) uint8 BGR: the plate where the mask is (fully inside it, by ``2 * feather_px``
+        eroded first so the soft edge stays within the mask), the footage elsewhere.
+    """
+    f = _check_frame(frame, 0, None)
+    p = _check_frame(plate, 0, f.shape)
+    m = _check_mask(mask, 0, f.shape[:2])
+    if not m.any():
+        return f.copy()
+    a: Any = m.astype(np.float32)
+    if feather_px > 0:
+        r = max(1, round(2 * feather_px))
+        a = cv2.erode(a, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        a = cv2.GaussianBlur(a, (0, 0), float(feather_px))
+        a = np.maximum(a, cv2.erode(m.astype(np.float32), np.ones((3, 3), np.float32), iterations=r + 2))
+        a[~m] = 0.0  # the footage is exact outside the mask
+    a3 = a[..., None]
+    out = f.astype(np.float32) * (1.0 - a3) + p.astype(np.float32) * a3
+    res: UInt8Array = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    return res
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:

@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -202,6 +202,15 @@ class TargetSettings:
         fit_macros: names of the macros fitted (the others keep the start shape's values).
         xtol: converged after two steps in a row moving no macro more than this and no pose entry more
             than ten times this (radians, metres).
+        fix_label_swaps: relabel the frames whose left/right landmark labels are swapped
+            (:func:`resolve_label_swaps`) before fitting; without it the back views of a turnaround fit a
+            body turned round (regression for #5).
+        init_heading_smoothness: the initial headings' continuity weight per radian² per frame
+            (:func:`choose_hypotheses`); 0 keeps each frame's best keypoint fit.
+        swap_sigma: :func:`resolve_label_swaps`'s ``sigma``, torso lengths per frame; also the jitter
+            scale of the frame scores (a frame's score is divided by ``1 + (jitter / 2 swap_sigma)²``).
+        swap_cost: its ``swap_cost``.
+        swap_agreement: its ``agreement``.
     """
 
     max_frames: int = 24
@@ -224,6 +233,11 @@ class TargetSettings:
     joint_limits: bool = True
     fit_macros: tuple[str, ...] = SHAPE_NAMES
     xtol: float = 1e-3
+    fix_label_swaps: bool = True
+    init_heading_smoothness: float = 0.0
+    swap_sigma: float = 0.1
+    swap_cost: float = 1.0
+    swap_agreement: float = 100.0
 
 
 @dataclass(frozen=True)
@@ -238,7 +252,9 @@ class ViewFit:
             ``R_CAM_FROM_BODY`` for an uncalibrated one).
         silhouette_iou: mean IoU of the model and observed masks over the frames with a mask.
         silhouette_iou_frames: (F_sel,) float64, NaN where the frame had no usable mask.
-        keypoint_rms_px: RMS error of the weighted keypoints, image pixels.
+        keypoint_rms_px: RMS error of the weighted keypoints, image pixels (after relabelling).
+        label_swaps: the view's frames whose left/right labels were exchanged back before the fit
+            (over all F frames of the view), or None when ``fix_label_swaps`` was off.
     """
 
     frames: IntArray
@@ -248,6 +264,7 @@ class ViewFit:
     silhouette_iou: float
     silhouette_iou_frames: FloatArray
     keypoint_rms_px: float
+    label_swaps: LabelSwaps | None = None
 
 
 @dataclass(frozen=True)
@@ -285,6 +302,223 @@ class TargetFit:
     def keypoint_rms_px(self) -> float:
         """Mean of the views' keypoint RMS, pixels."""
         return float(np.nanmean([v.keypoint_rms_px for v in self.views]))
+
+
+# --------------------------------------------------------------------------------------------------
+# Left/right label swaps (BlazePose on a body seen from behind)
+# --------------------------------------------------------------------------------------------------
+
+#: BlazePose (left, right) landmark pairs; the nose (0) has no partner.
+LR_PAIRS: tuple[tuple[int, int], ...] = (
+    (1, 4),
+    (2, 5),
+    (3, 6),
+    (7, 8),
+    (9, 10),
+    *((i, i + 1) for i in range(11, N_LANDMARKS, 2)),
+)
+#: (33,) int64: each BlazePose landmark's mirror partner (the nose is its own).
+MIRROR_LANDMARKS: IntArray = np.arange(N_LANDMARKS, dtype=np.int64)
+for _l, _r in LR_PAIRS:
+    MIRROR_LANDMARKS[_l], MIRROR_LANDMARKS[_r] = _r, _l
+#: First landmark of the lower body (hips, knees, ankles, heels, toes); face and arms come before it.
+FIRST_LOWER_LANDMARK = 23
+
+
+@dataclass(frozen=True)
+class LabelSwaps:
+    """Frames whose left/right landmark labels were found swapped, per body half.
+
+    Attributes:
+        upper: (F,) bool, the face and arm labels (BlazePose landmarks 1-22) are swapped.
+        lower: (F,) bool, the hip and leg labels (23-32) are swapped.
+        jitter: (F,) float64, torso lengths: visibility-weighted RMS distance of a frame's relabelled
+            left-right offsets from the mean of its neighbours' (0 where not valid). Large where
+            BlazePose misplaced limbs for a frame (a hand pulled onto the body in a back view).
+        cost: the path's cost (unitless, see :func:`resolve_label_swaps`).
+    """
+
+    upper: BoolArray
+    lower: BoolArray
+    jitter: FloatArray
+    cost: float
+
+    @property
+    def n_swapped(self) -> int:
+        """Frames with either half swapped."""
+        return int(np.count_nonzero(self.upper | self.lower))
+
+    def apply(self, keypoints: npt.ArrayLike, visibility: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Keypoints and visibility with the swapped halves' labels exchanged back.
+
+        Args:
+            keypoints: (F, 33, 2) float, image pixels.
+            visibility: (F, 33) float in [0, 1].
+
+        Returns:
+            (F, 33, 2) float64 keypoints and (F, 33) float64 visibility, relabelled.
+        """
+        kp = np.array(keypoints, dtype=np.float64)
+        vis = np.array(visibility, dtype=np.float64)
+        lower = np.arange(N_LANDMARKS) >= FIRST_LOWER_LANDMARK
+        for rows, half in ((self.upper, ~lower), (self.lower, lower)):
+            idx = np.where(half, MIRROR_LANDMARKS, np.arange(N_LANDMARKS))
+            f = np.flatnonzero(rows)
+            kp[f] = kp[f][:, idx]
+            vis[f] = vis[f][:, idx]
+        return kp, vis
+
+
+def resolve_label_swaps(
+    keypoints: npt.ArrayLike,
+    visibility: npt.ArrayLike,
+    valid: npt.ArrayLike | None = None,
+    *,
+    sigma: float = 0.1,
+    first_order: float = 0.05,
+    swap_cost: float = 1.0,
+    agreement: float = 100.0,
+    min_offset: float = 0.15,
+) -> LabelSwaps:
+    """Find the frames of a track whose left/right labels are swapped (a body seen from behind).
+
+    BlazePose often labels a body seen from behind as if it faced the camera: left and right swap, and a
+    body turned round (the mirror explanation of the same 2D points) then fits them best. The swap itself
+    is the cue: across the image, a person's left-right offsets move continuously (they pass through
+    zero only as the body turns side-on), while a label swap flips them all at once. For each left/right
+    landmark pair p the signed offset ``d_p = (x_left - x_right) · n / L`` (n the image direction
+    perpendicular to the torso, hip centre to shoulder centre; L the torso length; both unchanged by a
+    swap) is followed through the valid frames with a Viterbi over four labellings per frame, one swap
+    flag for the upper body (face and arms) and one for the lower body (hips and legs), BlazePose
+    swapping them separately near the back view. Costs, with c = ±d the offsets relabelled by a state
+    and s = Δc / g the slope between consecutive valid frames (g frames apart):
+
+    * over three consecutive valid frames, the bend ``Σ_p w_p (s_next,p − s_prev,p)² / σ²`` (second
+      order: an offset crossing zero at a side view goes straight on, where a swap there would bounce
+      back; a first-order cost would prefer the bounce), plus ``first_order · Σ_p w_p s_p² g / σ²``;
+      w_p the smallest of the pair's visibilities in those frames;
+    * per frame, ``swap_cost`` per swapped half (so the labelling seen in most frames is kept: the
+      relabelling of every frame explains the offsets equally well), and ``agreement · w ·
+      max(0, −c_shoulders c_hips)`` (shoulders and hips face the same way; the legs may cross); a half
+      whose visibility-weighted RMS offset is below ``min_offset`` (seen side-on: no evidence either
+      way) is never relabelled.
+
+    A track without a discontinuity (a front-facing video) is left as it is, and so is one where the
+    path would relabel most frames (offsets too noisy to trust). Not resolved: a swap that
+    starts exactly at a side view (the offsets are near zero there), and a back-only video (every frame
+    swapped alike).
+
+    Args:
+        keypoints: (F, 33, 2) float BlazePose landmarks, image pixels.
+        visibility: (F, 33) float in [0, 1].
+        valid: (F,) bool, frames with the person tracked (None: all); the others are never swapped.
+        sigma: expected bend (change of slope) of an offset between consecutive frames, torso lengths.
+        first_order: weight of the slope term relative to the bend.
+        swap_cost: cost of relabelling one half of one frame.
+        agreement: weight of the upper/lower agreement term, per torso length².
+        min_offset: RMS offset below which a half is not relabelled, torso lengths.
+
+    Returns:
+        LabelSwaps.
+
+    Raises:
+        SolverInputError: bad shapes or a non-positive sigma.
+    """
+    kp = np.asarray(keypoints, dtype=np.float64)
+    vis = np.asarray(visibility, dtype=np.float64)
+    n = kp.shape[0] if kp.ndim == 3 else -1
+    ok = np.ones(max(n, 0), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if kp.shape != (n, N_LANDMARKS, 2) or vis.shape != (n, N_LANDMARKS) or ok.shape != (n,):
+        raise SolverInputError(
+            f"resolve_label_swaps needs keypoints (F, 33, 2), visibility (F, 33) and valid (F,), got "
+            f"{kp.shape}, {vis.shape}, {ok.shape}"
+        )
+    if not sigma > 0:
+        raise SolverInputError(f"sigma must be positive (torso lengths per frame), got {sigma}")
+    none = np.zeros(n, dtype=bool)
+    ok = ok & np.all(np.isfinite(kp), axis=(1, 2)) & np.all(np.isfinite(vis), axis=1)
+    frames = np.flatnonzero(ok)
+    if frames.size < 2:
+        return LabelSwaps(none, none.copy(), np.zeros(n), 0.0)
+    left = np.array([a for a, _ in LR_PAIRS])
+    right = np.array([b for _, b in LR_PAIRS])
+    lower = left >= FIRST_LOWER_LANDMARK
+    p = kp[frames]
+    axis = 0.5 * (p[:, 11] + p[:, 12]) - 0.5 * (p[:, 23] + p[:, 24])
+    torso = np.linalg.norm(axis, axis=1)
+    scale = np.maximum(torso, 0.5 * float(np.median(torso)) + 1e-9)
+    u = axis / np.maximum(torso, 1e-9)[:, None]
+    normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    d = np.einsum("fpc,fc->fp", p[:, left] - p[:, right], normal) / scale[:, None]  # (T, P)
+    w = np.clip(np.minimum(vis[frames][:, left], vis[frames][:, right]), 0.0, 1.0)
+    # states 0..3: (upper swapped, lower swapped) = divmod(state, 2)
+    flips = np.array([[1.0 - 2.0 * (s // 2), 1.0 - 2.0 * (s % 2)] for s in range(4)])  # (4, 2)
+    half = lower.astype(np.int64)
+    sign = flips[:, half]  # (4, P) relabelling sign of each pair per state
+    # torso: shoulders (upper half) and hips (lower half) face the same way
+    sh, hp = LR_PAIRS.index((11, 12)), LR_PAIRS.index((23, 24))
+    torso_w = np.minimum(w[:, sh], w[:, hp])
+    twist = (flips[:, 0] * flips[:, 1])[None] * (d[:, sh] * d[:, hp])[:, None]  # (T, 4) c_sh c_hip
+    unary = swap_cost * np.sum(flips < 0, axis=1)[None] + agreement * torso_w[:, None] * np.maximum(
+        0.0, -twist
+    )
+    # a half seen side-on (all its offsets small) carries no evidence of a swap: never relabel it
+    rms = np.stack(
+        [
+            np.sqrt(
+                np.sum((w * d**2)[:, half == h], axis=1) / np.maximum(np.sum(w[:, half == h], axis=1), 1e-9)
+            )
+            for h in (0, 1)
+        ],
+        axis=1,
+    )  # (T, 2)
+    side_on = (rms < min_offset)[:, None, :] & (flips < 0)[None]  # (T, 4, 2)
+    unary = unary + np.where(side_on.any(axis=2), np.inf, 0.0)
+    gap = np.diff(frames).astype(np.float64)
+    c_all = sign[None] * d[:, None, :]  # (T, 4, P) offsets relabelled by each state
+
+    def slope(t: int) -> FloatArray:  # (4 at t, 4 at t+1, P)
+        out: FloatArray = (c_all[t + 1][None] - c_all[t][:, None]) / gap[t]
+        return out
+
+    # second-order chain: the Viterbi state at t is the pair (state at t-1, state at t), 16 values
+    w01 = np.minimum(w[0], w[1])
+    pair_cost = (
+        unary[0][:, None]
+        + unary[1][None]
+        + first_order * np.sum(w01 * slope(0) ** 2 * gap[0], axis=-1) / sigma**2
+    )  # (4 a, 4 b)
+    back = np.zeros((frames.size, 4, 4), dtype=np.int64)  # back[t, b, c]: best a at t-2
+    for t in range(2, frames.size):
+        s_prev, s_next = slope(t - 2), slope(t - 1)  # (a, b, P), (b, c, P)
+        ww = np.minimum(np.minimum(w[t - 2], w[t - 1]), w[t])
+        bend = s_next[None] - s_prev[:, :, None]  # (a, b, c, P)
+        soft = min(1.0, 2.0 / (gap[t - 2] + gap[t - 1]))  # lost frames in between: less certain
+        trans = soft * np.sum(ww * bend**2, axis=-1) / sigma**2  # (a, b, c)
+        trans += (first_order * np.sum(ww * s_next**2 * gap[t - 1], axis=-1) / sigma**2)[None]
+        total = pair_cost[:, :, None] + trans  # (a, b, c)
+        back[t] = np.argmin(total, axis=0)
+        pair_cost = np.min(total, axis=0) + unary[t][None]
+    state = np.zeros(frames.size, dtype=np.int64)
+    b_last, c_last = np.unravel_index(int(np.argmin(pair_cost)), (4, 4))
+    state[-2], state[-1] = int(b_last), int(c_last)
+    for t in range(frames.size - 1, 1, -1):
+        state[t - 2] = back[t, state[t - 1], state[t]]
+    cost = pair_cost
+    if np.count_nonzero(state) > frames.size // 2:
+        # the minority labelling would be BlazePose's: the offsets are too noisy to tell, keep them
+        state[:] = 0
+    upper, low = none.copy(), none.copy()
+    upper[frames] = state // 2 == 1
+    low[frames] = state % 2 == 1
+    c = sign[state] * d  # (T, P) relabelled offsets
+    nb = np.concatenate([c[1:2], 0.5 * (c[:-2] + c[2:]), c[-2:-1]]) if frames.size > 2 else c[::-1]
+    wj = np.minimum(
+        w, np.concatenate([w[1:2], np.minimum(w[:-2], w[2:]), w[-2:-1]]) if frames.size > 2 else w
+    )
+    jitter = np.zeros(n)
+    jitter[frames] = np.sqrt(np.sum(wj * (c - nb) ** 2, axis=1) / np.maximum(wj.sum(axis=1), 1e-9))
+    return LabelSwaps(upper=upper, lower=low, jitter=jitter, cost=float(cost.min()))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1424,13 +1658,23 @@ def _check_view(i: int, v: TargetView) -> None:
         )
 
 
-def _frame_scores(v: TargetView, lms: _Landmarks, st: TargetSettings) -> FloatArray:
-    """(F,) usefulness of each frame: mean visibility of the used landmarks, 0 if unusable."""
+def _frame_scores(
+    v: TargetView, lms: _Landmarks, st: TargetSettings, swaps: LabelSwaps | None = None
+) -> FloatArray:
+    """(F,) usefulness of each frame: mean visibility of the used landmarks, 0 if unusable.
+
+    With ``swaps``, a frame whose landmarks jump away from its neighbours' and back is worth less:
+    the score is divided by ``1 + (jitter / (2 swap_sigma))²``.
+    """
     vis = np.asarray(v.visibility, dtype=np.float64)[:, lms.ids]
     seen = vis >= st.min_visibility
     area = np.count_nonzero(np.asarray(v.masks) >= MASK_THRESHOLD, axis=(1, 2))
     ok = np.asarray(v.valid) & (seen.sum(axis=1) >= 8) & (area >= MIN_MASK_PIXELS)
-    return np.where(ok, np.where(seen, vis, 0.0).mean(axis=1) + 1e-3, 0.0)
+    score = np.where(seen, vis, 0.0).mean(axis=1) + 1e-3
+    if swaps is not None:
+        score = score / (1.0 + (swaps.jitter / (2.0 * st.swap_sigma)) ** 2)
+    out: FloatArray = np.where(ok, score, 0.0)
+    return out
 
 
 def select_frames(scores: npt.ArrayLike, max_frames: int) -> IntArray:
@@ -1522,9 +1766,51 @@ def _init_view_frames(
     e2 = np.sum((uv - kp_h) ** 2, axis=-1) / st.sigma_keypoint_px**2
     c2 = st.robust_keypoint**2
     cost = np.sum(kw_h * c2 * np.log1p(e2 / c2), axis=1).reshape(h, n)
-    best = np.argmin(cost, axis=0)
+    facing = Rotation.from_rotvec(res.pose[:, 0]).apply([0.0, 0.0, 1.0])  # body +Z in the fit frame
+    heading = np.arctan2(facing[:, 0], facing[:, 2]).reshape(h, n)
+    best = choose_hypotheses(cost, heading, frames, st.init_heading_smoothness)
     pick = best * n + np.arange(n)
     return res.pose[pick], res.trans[pick], cost[best, np.arange(n)]
+
+
+def choose_hypotheses(
+    cost: npt.ArrayLike, heading: npt.ArrayLike, frames: npt.ArrayLike, smoothness: float
+) -> IntArray:
+    """Per frame, one of H fitted hypotheses: low fit cost along a heading that changes smoothly.
+
+    Minimises ``Σ_k cost[i_k, k] + smoothness Σ_k Δ_k² / (f_{k+1} − f_k)`` over the choices i_k by
+    dynamic programming, Δ_k the heading change between consecutive chosen hypotheses, wrapped to
+    (−π, π]. A nearly flat body (an A-pose seen from the front or the back) fits its keypoints almost
+    equally well turned by +θ or −θ; the heading's continuity through the clip picks the side.
+
+    Args:
+        cost: (H, n) float, each hypothesis's fit cost per frame (unitless).
+        heading: (H, n) float, radians, each hypothesis's heading about the vertical.
+        frames: (n,) int increasing frame indices.
+        smoothness: weight per radian² per frame; 0 picks each frame's cheapest hypothesis.
+
+    Returns:
+        (n,) int64 hypothesis index per frame.
+    """
+    c = np.asarray(cost, dtype=np.float64)
+    hd = np.asarray(heading, dtype=np.float64)
+    f = np.asarray(frames, dtype=np.float64)
+    h, n = c.shape
+    if smoothness <= 0 or n < 2 or h < 2:
+        return np.asarray(np.argmin(c, axis=0), dtype=np.int64)
+    gap = np.maximum(np.diff(f), 1.0)
+    total = c[:, 0].copy()
+    back = np.zeros((n, h), dtype=np.int64)
+    for k in range(1, n):
+        dh = np.angle(np.exp(1j * (hd[None, :, k] - hd[:, None, k - 1])))  # (from, to)
+        step = total[:, None] + smoothness * dh**2 / gap[k - 1]
+        back[k] = np.argmin(step, axis=0)
+        total = step[back[k], np.arange(h)] + c[:, k]
+    out = np.zeros(n, dtype=np.int64)
+    out[-1] = int(np.argmin(total))
+    for k in range(n - 1, 0, -1):
+        out[k - 1] = back[k, out[k]]
+    return out
 
 
 def _to_fit_frame(
@@ -1618,6 +1904,7 @@ def fit_target_shape(
         raise SolverInputError("give at least one TargetView")
     for i, v in enumerate(views):
         _check_view(i, v)
+    views, swaps = _fix_label_swaps(views, st)
     unknown = [n for n in st.fit_macros if n not in SHAPE_NAMES]
     if unknown:
         raise SolverInputError(f"unknown macro(s) {unknown}; available: {', '.join(SHAPE_NAMES)}")
@@ -1639,7 +1926,7 @@ def fit_target_shape(
     mesh = _mesh(model)
 
     # frame selection: one group of shared poses (synchronised) or one group per view
-    scores = [_frame_scores(v, lms, st) for v in views]
+    scores = [_frame_scores(v, lms, st, sw) for v, sw in zip(views, swaps, strict=True)]
     groups: list[_Group] = []
     if synchronized:
         sel = select_frames(np.sum(scores, axis=0), st.max_frames)
@@ -1760,6 +2047,7 @@ def fit_target_shape(
                     silhouette_iou=float(np.nanmean(ious)) if np.any(np.isfinite(ious)) else float("nan"),
                     silhouette_iou_frames=ious,
                     keypoint_rms_px=float(np.sqrt(err2 / wsum)) if wsum > 0 else float("nan"),
+                    label_swaps=swaps[vi],
                 )
             )
     timings["metrics"] = time.perf_counter() - t0
@@ -1774,6 +2062,40 @@ def fit_target_shape(
         cost=float(cost),
         timings_s=timings,
     )
+
+
+def _fix_label_swaps(
+    views: tuple[TargetView, ...], st: TargetSettings
+) -> tuple[tuple[TargetView, ...], list[LabelSwaps | None]]:
+    """The views with their swapped left/right labels exchanged back, and the swaps found per view."""
+    if not st.fix_label_swaps:
+        return views, [None] * len(views)
+    out: list[TargetView] = []
+    found: list[LabelSwaps | None] = []
+    for i, v in enumerate(views):
+        sw = resolve_label_swaps(
+            v.keypoints,
+            v.visibility,
+            v.valid,
+            sigma=st.swap_sigma,
+            swap_cost=st.swap_cost,
+            agreement=st.swap_agreement,
+        )
+        if sw.n_swapped:
+            kp, vis = sw.apply(v.keypoints, v.visibility)
+            v = replace(v, keypoints=kp, visibility=vis)
+            log.info(
+                "target shape: view %d, left/right labels exchanged back in %d of %d frames (upper body "
+                "%d, lower body %d)",
+                i,
+                sw.n_swapped,
+                v.n_frames,
+                int(sw.upper.sum()),
+                int(sw.lower.sum()),
+            )
+        out.append(v)
+        found.append(sw)
+    return tuple(out), found
 
 
 def _view_transform(v: TargetView) -> FloatArray:

@@ -469,3 +469,44 @@ def test_real_opensim_walk_files_and_force_plate_f1():
     found = ct.detect_point_contacts(tr.positions_m[:, idx], tr.fps, ground_velocity="estimate")
     pred = np.stack([found.mask[:, 0] | found.mask[:, 1], found.mask[:, 2] | found.mask[:, 3]], axis=1)
     assert ct.contact_scores(pred, truth, 2).f1 >= 0.9  # the issue's goal
+
+
+# ------------------------------------------------------------------------------------------ support levels
+def box_then_ground(n=200, fps=FPS, top=1.2, noise=0.01, seed=0):
+    """(F, 2, 3) Z-up foot points of a man on a box who jumps down.
+
+    On the box (z = top) for 100 frames, a 20-frame jump, then the ground (z = 0) 1 m further along x;
+    Gaussian noise of ``noise`` metres.
+    """
+    rng = np.random.default_rng(seed)
+    p = np.zeros((n, 2, 3))
+    p[:100, :, 2] = top
+    p[100:120, :, 2] = np.linspace(top, 0.0, 20)[:, None]
+    p[100:120, :, 0] = np.linspace(0.0, 1.0, 20)[:, None]
+    p[120:, :, 0] = 1.0
+    p[:, 1, 1] = 0.2  # the other foot beside it
+    return p + rng.normal(0.0, noise, p.shape)
+
+
+def test_support_levels_find_the_box_and_the_ground():
+    lv = ct.support_levels(box_then_ground(), FPS, up="z")
+    np.testing.assert_allclose([x.height for x in lv], [0.0, 1.2], atol=0.025)  # ground: 5th percentile
+    ground, box = lv
+    assert ground.frames[130:].all() and not ground.frames[:90].any()
+    assert box.frames[:90].all()
+    np.testing.assert_allclose(ground.lo, [1.0, 0.0], atol=0.05)
+    np.testing.assert_allclose(box.hi, [0.0, 0.2], atol=0.1)  # the jump's first frames are slow
+
+
+def test_support_levels_subtract_the_sole_offsets_and_merge_one_floor():
+    p = box_then_ground(top=0.1)  # a 10 cm step is the same floor within split_m
+    p[:, :, 2] += 0.08
+    lv = ct.support_levels(p, FPS, up="z", sole_offsets=[0.08, 0.08])
+    assert len(lv) == 1 and abs(lv[0].height - 0.05) < 0.06 and lv[0].frames.all()
+
+
+def test_support_levels_reject_bad_input():
+    with pytest.raises(SolverInputError):
+        ct.support_levels(np.zeros((10, 2, 3)), FPS, sole_offsets=[0.0])
+    with pytest.raises(SolverInputError):
+        ct.support_levels(np.zeros((10, 2, 3)), FPS, split_m=0.0)

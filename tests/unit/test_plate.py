@@ -438,3 +438,23 @@ def test_missing_footage_frame_is_a_footage_error(tmp_path):
 def test_plate_cache_dir_rejects_non_hex_names(tmp_path):
     with pytest.raises(SolverInputError, match="hex"):
         pl.plate_cache_dir("../etc", "abc", cache_root=tmp_path)
+
+
+# ------------------------------------------------------------------------------------------ keep footage
+def test_keep_footage_outside_replaces_only_the_actor():
+    frame = textured(60, 80, seed=1)
+    plate = textured(60, 80, seed=2)
+    mask = np.zeros((60, 80), bool)
+    mask[10:50, 20:60] = True
+    out = pl.keep_footage_outside(frame, plate, mask, feather_px=2.0)
+    np.testing.assert_array_equal(out[~mask], frame[~mask])  # the soft edge stays inside the mask
+    np.testing.assert_array_equal(out[20:40, 30:50], plate[20:40, 30:50])  # the inside is the plate
+    edge = out[10:50, 20].astype(int) - frame[10:50, 20]
+    assert np.abs(edge).max() < np.abs(plate[10:50, 20].astype(int) - frame[10:50, 20]).max()
+    np.testing.assert_array_equal(pl.keep_footage_outside(frame, plate, np.zeros_like(mask)), frame)
+    with pytest.raises(SolverInputError):
+        pl.keep_footage_outside(frame, plate[:30], mask)
+
+
+def test_keep_footage_changes_the_cache_key():
+    assert pl.PlateOptions(keep_footage=True).tag() != pl.PlateOptions().tag()

@@ -339,3 +339,130 @@ def test_view_from_a_pose_track(small_view):
     assert v.T_cam_from_world is None and v.n_frames == 3
     np.testing.assert_array_equal(v.valid, ~lost)
     np.testing.assert_array_equal(v.masks, small_view.masks)
+
+
+# ------------------------------------------------------------------------------------ left/right label swaps
+
+
+def _heading_deg(pose):
+    """(n,) heading of the root about the body's up axis, degrees in (-180, 180]."""
+    facing = Rotation.from_rotvec(pose[:, 0]).apply([0.0, 0.0, 1.0])
+    return np.degrees(np.arctan2(facing[:, 0], facing[:, 2]))
+
+
+def _projected_landmarks(model, rest, pose, trans):
+    """(n, 33, 2) BlazePose landmarks of the posed body in an uncalibrated camera, no noise."""
+    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
+    q = attached_positions(fk, makehuman_correspondence(model, rest).points) @ R_CAM_FROM_BODY.T
+    return project(intrinsics(SIZE[0], SIZE[1], 520.0), q)
+
+
+def _swap_labels(keypoints, frames, *, upper=True, lower=True):
+    """Keypoints with BlazePose's left/right labels exchanged in ``frames`` (as it does on back views)."""
+    out = keypoints.copy()
+    idx = np.arange(33)
+    part = np.where(idx >= ts.FIRST_LOWER_LANDMARK, lower, upper)
+    perm = np.where(part, ts.MIRROR_LANDMARKS, idx)
+    out[frames] = out[frames][:, perm]
+    return out
+
+
+def test_mirror_landmarks_pair_left_with_right():
+    from solvers.landmarks import LANDMARK_NAMES
+
+    for i, j in enumerate(ts.MIRROR_LANDMARKS):
+        assert ts.MIRROR_LANDMARKS[j] == i
+        assert LANDMARK_NAMES[j] == LANDMARK_NAMES[i].replace("left", "@").replace("right", "left").replace(
+            "@", "right"
+        )
+
+
+def test_label_swaps_of_the_back_views_are_found(makehuman):
+    """Known answer (regression for #5): a 36-frame turnaround, labels swapped as BlazePose does."""
+    rng = np.random.default_rng(5)
+    rest = makehuman.rest(TRUE_SHAPE)
+    n = 36
+    yaw = 2.0 * np.pi * np.arange(n) / n
+    pose = np.stack([a_pose(np.random.default_rng(5), y) for y in yaw])  # one A-pose, turning smoothly
+    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    kp = _projected_landmarks(makehuman, rest, pose, trans) + rng.normal(0.0, 1.0, (n, 33, 2))
+    vis = np.ones((n, 33))
+    back = np.flatnonzero(np.abs(np.degrees(yaw) - 180.0) < 40.0)  # 150°..210°: frames 15..21
+    observed = _swap_labels(kp, back)
+    observed = _swap_labels(observed, [back[0] - 1], upper=False)  # the legs swap a frame early
+    observed = _swap_labels(observed, [27])  # and one stray frame (270° + 0: side-on, harmless)
+    sw = ts.resolve_label_swaps(observed, vis)
+    want = np.zeros(n, dtype=bool)
+    want[back] = True
+    np.testing.assert_array_equal(sw.upper[:27] | sw.upper[28:].any(), want[:27])
+    want_lower = want.copy()
+    want_lower[back[0] - 1] = True
+    np.testing.assert_array_equal(sw.lower[:27], want_lower[:27])
+    assert not sw.upper[28:].any() and not sw.lower[28:].any()
+    fixed, fixed_vis = sw.apply(observed, vis)
+    # exchanged back: the observed keypoints equal the true labelling again (frame 27 is side-on)
+    keep = np.setdiff1d(np.arange(n), [27])
+    np.testing.assert_allclose(fixed[keep], kp[keep])
+    np.testing.assert_array_equal(fixed_vis, vis)
+    # a lost frame in the middle of the back views does not break the chain
+    valid = np.ones(n, dtype=bool)
+    valid[back[2]] = False
+    sw2 = ts.resolve_label_swaps(observed, vis, valid)
+    assert not sw2.upper[back[2]] and sw2.upper[np.setdiff1d(back, back[2])].all()
+
+
+def test_front_facing_and_crossing_legs_are_left_alone(makehuman):
+    """No swap where there is none: a body swaying ±40° in front of the camera, and legs that cross."""
+    rng = np.random.default_rng(6)
+    rest = makehuman.rest(TRUE_SHAPE)
+    n = 40
+    yaw = np.radians(40.0) * np.sin(np.linspace(0.0, 4.0 * np.pi, n))
+    pose = np.stack([a_pose(np.random.default_rng(6), y) for y in yaw])
+    # the legs swing across each other (hip adduction) and back
+    cross = np.radians(25.0) * np.sin(np.linspace(0.0, 2.0 * np.pi, n))
+    pose[:, joint_index("left_hip"), 2] += cross
+    pose[:, joint_index("right_hip"), 2] += cross
+    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    kp = _projected_landmarks(makehuman, rest, pose, trans) + rng.normal(0.0, 1.0, (n, 33, 2))
+    sw = ts.resolve_label_swaps(kp, np.ones((n, 33)))
+    assert sw.n_swapped == 0
+    fixed, _ = sw.apply(kp, np.ones((n, 33)))
+    np.testing.assert_array_equal(fixed, kp)
+    assert np.all(sw.jitter < 0.08)
+    with pytest.raises(SolverInputError, match="resolve_label_swaps needs"):
+        ts.resolve_label_swaps(kp[:, :17], np.ones((n, 33)))
+
+
+def test_choose_hypotheses_follows_the_heading():
+    """Two readings per frame (+θ and −θ) that fit alike: continuity picks the path through the turn."""
+    truth = np.radians(np.arange(0.0, 100.0, 10.0))  # turning 0° -> 90°
+    heading = np.stack([truth, -truth])
+    cost = np.zeros_like(heading)
+    cost[1, 1:9:2] = -0.5  # the wrong side fits a little better in four frames,
+    cost[0, 2:10:2] = -0.5  # the right side in the other five (frame 0: both are 0°)
+    frames = np.arange(truth.size)
+    greedy = ts.choose_hypotheses(cost, heading, frames, 0.0)
+    assert greedy[1:9:2].tolist() == [1, 1, 1, 1] and greedy[2:10:2].tolist() == [0, 0, 0, 0]
+    pick = ts.choose_hypotheses(cost, heading, frames, 20.0)
+    assert np.all(pick[1:] == 0)
+
+
+def test_back_views_with_swapped_labels_fit_the_right_heading(makehuman):
+    """Regression for #5: BlazePose's swapped labels on the back views no longer turn the body round."""
+    rest = makehuman.rest(TRUE_SHAPE)
+    n = 12
+    yaw = 2.0 * np.pi * np.arange(n) / n
+    pose = np.stack([a_pose(np.random.default_rng(8), y) for y in yaw])
+    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    view = render_view(makehuman, rest, pose, trans, seed=9)
+    back = [5, 6, 7]  # 150°, 180°, 210°
+    swapped = _with(view, keypoints=_swap_labels(view.keypoints, back))
+    fit = ts.fit_target_shape(makehuman, [swapped], height_m=rest.standing_height, settings=FAST)
+    (vf,) = fit.views
+    assert vf.label_swaps is not None
+    assert np.flatnonzero(vf.label_swaps.upper).tolist() == back
+    assert np.flatnonzero(vf.label_swaps.lower).tolist() == back
+    err = (_heading_deg(vf.pose) - np.degrees(yaw[vf.frames]) + 180.0) % 360.0 - 180.0
+    log.info("headings after the swap fix, error per frame: %s", np.round(err, 1))
+    assert np.all(np.abs(err) < 30.0)
+    assert fit.silhouette_iou >= 0.9

@@ -1,0 +1,502 @@
+"""The end-to-end transfer (issue #6 §3) on synthetic footage: MP4 + report.json, caches, bad input, Run All.
+
+The footage is rendered here (no ../shared): a dressed MakeHuman body performing the built-in demo
+motion (the source) and a textured A-pose turnaround (the target), with bench/bench_motion.py's Cycles
+clip renderer, tiny and once per session. Caches go to the session's temporary XDG_CACHE_HOME
+(conftest.py), never the user's.
+"""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+ROOT = Path(__file__).resolve().parents[2]
+BATCH = ROOT / "doasido_addon" / "batch.py"
+SIZE = (320, 240)
+SOURCE_FRAMES, TARGET_FRAMES, OUT_FRAMES, OUT_HEIGHT = 24, 12, 6, 120
+#: report.json keys every transfer writes (the contract of issue #6 §3).
+REPORT_KEYS = (
+    "command", "source", "targets", "out", "report", "frames", "fps", "resolution", "settings", "timings_s",
+    "render_s_per_frame", "stages", "ssim_consecutive_mean", "ssim_consecutive_min", "missed_detection_rate",
+    "lpips", "constraint_residuals", "contact_residual_mean_mm", "foot_skate_mm_per_frame", "coverage",
+    "source_motion", "target", "retarget", "plate", "render", "warnings",
+)  # fmt: skip
+
+
+def _bench(name):
+    """bench/<name>.py as a module (bench/ is not a package)."""
+    key = f"doasido_test_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[key] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[key]
+
+
+def _models_or_skip():
+    from doasido.solvers.errors import ModelFileError
+    from doasido.solvers.pose_models import model_path
+
+    try:
+        model_path("pose_detection")
+        model_path("pose_landmark_full")
+    except ModelFileError as err:
+        pytest.skip(str(err))
+
+
+def _render_clip(out_dir, motion, n):
+    """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
+    from doasido.doasido_addon import body
+    from doasido.solvers import video
+    from doasido.solvers.skeleton import JOINT_NAMES
+
+    bm = _bench("bench_motion")
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    scene = bpy.context.scene
+    model = body.get_model()
+    objs = body.add_body(bpy.context, model.shape_default.copy(), name="Actor")
+    body.apply_motion(objs.armature, motion, frame_start=1)
+    bm.dress(objs.mesh, model.weights, JOINT_NAMES)  # skin, shirt, shorts, shoes
+    height = float(model.rest(None).standing_height)
+    box = np.array([[x, y, z] for x in (-0.9, 0.9) for y in (-0.4, 0.4) for z in (0.0, height + 0.25)])
+    t_world_from_cam = bm.place_camera(box, SIZE, 35.0, np.array([0.0, 1.0, 0.0]), height_m=1.0)
+    bm._floor(scene, box.mean(axis=0), 8.0)
+    bm._camera(scene, t_world_from_cam, SIZE, 35.0, video.blender_camera_settings)
+    bm._lights(scene)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    clip, _seconds, written = bm.render_clip(scene, out_dir, n, SIZE, 4)
+    assert written == n
+    return clip
+
+
+@pytest.fixture(scope="session")
+def clips(doasido, tmp_path_factory, _cache_root):
+    """(source clip, target clip): the demo motion, and an A-pose turnaround; rendered once per session."""
+    _models_or_skip()
+    from doasido.solvers import poses
+
+    root = tmp_path_factory.mktemp("transfer clips")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_CACHE_HOME", str(_cache_root))
+        source = _render_clip(root / "source", poses.demo_motion(SOURCE_FRAMES, fps=30.0), SOURCE_FRAMES)
+        pose, trans = _bench("bench_target").turnaround_pose(TARGET_FRAMES)
+        turn = poses.Motion(pose, trans, 30.0)
+        target = _render_clip(root / "target", turn, TARGET_FRAMES)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return source, target
+
+
+def _settings(tf, **kw):
+    return tf.TransferSettings(
+        render_height=OUT_HEIGHT, samples=1, denoise=False, frames=OUT_FRAMES, quality=True, texture_size=512,
+        **kw,
+    )  # fmt: skip
+
+
+def _decode(mp4):
+    import cv2
+
+    cap = cv2.VideoCapture(str(mp4))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    cap.release()
+    return frames
+
+
+@pytest.mark.slow
+def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cache_root):
+    from doasido.doasido_addon import transfer as tf
+
+    assert tf.transfer_cache_dir().is_relative_to(_cache_root)  # never the user's cache
+    source, target = clips
+    out = tmp_path / "out é"
+    outputs = tf.TransferOutputs(mp4=out / "x.mp4", report=out / "r.json", blend=out / "x.blend")
+    job = tf.TransferJob(source, [target], _settings(tf), outputs)
+    report = job.run_blocking(bpy.context)
+
+    frames = _decode(out / "x.mp4")
+    w, h = report["resolution"]
+    assert (w, h) == (160, OUT_HEIGHT)  # 4:3 source, even sizes
+    assert len(frames) == OUT_FRAMES == report["frames"]
+    assert frames[0].shape == (h, w, 3)
+    assert (out / "x.blend").stat().st_size > 100_000
+    on_disk = json.loads((out / "r.json").read_text())
+    assert on_disk["frames"] == report["frames"] and on_disk["out"] == str((out / "x.mp4").resolve())
+    assert [k for k in REPORT_KEYS if k not in on_disk] == []
+    assert set(on_disk["timings_s"]) == {*tf.STAGES, "total"}
+    assert all(v >= 0 for v in on_disk["timings_s"].values())
+    assert 0.0 < on_disk["ssim_consecutive_min"] <= on_disk["ssim_consecutive_mean"] <= 1.0
+    assert 0.0 <= on_disk["missed_detection_rate"] <= 1.0
+    assert on_disk["lpips"] == tf.LPIPS_UNAVAILABLE
+    assert isinstance(on_disk["constraint_residuals"], list)
+    for r in on_disk["constraint_residuals"]:
+        assert {"name", "joint", "kind", "frames", "mean_mm", "max_mm"} <= set(r)
+    assert np.isfinite(on_disk["foot_skate_mm_per_frame"]) and on_disk["foot_skate_mm_per_frame"] >= 0
+    assert 0.5 <= on_disk["coverage"] <= 1.0  # the synthetic person is tracked in most frames
+    assert {s["state"] for s in on_disk["stages"].values()} <= {"done", "cached"}
+    assert on_disk["render"]["frames_rendered"] == OUT_FRAMES
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+    stamp = (out / "x.mp4").stat().st_mtime_ns
+
+    # Again, on a fresh scene: everything expensive comes from the caches, the outputs are replaced.
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    again = tf.TransferJob(source, [target], _settings(tf), tf.TransferOutputs(
+        mp4=out / "x.mp4", report=out / "r.json", overwrite=True))  # fmt: skip
+    report2 = again.run_blocking(bpy.context)
+    states = {name: again.status[name].state for name in tf.STAGES}
+    for name in ("import", "estimate", "target", "plate", "render"):
+        assert states[name] == "cached", states
+    assert report2["render"]["frames_from_cache"] == report2["frames"] == OUT_FRAMES
+    assert report2["render"]["frames_rendered"] == 0
+    assert (out / "x.mp4").stat().st_mtime_ns != stamp
+    assert len(_decode(out / "x.mp4")) == OUT_FRAMES
+    rows = tf.stage_rows(again)
+    assert [r[0] for r in rows] == [tf.STAGE_LABELS[n] for n in tf.STAGES]
+
+
+# ----------------------------------------------------------------------------------------- bad input
+def _tiny_clip(path, n=4, size=(64, 48)):
+    import cv2
+
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, size)
+    for i in range(n):
+        out.write(np.full((size[1], size[0], 3), 40 * i, np.uint8))
+    out.release()
+    return path
+
+
+@pytest.fixture()
+def two_clips(tmp_path):
+    """Two tiny, different grey clips (only their existence matters before any work)."""
+    return _tiny_clip(tmp_path / "source.avi"), _tiny_clip(tmp_path / "target.avi", n=5)
+
+
+def test_an_existing_output_is_refused_before_any_work(doasido, two_clips, tmp_path):
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.errors import OutputError
+
+    source, target = two_clips
+    mp4 = tmp_path / "result.mp4"
+    mp4.write_bytes(b"the artist's earlier render")
+    with pytest.raises(OutputError, match="--overwrite"):
+        tf.TransferJob(source, [target], outputs=tf.TransferOutputs(mp4=mp4, report=tmp_path / "r.json"))
+    assert mp4.read_bytes() == b"the artist's earlier render"
+    assert not (tmp_path / "r.json").exists()
+    assert len(bpy.data.objects) == 0
+
+
+def test_a_read_only_output_folder_is_refused(doasido, two_clips, tmp_path):
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.errors import OutputError
+
+    source, target = two_clips
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        folder = locked
+        if os.access(locked, os.W_OK):  # root ignores the mode: use a read-only file system instead
+            folder = Path("/proc/sys")
+            if not folder.is_dir() or os.access(folder, os.W_OK):
+                pytest.skip("running as root and no read-only folder to write into")
+        with pytest.raises(OutputError, match="cannot write into"):
+            tf.TransferJob(source, [target], outputs=tf.TransferOutputs(mp4=folder / "sub" / "x.mp4"))
+    finally:
+        locked.chmod(0o755)
+    assert list(locked.iterdir()) == []
+
+
+def test_a_source_that_is_no_video_is_a_one_line_error(doasido, two_clips, tmp_path):
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.errors import DoAsIDoError
+
+    _, target = two_clips
+    text = tmp_path / "notes.mp4"
+    text.write_text("not a video\n")
+    outputs = tf.TransferOutputs(mp4=tmp_path / "x.mp4", report=tmp_path / "r.json")
+    job = tf.TransferJob(text, [target], _settings(tf), outputs)
+    with pytest.raises(DoAsIDoError) as err:
+        job.run_blocking(bpy.context)
+    assert "\n" not in str(err.value)
+    assert job.status["import"].state == "failed"
+    assert not (tmp_path / "x.mp4").exists() and not (tmp_path / "r.json").exists()
+    assert len(bpy.data.objects) == 0
+
+
+def test_the_source_as_a_target_is_refused(doasido, two_clips, tmp_path):
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.errors import FootageError, SolverInputError
+
+    source, target = two_clips
+    with pytest.raises(SolverInputError, match="both the source and a target"):
+        tf.TransferJob(source, [target, source])
+    link = tmp_path / "same clip.avi"
+    link.symlink_to(source)
+    with pytest.raises(SolverInputError, match="both the source and a target"):
+        tf.TransferJob(source, [link])
+    with pytest.raises(FootageError, match="not found"):
+        tf.TransferJob(tmp_path / "missing.mp4", [target])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"blend": "multiply"}, "use one of over, poisson"),
+        ({"render_height": 10}, "use 64-4320"),
+        ({"samples": 0}, "use 1 or more"),
+        ({"frames": 1}, "at least 2"),
+        ({"contacts": "/nonexistent/contacts.json"}, "no such file"),
+    ],
+)
+def test_bad_settings_are_refused(doasido, two_clips, kwargs, message):
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.errors import SolverInputError
+
+    source, target = two_clips
+    with pytest.raises(SolverInputError, match=message):
+        tf.TransferJob(source, [target], tf.TransferSettings(**kwargs))
+
+
+def test_cli_refuses_an_existing_output_without_overwrite(doasido, two_clips, tmp_path):
+    source, target = two_clips
+    mp4 = tmp_path / "result.mp4"
+    mp4.write_bytes(b"keep me")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run(
+        [sys.executable, str(BATCH), "transfer", "--source", str(source), "--target", str(target),
+         "--out", str(mp4), "--report", str(tmp_path / "r.json")],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
+    assert "--overwrite" in lines[0]
+    assert mp4.read_bytes() == b"keep me" and not (tmp_path / "r.json").exists()
+
+
+# ------------------------------------------------------------------------------------------- Run All
+def test_run_all_needs_a_source_and_a_target_body(doasido, two_clips):
+    with pytest.raises(RuntimeError, match="import a source video first"):
+        bpy.ops.doasido.run_all()
+    assert bpy.ops.doasido.import_source_video(filepath=str(two_clips[0])) == {"FINISHED"}
+    n_objects = len(bpy.data.objects)
+    with pytest.raises(RuntimeError, match=r"no .Target. body and no target videos"):
+        bpy.ops.doasido.run_all()
+    assert len(bpy.data.objects) == n_objects
+    assert len(bpy.context.scene.doasido.transfer_stages) == 0
+
+
+def test_run_all_output_relative_to_an_unsaved_file_is_refused(doasido, two_clips):
+    from doasido.doasido_addon import body
+
+    assert bpy.ops.doasido.import_source_video(filepath=str(two_clips[0])) == {"FINISHED"}
+    body.add_body(bpy.context, name="Target")
+    with pytest.raises(RuntimeError, match=r"save the \.blend first"):
+        bpy.ops.doasido.run_all()
+
+
+@pytest.mark.slow
+def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
+    from doasido.doasido_addon import body, target
+    from doasido.doasido_addon import transfer as tf
+
+    source, _ = clips
+    scene = bpy.context.scene
+    assert bpy.ops.doasido.import_source_video(filepath=str(source)) == {"FINISHED"}
+    rgb = (np.indices((512, 512)).sum(axis=0)[..., None] * [1, 3, 7] % 256).astype(np.uint8)
+    target.apply_target_body(bpy.context, body.get_model().shape_default.copy(), rgb, summary="test target")
+    d = scene.doasido
+    out = tmp_path / "renders é" / "result.mp4"
+    d.transfer_output = str(out)
+    d.transfer_height, d.transfer_samples, d.transfer_denoise, d.transfer_frames = (
+        OUT_HEIGHT,
+        1,
+        False,
+        OUT_FRAMES,
+    )
+    assert bpy.ops.doasido.run_all() == {"FINISHED"}
+
+    rows = {r.name: r for r in d.transfer_stages}
+    assert list(rows) == list(tf.STAGES)
+    assert rows["import"].state == "cached"  # the scene's footage is kept
+    assert rows["target"].state == "skipped" and "Target" in rows["target"].summary
+    assert rows["render"].state == "done" and rows["render"].seconds > 0
+    assert all(r.state in ("done", "cached", "skipped") and r.label and r.summary for r in rows.values())
+    res = d.transfer_result
+    assert res.frames == OUT_FRAMES and res.s_per_frame > 0
+    assert 0 < res.ssim_min <= res.ssim_mean <= 1 and 0 <= res.missed_rate <= 1 and res.foot_skate_mm >= 0
+    assert len(_decode(out)) == OUT_FRAMES
+    report = Path(d.transfer_report)
+    assert (
+        report == out.with_name("result_report.json")
+        and json.loads(report.read_text())["frames"] == OUT_FRAMES
+    )
+    assert res.summary.startswith(f"Transfer: {OUT_FRAMES} frames") and "wrote" in res.summary
+
+    # Run All again: the artist re-renders; the video is replaced from the render cache.
+    assert bpy.ops.doasido.run_all() == {"FINISHED"}
+    assert d.transfer_stages["render"].state == "cached"
+    assert "replaced" in d.transfer_result.summary
+    _draw_transfer_panel(doasido)
+
+    # No Target body, but the videos Build Target was given: Run All builds the Target from them.
+    body.remove_body(bpy.data.objects["Target"])
+    d.target_videos = json.dumps([str(clips[1])])
+    assert bpy.ops.doasido.run_all() == {"FINISHED"}
+    assert d.transfer_stages["target"].state in ("done", "cached")
+    tgt = bpy.data.objects.get("Target")
+    assert tgt is not None and body.body_of(tgt) is tgt
+
+
+class _Layout:
+    """Stands in for bpy.types.UILayout: records labels, checks props and operator ids."""
+
+    def __init__(self, log):
+        self.log, self.enabled = log, True
+
+    def column(self, **_kw):
+        return self
+
+    row = box = column
+
+    def label(self, *, text="", icon="NONE"):
+        self.log.append(("label", text, icon))
+
+    def prop(self, data, name, **_kw):
+        assert name in data.bl_rna.properties, name
+        self.log.append(("prop", name))
+
+    def operator(self, idname, **_kw):
+        mod, op = idname.split(".")
+        assert hasattr(getattr(bpy.ops, mod), op), idname
+        self.log.append(("operator", idname))
+
+
+def _draw_transfer_panel(doasido):
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import panels
+    from doasido.doasido_addon import transfer as tf
+
+    log: list = []
+    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    texts = [e[1] for e in log if e[0] == "label"]
+    for name in tf.STAGES:
+        assert tf.STAGE_LABELS[name] in texts
+    assert any(t.startswith("SSIM consecutive: ") and "–" not in t for t in texts)
+    assert "LPIPS: unavailable" in texts
+    assert ("operator", "doasido.run_all") in log
+
+
+def test_transfer_panel_draws_before_any_run(doasido):
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import panels
+
+    log: list = []
+    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    assert ("operator", "doasido.run_all") in log and ("prop", "transfer_output") in log
+    icons = [e[2] for e in log if e[0] == "label" and e[2] != "NONE"]
+    assert icons and set(icons) == {"RADIOBUT_OFF"}  # every stage pending
+
+
+# ------------------------------------------------------------------------- the modal (UI) path, faked
+class _Recorder:
+    def __init__(self):
+        self.calls = []
+
+    def __getattr__(self, name):
+        return lambda *args, **kw: self.calls.append((name, *args))
+
+
+def _modal_op(doasido, two_clips, n_steps):
+    """An object with Run All's modal methods around a real (unstarted) job and a fake step generator."""
+    import time
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import transfer as tf
+    from doasido.operators import run_all
+
+    job = tf.TransferJob(*two_clips[:1], two_clips[1:])
+    cleaned = []
+
+    def steps():
+        try:
+            for name in tf.STAGES[:n_steps]:
+                job.status[name].state, job.stage = "running", tf.STAGE_LABELS[name]
+                time.sleep(0.03)
+                yield
+                job.status[name].state, job.status[name].summary = "done", f"{name} ok"
+            job.report = {"frames": 6, "render_s_per_frame": 0.25, "ssim_consecutive_mean": 0.9,
+                          "ssim_consecutive_min": 0.8, "missed_detection_rate": 0.0, "out": "/o/x.mp4",
+                          "report": "/o/x_report.json", "warnings": ["a warning"]}  # fmt: skip
+        finally:
+            cleaned.append(True)
+
+    class Op:
+        modal, cancel = run_all.DOASIDO_OT_run_all.modal, run_all.DOASIDO_OT_run_all.cancel
+        _end, _finish = run_all.DOASIDO_OT_run_all._end, run_all.DOASIDO_OT_run_all._finish
+
+    op = Op()
+    op.job, op.steps, op.t0, op.replaced, op.timer = job, steps(), time.perf_counter(), True, "timer"
+    op.reports = []
+    op.report = lambda kind, msg: op.reports.append((set(kind).pop(), msg))
+    wm, ws = _Recorder(), _Recorder()
+    ctx = SimpleNamespace(scene=bpy.context.scene, window_manager=wm, workspace=ws, screen=None)
+    run_all._ACTIVE.append(op)
+    return op, ctx, cleaned
+
+
+def test_run_all_modal_steps_on_timer_ticks_and_finishes(doasido, two_clips):
+    from types import SimpleNamespace
+
+    from doasido.operators import run_all
+
+    op, ctx, _ = _modal_op(doasido, two_clips, 4)
+    assert run_all.is_running()
+    assert op.modal(ctx, SimpleNamespace(type="MOUSEMOVE")) == {"PASS_THROUGH"}
+    ticks = 0
+    while (r := op.modal(ctx, SimpleNamespace(type="TIMER"))) == {"RUNNING_MODAL"}:
+        ticks += 1
+        assert ctx.workspace.calls[-1][1].startswith("doasido: ")
+    assert r == {"FINISHED"} and ticks >= 1  # a tick steps for at most STEP_BUDGET_S
+    assert not run_all.is_running() and ("status_text_set", None) in ctx.workspace.calls
+    rows = bpy.context.scene.doasido.transfer_stages
+    assert [rows[n].state for n in ("import", "estimate", "target", "contacts", "retarget")] == [
+        "done", "done", "done", "done", "pending"]  # fmt: skip
+    res = bpy.context.scene.doasido.transfer_result
+    assert (
+        res.frames == 6
+        and res.summary.endswith("replaced /o/x.mp4")
+        and "SSIM consecutive 0.900" in res.summary
+    )
+    assert op.reports[0][0] == "INFO" and op.reports[1] == ("WARNING", "a warning")
+
+
+def test_run_all_modal_esc_stops_and_keeps_finished_stages(doasido, two_clips):
+    from types import SimpleNamespace
+
+    from doasido.operators import run_all
+
+    op, ctx, cleaned = _modal_op(doasido, two_clips, 9)
+    assert op.modal(ctx, SimpleNamespace(type="TIMER")) == {"RUNNING_MODAL"}
+    assert op.modal(ctx, SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    assert op.job.cancelled.is_set() and cleaned == [True] and not run_all.is_running()
+    rows = bpy.context.scene.doasido.transfer_stages
+    assert rows["import"].state == "done"
+    stopped = [r for r in rows if r.summary == "cancelled"]
+    assert len(stopped) == 1 and stopped[0].state == "pending"
+    assert op.reports[-1][0] == "WARNING" and "stopped at" in op.reports[-1][1]
+    assert bpy.context.scene.doasido.transfer_result.summary == ""

@@ -12,6 +12,14 @@ texture bake, face fusion), once with the true height given and once without, an
 * ``vertex_err_mm``: mean distance of the fitted rest vertices from the true ones after a rigid alignment;
 * ``silhouette_iou``: the fitted posed model's silhouette against the true masks, mean over the fitted frames;
 * ``texture_ssim`` / ``texture_psnr``: the baked texture against the true one over observed texels;
+* ``texture_ssim_true_pose`` / ``texture_psnr_true_pose`` (height-given run): the same frames and masks baked
+  through the *true* posed meshes and camera, i.e. the ceiling this footage allows (its resolution and
+  MJPG encoding), and ``texture_ssim_vs_true_pose``: the fitted bake against that oracle bake;
+* ``texture_px_per_texel``: median over observed texels of the best view's image pixels per texel
+  (linear); below 1 the footage cannot carry the texture's finest detail;
+* ``reprojection_px`` / ``reprojection_px_max``: per fitted frame, the mean image distance between the
+  fitted and the true mesh over the true mesh's visible vertices; median and maximum over the frames
+  (what misregisters the texture);
 * ``face_ssim_before`` / ``face_ssim_after``: the face region, fusion only vs fusion + enhancement;
 * timings per stage.
 
@@ -24,6 +32,7 @@ from __future__ import annotations
 import importlib
 import math
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -159,8 +168,37 @@ def render_turnaround(
         "t_world_from_cam": t_world_from_cam,
         "render_s": render_s,
         "arm_matrix": np.array(arm.matrix_world),
+        "pose": pose,
+        "trans": trans,
     }
     return video, np.stack(masks), truth
+
+
+def true_camera_vertices(model: Any, truth: dict) -> np.ndarray:
+    """(n, V, 3) float64 true posed vertices of every clip frame, metres, OpenCV camera frame.
+
+    Numpy skinning of the true shape and pose, through the armature's ``T_world_from_body`` and the
+    camera; it matches Blender's evaluated mesh within 1e-6 m (checked on this bench's scene).
+    """
+    posed = model.pose(model.rest(truth["shape"]), truth["pose"], truth["trans"]).vertices
+    t_cam_from_body = np.linalg.inv(truth["t_world_from_cam"]) @ truth["arm_matrix"]
+    return np.asarray(posed @ t_cam_from_body[:3, :3].T + t_cam_from_body[:3, 3])
+
+
+def _reprojection_px(raster: Any, faces: np.ndarray, fit_cam: np.ndarray, true_cam: np.ndarray, k: np.ndarray,
+                     size: tuple[int, int]) -> float:  # fmt: skip
+    """Mean image distance, pixels, between fitted and true vertices over the true mesh's visible ones."""
+
+    def proj(v: np.ndarray) -> np.ndarray:
+        p = v @ k.T
+        return p[:, :2] / p[:, 2:]
+
+    depth = raster.rasterize(true_cam, faces, k, size).depth
+    pt = proj(true_cam)
+    col = np.clip(np.floor(pt[:, 0]).astype(int), 0, size[0] - 1)
+    row = np.clip(np.floor(pt[:, 1]).astype(int), 0, size[1] - 1)
+    visible = true_cam[:, 2] <= depth[row, col] + 0.01
+    return float(np.linalg.norm(proj(fit_cam) - pt, axis=1)[visible].mean())
 
 
 def rigid_vertex_error_mm(a: np.ndarray, b: np.ndarray) -> float:
@@ -188,11 +226,22 @@ def _load_bench_motion() -> Any:
 
 
 def _scores(
-    pkg: Any, build: Any, truth: dict, masks: np.ndarray, k: np.ndarray, save: Path | None = None
+    pkg: Any,
+    build: Any,
+    truth: dict,
+    masks: np.ndarray,
+    k: np.ndarray,
+    save: Path | None = None,
+    *,
+    oracle: bool = False,
 ) -> dict:
-    """Shape, silhouette and texture figures of one build against the truth (``save``: the baked PNG)."""
+    """Shape, silhouette and texture figures of one build against the truth (``save``: the baked PNG).
+
+    ``oracle``: also bake the build's frames and masks through the true meshes (``texture_*_true_pose``).
+    """
     tex = _sub(pkg, "solvers.texture")
     ts = _sub(pkg, "solvers.target_shape")
+    raster = _sub(pkg, "solvers.raster")
     body = _sub(pkg, "doasido_addon.body")
     model = body.get_model()
     fit = build.fit
@@ -212,6 +261,12 @@ def _scores(
     ]
     out["silhouette_iou"] = round(float(np.mean(ious)), 4)
     out["silhouette_iou_min"] = round(float(np.min(ious)), 4)
+    true_cam = true_camera_vertices(model, truth)
+    reproj = [
+        _reprojection_px(raster, model.faces, cam[i], true_cam[f], k, size) for i, f in enumerate(vf.frames)
+    ]
+    out["reprojection_px"] = round(float(np.median(reproj)), 2)
+    out["reprojection_px_max"] = round(float(np.max(reproj)), 2)
     true_tex = truth["texture"]
     if save is not None:
         import cv2
@@ -221,6 +276,32 @@ def _scores(
     out["texture_ssim"] = round(float(tex.ssim(build.texture.image, true_tex, obs)), 4)
     out["texture_psnr"] = round(float(tex.psnr(build.texture.image, true_tex, obs)), 2)
     out["texture_observed_fraction"] = round(float(obs.mean() / max(build.texture.covered.mean(), 1e-9)), 4)
+    if oracle:
+        target = _sub(pkg, "doasido_addon.target")
+        t0 = time.perf_counter()
+        layout = tex.makehuman_uv_layout(model, model.rest(truth["shape"]), size=build.texture.image.shape[0])
+        frames = target.footage_frames(build.footage[0], vf.frames)
+        views = [
+            tex.Observation(true_cam[f], k, img, build.tracks[0].masks[f])
+            for img, f in zip(frames, vf.frames, strict=True)
+        ]
+        best = np.zeros(layout.triangles.shape[0])
+        for o in views:
+            best = np.maximum(best, tex.sampling_density(layout, o.vertices_cam, k))
+        ref = tex.bake_texture(layout, views)
+        both = ref.observed & obs
+        out["texture_ssim_true_pose"] = round(float(tex.ssim(ref.image, true_tex, ref.observed)), 4)
+        out["texture_psnr_true_pose"] = round(float(tex.psnr(ref.image, true_tex, ref.observed)), 2)
+        out["texture_ssim_vs_true_pose"] = round(float(tex.ssim(build.texture.image, ref.image, both)), 4)
+        seen = ref.observed.reshape(-1)[layout.texel]
+        out["texture_px_per_texel"] = round(float(np.median(best[layout.texel_triangle[seen]])), 3)
+        out["true_pose_bake_s"] = round(time.perf_counter() - t0, 2)
+        if save is not None:
+            import cv2
+
+            cv2.imwrite(
+                str(save.with_name("baked_true_pose.png")), cv2.cvtColor(ref.image, cv2.COLOR_RGB2BGR)
+            )
     if build.face is not None:
         region = build.face.region & obs
         out["face_ssim_before"] = round(float(tex.ssim(build.face.fused, true_tex, region)), 4)
@@ -234,7 +315,6 @@ def run(pkg: Any, args: Any) -> dict:
     """The ``bench-target`` command; returns the report (also written to DIR/report.json)."""
     import json
     import os
-    import time
 
     errors = _sub(pkg, "solvers.errors")
     mh = _sub(pkg, "solvers.makehuman")
@@ -265,7 +345,9 @@ def run(pkg: Any, args: Any) -> dict:
             job = target.BuildTargetJob([video], height_m=height, focal_mm=35.0)
             for _ in job.steps():
                 pass
-            runs[label] = _scores(pkg, job.result, truth, masks, k, out_dir / f"baked_{label}.png")
+            runs[label] = _scores(
+                pkg, job.result, truth, masks, k, out_dir / f"baked_{label}.png", oracle=height is not None
+            )
     finally:
         if old is None:
             os.environ.pop("XDG_CACHE_HOME", None)

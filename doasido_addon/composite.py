@@ -7,7 +7,7 @@ The pieces, in the order a pipeline calls them::
     add_shadow_catcher(scene)                              # floor at z = 0 covering the camera's view
     apply_lighting(scene, est)                             # world colour/strength + a sun
     build_compositor(scene, first_png, n_frames, lighting=est)
-    fit_render_border(scene, [body_mesh])                  # optional: trace only around body + shadow
+    fit_render_border(scene, [body_mesh])                  # trace only around body + shadow, per frame
     render_video(scene, "out.mp4", png_dir="out_png")      # H.264 MP4 (+ PNG frames), atomically
     poisson_blend(plate_bgr, render_rgba)                  # optional post-pass, numpy/cv2 only
 
@@ -47,6 +47,7 @@ this module settles.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -80,6 +81,7 @@ LUMA = np.array([0.2126, 0.7152, 0.0722])
 VIEW_TRANSFORMS = ("Standard", "AgX")
 SHADOW_MODES = ("pass", "alpha")
 DENOISE_QUALITIES = ("FAST", "BALANCED", "HIGH")
+DENOISE_PREFILTERS = ("NONE", "FAST", "ACCURATE")
 #: Sun elevations apply_lighting allows, degrees above the floor (a catcher needs a light above it).
 SUN_ELEVATION_RANGE = (15.0, 75.0)
 #: Camera-frame direction of the light when the plate shows no brightness gradient: above and in front.
@@ -106,6 +108,8 @@ def setup_render(
     max_bounces=4,
     persistent_data=True,
     seed=0,
+    denoise_prefilter="FAST",
+    threads=0,
 ):
     """Cycles CPU settings sized for speed, with a transparent film and plate-preserving colour.
 
@@ -114,11 +118,35 @@ def setup_render(
     ``adaptive_threshold``. ``persistent_data`` keeps the BVH and shaders between the frames of an
     animation render (re-built only for what changed). Fixed ``seed``: the noise pattern does not crawl.
 
-    Defaults from a 720p benchmark with one body on a 2-core VM (CPU seconds per frame for render +
-    composite + H.264 + PNG; PSNR of the body/shadow region against 128 samples + OIDN): 8 samples with
-    OIDN FAST 10.5 CPU-s, 39.1 dB; 16 samples without a denoiser 10.7 CPU-s, 35.6 dB; 16 with OIDN
-    BALANCED 20.7 CPU-s, 43.3 dB. OIDN costs about 5–10 CPU-s per 720p frame here, so pair it with
-    :func:`fit_render_border`, which also limits the denoised area.
+    The defaults (8 samples, OIDN FAST with the FAST prefilter, 4 bounces) are the fastest that keep the
+    character clean, and are meant to be used with :func:`fit_render_border`'s per-frame borders (its
+    default) and :func:`render_video`. Measured with ``bench/bench_render.py`` (1280x720, a textured
+    body walking across a Sports2D plate, 8 frames; Cycles CPU on the shared 2-core VM; seconds per
+    frame for render + composite + H.264 + PNG, first frame included; PSNR of the body-and-shadow region
+    against 128 samples + OIDN HIGH):
+
+    =====================================================  ============  ===========  ============  =========
+    configuration (body 50 % / 30 % of the frame high)     wall s/frame  CPU s/frame  PSNR dB       load
+    =====================================================  ============  ===========  ============  =========
+    8 spp + OIDN FAST, per-frame border (19 % / 7 %)       1.74 / 0.82   3.2 / 1.4    38.3 / 36.7   1.5–1.7
+    the same                                               2.73 / 0.81   2.7 / 1.4    38.3 / 36.7   2.9–3.3
+    the same, whole frame (the old way)                    7.96 / 7.03   9.4 / 7.0    38.3 / 36.7   1.7–5.6
+    the same, one border for the clip (66 % / 32 %)        4.88 / 1.51   6.8 / 2.8    38.3 / 36.7   2.6–3.7
+    6 spp + OIDN FAST, per-frame border                    2.52 / 0.67   2.5 / 1.1    36.4 / 35.0   2.7–3.8
+    12 spp + OIDN FAST, per-frame border                   4.21 / 0.95   4.2 / 1.2    39.9 / 38.2   4.0–4.4
+    8 spp + OIDN BALANCED, per-frame border                3.65 / 2.21   3.6 / 1.6    38.9 / 37.1   4.2–4.7
+    8 spp, no denoiser, per-frame border                   2.34 / 1.37   2.1 / 0.9    33.6 / 34.0   4.7–5.5
+    8 spp + OIDN FAST, per-frame, compositor off (timing)  2.36 / 0.47   2.3 / 0.8    –             2.9–3.5
+    =====================================================  ============  ===========  ============  =========
+
+    "load" is the 1-minute load average during the run (other jobs shared the 2 cores), so wall times
+    vary about ±50 % and CPU seconds about ±15 % between runs. A standing body (no walk, 50 %): 3.4 CPU-s,
+    38.9 dB. Of the ≈ 3 CPU-s at 50 %: path tracing ≈ 2 (the shadow-catcher floor more than half of it),
+    OIDN ≈ 0.7, the compositor + PNG ≈ 0.3–0.4 (a whole 720p frame whatever the border), the H.264 pass
+    ≈ 0.1–0.2 s.
+    No gain above the noise (±15 % at load 7) from fewer bounces (even 0), the light tree off, adaptive
+    sampling off, no world importance map, a 1.0 px filter, or the prefilter NONE (38.2 dB); ``threads``
+    stays "Auto" (2 here), a fixed count is for sharing the machine.
 
     Colour management: ``view_transform="Standard"`` (default) is the plain sRGB curve, so an sRGB plate
     read by the compositor (sRGB → linear) comes back out with its exact pixel values; the render is
@@ -139,6 +167,8 @@ def setup_render(
         max_bounces: total light bounces.
         persistent_data: keep render data between frames.
         seed: Cycles sampling seed.
+        denoise_prefilter: OIDN prefilter of the albedo/normal guides, "NONE", "FAST" or "ACCURATE".
+        threads: render threads; 0 = one per core (Blender's "Auto-Detect").
 
     Returns:
         True if the denoiser is on.
@@ -153,6 +183,12 @@ def setup_render(
         raise SolverInputError(f"resolution {w}x{h}: use at least 4x4 pixels")
     if int(samples) < 1:
         raise SolverInputError(f"samples {samples}: use 1 or more")
+    if denoise_prefilter not in DENOISE_PREFILTERS:
+        raise SolverInputError(
+            f"denoise_prefilter {denoise_prefilter!r}: use one of {', '.join(DENOISE_PREFILTERS)}"
+        )
+    if int(threads) < 0:
+        raise SolverInputError(f"threads {threads}: use 0 (all cores) or more")
     if denoise_quality not in DENOISE_QUALITIES:
         raise SolverInputError(
             f"denoise_quality {denoise_quality!r}: use one of {', '.join(DENOISE_QUALITIES)}"
@@ -164,6 +200,9 @@ def setup_render(
     r.film_transparent = True
     r.use_persistent_data = bool(persistent_data)
     r.dither_intensity = 0.0
+    r.threads_mode = "FIXED" if int(threads) > 0 else "AUTO"
+    if int(threads) > 0:
+        r.threads = int(threads)
     c = scene.cycles
     c.device = "CPU"
     c.samples = int(samples)
@@ -187,7 +226,7 @@ def setup_render(
     if use_denoise:
         c.denoiser = "OPENIMAGEDENOISE"
         c.denoising_input_passes = "RGB_ALBEDO_NORMAL"
-        c.denoising_prefilter = "FAST"
+        c.denoising_prefilter = denoise_prefilter
         c.denoising_quality = denoise_quality
     vs = scene.view_settings
     scene.display_settings.display_device = "sRGB"
@@ -723,28 +762,78 @@ def sync_region_mask(scene, tree=None):
 
 @dataclass(frozen=True)
 class RenderBorder:
-    """The render region :func:`fit_render_border` set: relative coordinates, (0, 0) = bottom left."""
+    """The render region :func:`fit_render_border` set: relative coordinates, (0, 0) = bottom left.
+
+    Attributes:
+        min_x, min_y, max_x, max_y: the region; for a per-frame fit, the union of the frames' regions.
+        per_frame: for a per-frame fit, ``(frame, border)`` for every scene frame covered, ``border``
+            None where that frame is rendered whole; empty otherwise.
+    """
 
     min_x: float
     min_y: float
     max_x: float
     max_y: float
+    per_frame: tuple[tuple[int, RenderBorder | None], ...] = ()
 
     @property
     def fraction(self):
         """Share of the frame's pixels inside the border."""
         return (self.max_x - self.min_x) * (self.max_y - self.min_y)
 
+    @property
+    def mean_fraction(self):
+        """Mean share of the frame rendered per frame (per-frame fit; else :attr:`fraction`)."""
+        if not self.per_frame:
+            return self.fraction
+        return float(np.mean([1.0 if b is None else b.fraction for _f, b in self.per_frame]))
 
-def fit_render_border(scene, objects, *, frames=None, margin_px=16, max_fraction=0.8, contact_m=0.3):
+
+#: Scene ID property holding the per-frame borders of :func:`fit_render_border`: a flat float array,
+#: 5 values a frame (frame, min_x, min_y, max_x, max_y; min_x < 0 = the whole frame).
+BORDERS_KEY = "doasido_render_borders"
+
+
+def clear_render_border(scene):
+    """Render the whole frame again: the scene's border off and any per-frame borders forgotten."""
+    scene.render.use_border = False
+    if BORDERS_KEY in scene:
+        del scene[BORDERS_KEY]
+    sync_region_mask(scene)
+
+
+def stored_frame_borders(scene):
+    """The per-frame borders :func:`fit_render_border` stored: {frame: RenderBorder or None}, or {}."""
+    flat = scene.get(BORDERS_KEY)
+    if flat is None:
+        return {}
+    a = np.asarray(list(flat), dtype=np.float64).reshape(-1, 5)
+    return {int(f): None if x0 < 0 else RenderBorder(x0, y0, x1, y1) for f, x0, y0, x1, y1 in a}
+
+
+def fit_render_border(
+    scene, objects, *, frames=None, margin_px=16, max_fraction=0.8, contact_m=0.3, per_frame=True
+):
     """Render only the part of the frame the bodies and their shadows can touch (a render border).
 
-    Cycles then traces and denoises only that region; the compositor shows the plate elsewhere. The
-    region is the union over ``frames`` of the projected evaluated (deformed) vertices of ``objects``,
+    Cycles then traces and denoises only that region; the compositor shows the plate elsewhere. A
+    frame's region is the box around the projected evaluated (deformed) vertices of ``objects``,
     their shadows on the floor along doasido's plate sun (:func:`apply_lighting`), and the floor under
     the feet (vertices below 15 cm) grown by ``contact_m`` (contact shadows and ambient occlusion),
-    plus ``margin_px``. If that is more than
-    ``max_fraction`` of the frame, or a point is behind the camera, the border is switched off.
+    plus ``margin_px``. A region of more than ``max_fraction`` of the frame, or with a point behind
+    the camera, means the whole frame.
+
+    With ``per_frame`` (default) every frame gets its own region: they are stored on the scene
+    (``BORDERS_KEY``) and :func:`render_video` renders frame by frame, each with its border (an
+    animation render keeps the border of its first frame: checked on 5.0.1, the border is not
+    animatable and a ``frame_change_pre`` or ``render_pre`` handler that changes it has no effect).
+    For a body walking across the frame this is a fraction of the union: measured at 720p
+    (``bench/bench_render.py``, the body walking across half the frame), 19 % of the frame per frame
+    against 66 % for the union when the body is 50 % of the frame high, 7 % against 32 % at 30 %; render +
+    composite + encode went from 7.4 to 3.2 CPU-s a frame (see :func:`setup_render`).
+    The scene's own (static) border is set to the union, as without ``per_frame``, so other ways of
+    rendering stay correct. The borders are saved with the scene: fit them again after changing the
+    animation or the camera (:func:`clear_render_border` forgets them).
 
     Args:
         scene: the scene (camera set).
@@ -753,9 +842,11 @@ def fit_render_border(scene, objects, *, frames=None, margin_px=16, max_fraction
         margin_px: padding, pixels.
         max_fraction: above this share of the frame a border is not worth it.
         contact_m: floor padding around the objects' footprint, metres.
+        per_frame: also fit and store one border per frame.
 
     Returns:
-        The :class:`RenderBorder`, or None when the whole frame is rendered.
+        The :class:`RenderBorder` (the union; with ``per_frame``, the frames' borders in
+        ``per_frame``), or None when every frame is rendered whole.
 
     Raises:
         SceneError: no camera, or no objects.
@@ -770,8 +861,9 @@ def fit_render_border(scene, objects, *, frames=None, margin_px=16, max_fraction
     frames = range(scene.frame_start, scene.frame_end + 1) if frames is None else list(frames)
     r = scene.render
     keep = scene.frame_current
-    lo, hi = np.array([np.inf, np.inf]), np.array([-np.inf, -np.inf])
-    behind = False
+    pct = r.resolution_percentage / 100.0
+    pad = np.array([margin_px / (r.resolution_x * pct), margin_px / (r.resolution_y * pct)])
+    boxes: list[tuple[int, RenderBorder | None]] = []
     try:
         for f in frames:
             scene.frame_set(f)
@@ -790,27 +882,62 @@ def fit_render_border(scene, objects, *, frames=None, margin_px=16, max_fraction
                 (x0, y0), (x1, y1) = low[:, :2].min(axis=0) - contact_m, low[:, :2].max(axis=0) + contact_m
                 pts.append(np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x0, y1, 0.0], [x1, y1, 0.0]]))
             rel, ok = _project_relative(scene, cam, dg, np.concatenate(pts))
-            if not ok:
-                behind = True
-                break
-            lo = np.minimum(lo, rel.min(axis=0))
-            hi = np.maximum(hi, rel.max(axis=0))
+            box = None
+            if ok:
+                lo = np.clip(rel.min(axis=0) - pad, 0.0, 1.0)
+                hi = np.clip(rel.max(axis=0) + pad, 0.0, 1.0)
+                if np.all(hi > lo):
+                    box = RenderBorder(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+                    if box.fraction > max_fraction:
+                        box = None
+            boxes.append((f, box))
     finally:
         scene.frame_set(keep)
-    pct = r.resolution_percentage / 100.0
-    pad = np.array([margin_px / (r.resolution_x * pct), margin_px / (r.resolution_y * pct)])
-    lo, hi = np.clip(lo - pad, 0.0, 1.0), np.clip(hi + pad, 0.0, 1.0)
-    border = RenderBorder(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-    if behind or not np.all(hi > lo) or border.fraction > max_fraction:
+    if BORDERS_KEY in scene:
+        del scene[BORDERS_KEY]
+    whole = any(b is None for _f, b in boxes)
+    kept = [b for _f, b in boxes if b is not None]
+    if not kept:
         r.use_border = False
         sync_region_mask(scene)
         return None
+    union = RenderBorder(
+        min(b.min_x for b in kept),
+        min(b.min_y for b in kept),
+        max(b.max_x for b in kept),
+        max(b.max_y for b in kept),
+    )
+    if per_frame:
+        flat = []
+        for f, b in boxes:
+            flat += (
+                [float(f), -1.0, -1.0, -1.0, -1.0]
+                if b is None
+                else [float(f), b.min_x, b.min_y, b.max_x, b.max_y]
+            )
+        scene[BORDERS_KEY] = flat
+        union = dataclasses.replace(union, per_frame=tuple(boxes))
+    elif whole or union.fraction > max_fraction:
+        r.use_border = False
+        sync_region_mask(scene)
+        return None
+    if whole or union.fraction > max_fraction:
+        r.use_border = False
+    else:
+        _set_border(scene, union)
+    sync_region_mask(scene)
+    return union
+
+
+def _set_border(scene, border):
+    r = scene.render
+    if border is None:
+        r.use_border = False
+        return
     r.use_border = True
     r.use_crop_to_border = False
     r.border_min_x, r.border_min_y = border.min_x, border.min_y
     r.border_max_x, r.border_max_y = border.max_x, border.max_y
-    sync_region_mask(scene)
-    return border
 
 
 def _socket(sockets, node, identifier):
@@ -855,21 +982,44 @@ class VideoResult:
     n_frames: int
     seconds: float
     seconds_per_frame: float
+    #: Seconds of the final H.264 pass from the PNG frames (frame by frame only; else 0: in the render).
+    encode_seconds: float = 0.0
+    #: True if the frames were rendered one by one with per-frame borders.
+    frame_by_frame: bool = False
 
 
 def _png_name(frame):
     return f"frame_{frame:04d}.png"
 
 
-def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", preset="GOOD") -> VideoResult:
+def render_video(
+    scene,
+    out_mp4,
+    *,
+    png_dir=None,
+    overwrite=False,
+    crf="HIGH",
+    preset="GOOD",
+    frame_borders=None,
+    png_compression=15,
+) -> VideoResult:
     """Render the scene's frame range through the compositor to an H.264 MP4 (and PNG frames).
 
-    One render pass: the MP4 comes from Blender's FFmpeg (MPEG-4 container, H.264, ``crf``, no
-    audio); the PNGs (8-bit RGB, ``frame_0001.png``... by scene frame) from a temporary File Output
-    node on the same composite. Everything is written into hidden temporary folders beside ``out_mp4``
-    and ``png_dir`` and moved into place only when the whole range rendered; on failure nothing is left.
-    With ``overwrite`` an existing MP4 and same-named PNGs are replaced (other files in ``png_dir``
-    stay).
+    Two ways, chosen by ``frame_borders``:
+
+    * **One animation render** (no per-frame borders): the MP4 comes from Blender's FFmpeg; the PNGs
+      from a temporary File Output node on the same composite. The scene's static border (if any)
+      holds for every frame.
+    * **Frame by frame** (per-frame borders, by default those :func:`fit_render_border` stored): each
+      frame is one ``render(write_still=True)`` with its own border, written as a PNG of the
+      composite; then one sequencer pass encodes those PNGs to the MP4 (a temporary scene with an
+      image strip; about 0.1 s a frame at 720p). Persistent data carries over between the renders.
+
+    Both give H.264 (MPEG-4 container, ``crf``, no audio) and 8-bit RGB PNGs named
+    ``frame_0001.png``... by scene frame. Everything is written into hidden temporary folders beside
+    ``out_mp4`` and ``png_dir`` and moved into place only when the whole range rendered; on failure
+    nothing is left. With ``overwrite`` an existing MP4 and same-named PNGs are replaced (other files in
+    ``png_dir`` stay).
 
     Args:
         scene: the scene, set up by :func:`setup_render` and :func:`build_compositor`.
@@ -878,6 +1028,10 @@ def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", p
         overwrite: replace existing outputs.
         crf: ``ffmpeg.constant_rate_factor`` (LOSSLESS, PERC_LOSSLESS, HIGH, MEDIUM, LOW, ...).
         preset: ``ffmpeg.ffmpeg_preset`` (BEST, GOOD, REALTIME).
+        frame_borders: {scene frame: :class:`RenderBorder` or None (whole frame)} to render frame by
+            frame; None (default) for the borders :func:`fit_render_border` stored, used when they
+            cover the whole range; ``{}`` forces one animation render.
+        png_compression: PNG zlib level in percent (Blender's ``image_settings.compression``, 0..100).
 
     Returns:
         :class:`VideoResult`.
@@ -888,7 +1042,7 @@ def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", p
     """
     mp4 = check_output(out_mp4, overwrite=overwrite, suffixes=(".mp4",))
     frames = range(scene.frame_start, scene.frame_end + 1)
-    pngs = ()
+    pngs: tuple[Path, ...] = ()
     if png_dir is not None:
         pdir = Path(png_dir)
         if pdir.exists() and not pdir.is_dir():
@@ -910,6 +1064,20 @@ def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", p
         )
     if r.use_border and r.use_crop_to_border:
         raise SceneError("the render border crops the frame: turn off 'Crop to Render Region'")
+    if not 0 <= int(png_compression) <= 100:
+        raise SolverInputError(f"png_compression {png_compression}: use 0..100 (percent)")
+    if frame_borders is None:
+        frame_borders = stored_frame_borders(scene)
+    by_frame = bool(frame_borders) and all(f in frame_borders for f in frames)
+    if frame_borders and not by_frame:
+        log.warning(
+            "the per-frame render borders cover frames %d-%d, not %d-%d: one animation render with the "
+            "scene's border (run fit_render_border again)",
+            min(frame_borders),
+            max(frame_borders),
+            frames.start,
+            frames.stop - 1,
+        )
     final = _final_socket(tree)
     sync_region_mask(scene, tree)
 
@@ -923,41 +1091,43 @@ def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", p
         )
     saved = _save_output_settings(scene)
     fo = None
+    t0 = time.perf_counter()
+    encode_seconds = 0.0
     try:
-        if pngs:
-            fo = tree.nodes.new("CompositorNodeOutputFile")
-            fo.name = fo.label = "doasido PNG frames"
-            fo.directory = str(tmp_png) + os.sep
-            fo.file_name = "frame_"
-            fo.format.media_type = "IMAGE"
-            fo.format.file_format = "PNG"
-            fo.format.color_mode = "RGB"
-            fo.format.color_depth = "8"
-            fo.file_output_items.new("RGBA", "")
-            tree.links.new(final, fo.inputs[0])
-        s = r.image_settings
-        s.media_type = "VIDEO"
-        s.file_format = "FFMPEG"
-        s.color_mode = "RGB"
-        ff = r.ffmpeg
-        ff.format = "MPEG4"
-        ff.codec = "H264"
-        ff.constant_rate_factor = crf
-        ff.ffmpeg_preset = preset
-        ff.audio_codec = "NONE"
-        r.use_file_extension = True
-        r.filepath = str(tmp / "video_")
-        t0 = time.perf_counter()
-        result = bpy.ops.render.render(animation=True, scene=scene.name)
+        if by_frame:
+            frame_dir = tmp_png if tmp_png is not None else tmp
+            _render_frame_by_frame(scene, frames, frame_borders, frame_dir, int(png_compression))
+            got = [frame_dir / _png_name(f) for f in frames]
+            t_enc = time.perf_counter()
+            _encode_pngs(scene, got, tmp / "video_", crf, preset)
+            encode_seconds = time.perf_counter() - t_enc
+        else:
+            if pngs:
+                fo = tree.nodes.new("CompositorNodeOutputFile")
+                fo.name = fo.label = "doasido PNG frames"
+                fo.directory = str(tmp_png) + os.sep
+                fo.file_name = "frame_"
+                fo.format.media_type = "IMAGE"
+                fo.format.file_format = "PNG"
+                fo.format.color_mode = "RGB"
+                fo.format.color_depth = "8"
+                fo.format.compression = int(png_compression)
+                fo.file_output_items.new("RGBA", "")
+                tree.links.new(final, fo.inputs[0])
+            _ffmpeg_settings(scene, crf, preset)
+            r.filepath = str(tmp / "video_")
+            result = bpy.ops.render.render(animation=True, scene=scene.name)
+            if "FINISHED" not in result:
+                raise OutputError(f"Blender wrote no video for {mp4}")
+            got = [tmp_png / _png_name(f) for f in frames] if pngs else []
         seconds = time.perf_counter() - t0
         made = sorted(tmp.glob("*.mp4"))
-        if "FINISHED" not in result or len(made) != 1:
+        if len(made) != 1:
             raise OutputError(f"Blender wrote no video for {mp4}")
-        got = [tmp_png / f"frame_{f:04d}.png" for f in frames] if pngs else []
-        missing = [p for p in got if not p.is_file()]
-        if missing:
-            raise OutputError(f"Blender wrote no PNG {missing[0].name} for {png_dir}")
         if pngs:
+            missing = [p for p in got if not p.is_file()]
+            if missing:
+                raise OutputError(f"Blender wrote no PNG {missing[0].name} for {png_dir}")
             pngs[0].parent.mkdir(parents=True, exist_ok=True)
             for src, dst in zip(got, pngs, strict=True):
                 os.replace(src, dst)
@@ -972,8 +1142,91 @@ def render_video(scene, out_mp4, *, png_dir=None, overwrite=False, crf="HIGH", p
     n = len(frames)
     log.info("rendered %d frames to %s in %.1f s (%.2f s/frame)", n, mp4, seconds, seconds / max(n, 1))
     return VideoResult(
-        mp4=mp4, png_paths=pngs, n_frames=n, seconds=seconds, seconds_per_frame=seconds / max(n, 1)
+        mp4=mp4,
+        png_paths=pngs,
+        n_frames=n,
+        seconds=seconds,
+        seconds_per_frame=seconds / max(n, 1),
+        encode_seconds=encode_seconds,
+        frame_by_frame=by_frame,
     )
+
+
+def _ffmpeg_settings(scene, crf, preset):
+    r = scene.render
+    s = r.image_settings
+    s.media_type = "VIDEO"
+    s.file_format = "FFMPEG"
+    s.color_mode = "RGB"
+    ff = r.ffmpeg
+    ff.format = "MPEG4"
+    ff.codec = "H264"
+    ff.constant_rate_factor = crf
+    ff.ffmpeg_preset = preset
+    ff.audio_codec = "NONE"
+    r.use_file_extension = True
+
+
+def _render_frame_by_frame(scene, frames, frame_borders, folder, png_compression):
+    """Render each frame with its own border to ``folder/frame_NNNN.png`` (the composite, 8-bit RGB)."""
+    r = scene.render
+    keep_frame = scene.frame_current
+    keep_border = (r.use_border, r.border_min_x, r.border_min_y, r.border_max_x, r.border_max_y)
+    s = r.image_settings
+    s.media_type = "IMAGE"
+    s.file_format = "PNG"
+    s.color_mode = "RGB"
+    s.color_depth = "8"
+    s.compression = png_compression
+    r.use_file_extension = True
+    try:
+        for f in frames:
+            scene.frame_set(f)
+            _set_border(scene, frame_borders.get(f))
+            sync_region_mask(scene)
+            r.filepath = str(folder / _png_name(f))
+            result = bpy.ops.render.render(write_still=True, scene=scene.name)
+            if "FINISHED" not in result or not (folder / _png_name(f)).is_file():
+                raise OutputError(f"Blender wrote no frame {f}")
+    finally:
+        r.use_border, r.border_min_x, r.border_min_y, r.border_max_x, r.border_max_y = keep_border
+        sync_region_mask(scene)
+        scene.frame_set(keep_frame)
+
+
+def _encode_pngs(scene, pngs, filepath, crf, preset):
+    """Encode a PNG sequence to H.264 with the sequencer of a temporary scene (same size and fps)."""
+    enc = bpy.data.scenes.new("doasido encode")
+    try:
+        src = scene.render
+        r = enc.render
+        r.resolution_x, r.resolution_y, r.resolution_percentage = (
+            src.resolution_x,
+            src.resolution_y,
+            src.resolution_percentage,
+        )
+        r.pixel_aspect_x, r.pixel_aspect_y = src.pixel_aspect_x, src.pixel_aspect_y
+        r.fps, r.fps_base = src.fps, src.fps_base
+        r.use_sequencer, r.use_compositing = True, False
+        r.dither_intensity = 0.0
+        enc.display_settings.display_device = scene.display_settings.display_device
+        enc.view_settings.view_transform = "Standard"
+        enc.view_settings.look = "None"
+        enc.view_settings.exposure, enc.view_settings.gamma = 0.0, 1.0
+        enc.sequencer_colorspace_settings.name = "sRGB"
+        ed = enc.sequence_editor_create()
+        strip = ed.strips.new_image("frames", str(pngs[0]), 1, 1)
+        for p in pngs[1:]:
+            strip.elements.append(p.name)
+        strip.colorspace_settings.name = "sRGB"
+        enc.frame_start, enc.frame_end = 1, len(pngs)
+        _ffmpeg_settings(enc, crf, preset)
+        r.filepath = str(filepath)
+        result = bpy.ops.render.render(animation=True, scene=enc.name)
+        if "FINISHED" not in result:
+            raise OutputError("Blender's sequencer encoded no video")
+    finally:
+        bpy.data.scenes.remove(enc)
 
 
 def _save_output_settings(scene):

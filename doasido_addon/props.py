@@ -271,7 +271,7 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     )
     transfer_blend: EnumProperty(name="Blend", items=TRANSFER_BLEND_MODES, default="over")
     transfer_samples: IntProperty(
-        name="Samples", default=4, min=1, soft_max=256, description="Cycles samples per pixel"
+        name="Samples", default=8, min=1, soft_max=256, description="Cycles samples per pixel"
     )
     transfer_height: IntProperty(
         name="Render Height",

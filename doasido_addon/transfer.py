@@ -69,6 +69,11 @@ CONTACT_MODES = ("auto", "none", "scene")
 BLEND_MODES = ("over", "poisson")
 LPIPS_UNAVAILABLE = "unavailable: LPIPS needs learned network weights that no package ships"
 SOURCE_CODE = ("solvers/motion_estimation.py", "solvers/motion_fit.py", "solvers/shape_estimation.py")
+#: Quantisation of a frame's target pose (radians) and root (metres) in its render key: changes below
+#: these are invisible (0.006°, 0.1 mm), and a re-solve after moving one empty moves the other windows'
+#: frames by less, so they keep their cached renders.
+KEY_RAD = 1e-4
+KEY_M = 1e-4
 #: Gaussian sigma (frames) of the smoothing applied to the source trajectory before contact detection.
 CONTACT_SMOOTH_FRAMES = 2.0
 #: Margin around the footprint of a raised surface's shadow catcher, metres.
@@ -103,7 +108,7 @@ class TransferSettings:
     contacts: str = "auto"
     foot_lock: str = "auto"
     render_height: int = 720
-    samples: int = 4
+    samples: int = 8
     denoise: bool = True
     blend: str = "over"
     pose_model: str = "full"
@@ -827,7 +832,7 @@ class TransferJob:
         keys = {}
         for f in frames:
             i = min(max(f - lo, 0), res.pose.shape[0] - 1)
-            keys[f] = _digest(glob, np.round(res.pose[i], 6), np.round(res.trans[i], 6))[:24]
+            keys[f] = _digest(glob, _quantised(res.pose[i], KEY_RAD), _quantised(res.trans[i], KEY_M))[:24]
         return glob[:24], keys
 
     def _render(self, context, st):
@@ -1137,6 +1142,11 @@ def _code_digest(*relpaths):
     if key not in _CODE_DIGESTS:
         _CODE_DIGESTS[key] = _digest(*[_sha256_file(root / p) for p in relpaths])[:16]
     return _CODE_DIGESTS[key]
+
+
+def _quantised(values, step):
+    """``values`` as integers of ``step`` (so nearly equal poses share a render key)."""
+    return np.round(np.asarray(values, dtype=np.float64) / step).astype(np.int64)
 
 
 def _person_height_px(track):

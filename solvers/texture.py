@@ -332,6 +332,55 @@ def makehuman_uv_layout(model: MakeHumanBody, rest: RestBody | None = None, *, s
     )
 
 
+def sampling_density(layout: UVLayout, vertices_cam: npt.ArrayLike, k_matrix: npt.ArrayLike) -> FloatArray:
+    """Image pixels per texel (linear) of every triangle seen by one camera: √(image area / UV area).
+
+    Below 1 the footage minifies the texture: detail finer than about 1 / density texels is not in the
+    images, so no bake can recover it (a 540×960 turnaround of a standing body on a 1024² texture samples
+    its median texel at about 0.4 px). Occlusion is ignored: this is the density where the triangle is seen.
+
+    Args:
+        layout: the UV layout (its triangles index ``vertices_cam``).
+        vertices_cam: (V, 3) float, metres, camera frame (x right, y down, z forward), the posed mesh.
+        k_matrix: (3, 3) float intrinsics, pixels.
+
+    Returns:
+        (T,) float64 ≥ 0, one per layout triangle; 0 where the triangle faces away from the camera, has a
+        vertex at z ≤ 1 mm or no UV area.
+
+    Raises:
+        SolverInputError: bad shapes or K.
+    """
+    v = np.asarray(vertices_cam, dtype=np.float64)
+    if v.shape != (layout.n_vertices, 3):
+        raise SolverInputError(
+            f"vertices must be ({layout.n_vertices}, 3) metres in the camera frame, got {v.shape}"
+        )
+    k = check_k_matrix(k_matrix)
+    tri = v[layout.triangles]  # (T, 3, 3)
+    ok = np.all(tri[..., 2] > 1e-3, axis=1)
+    z = np.where(ok[:, None], tri[..., 2], 1.0)
+    px = np.stack(
+        [
+            k[0, 0] * tri[..., 0] / z + k[0, 1] * tri[..., 1] / z + k[0, 2],
+            k[1, 1] * tri[..., 1] / z + k[1, 2],
+        ],
+        axis=-1,
+    )
+
+    def area(p: FloatArray) -> FloatArray:
+        a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        out: FloatArray = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        return out
+
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ok &= np.einsum("tc,tc->t", normal, -tri.mean(axis=1)) > 0
+    uv_area = area(layout.triangle_uvs * layout.size)
+    ok &= uv_area > 0
+    out: FloatArray = np.where(ok, np.sqrt(area(px) / np.where(ok, uv_area, 1.0)), 0.0)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------- observations
 @dataclass(frozen=True)
 class Observation:

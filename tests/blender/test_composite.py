@@ -365,3 +365,83 @@ def test_render_settings_and_checks_before_rendering(doasido, composite, tmp_pat
     with pytest.raises(SceneError, match="build_compositor"):
         composite.render_video(sc, tmp_path / "x.mp4")
     assert not list(tmp_path.iterdir())
+
+
+def test_per_frame_borders_follow_a_moving_body(doasido, composite, tmp_path):
+    """Frame by frame: each frame renders inside its own border; the plate is exact outside it."""
+    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
+    arm = mesh.parent
+    for f, x in ((1, -0.8), (2, 0.0), (3, 0.8)):  # the body walks sideways, keyed on its armature
+        arm.location.x = x
+        arm.keyframe_insert("location", index=0, frame=f)
+    border = composite.fit_render_border(sc, [mesh], margin_px=2)
+    assert border is not None and [f for f, _b in border.per_frame] == [1, 2, 3]
+    boxes = dict(border.per_frame)
+    assert all(b is not None and b.fraction < border.fraction for b in boxes.values())
+    assert boxes[1].max_x < boxes[3].max_x and boxes[1].min_x < boxes[3].min_x  # it moves right
+    assert border.mean_fraction < border.fraction
+    assert composite.stored_frame_borders(sc) == boxes
+    res = composite.render_video(sc, tmp_path / "m.mp4", png_dir=tmp_path / "png")
+    assert sc.render.image_settings.media_type == "IMAGE" and "doasido encode" not in bpy.data.scenes
+    assert not list(tmp_path.glob(".*part*"))
+    for f, (path, plate) in enumerate(zip(res.png_paths, plates, strict=True), start=1):
+        img = cv2.imread(str(path)).astype(int)
+        b = boxes[f]
+        x0, x1 = int(b.min_x * W), int(np.ceil(b.max_x * W))
+        y0, y1 = H - int(np.ceil(b.max_y * H)), H - int(b.min_y * H)
+        outside = np.ones((H, W), bool)
+        outside[y0:y1, x0:x1] = False
+        np.testing.assert_array_equal(img[outside], plate.astype(int)[outside])
+        assert int(img[2, 5, 0]) == _strip_blue(f)  # the plate sequence still steps with the frames
+        sc.frame_set(f)
+        r, c = _pixel(sc, cam, (arm.location.x, 0.0, 1.3))
+        assert img[r, c, 2] > img[r, c, 0] + 15, (f, img[r, c])  # the body where it is in this frame
+    sc.frame_set(1)
+    cap = cv2.VideoCapture(str(res.mp4))
+    decoded = []
+    while True:
+        ok, fr = cap.read()
+        if not ok:
+            break
+        decoded.append(fr)
+    cap.release()
+    assert len(decoded) == 3 and decoded[0].shape == (H, W, 3)
+    for fr, path in zip(decoded, res.png_paths, strict=True):  # the MP4 shows the PNGs (lossy)
+        assert np.abs(fr.astype(int) - cv2.imread(str(path)).astype(int)).mean() < 6
+    # The static border is the union; clearing forgets the per-frame ones; {} forces one animation render.
+    assert border.fraction < 0.8, border
+    assert sc.render.use_border and sc.render.border_min_x == pytest.approx(border.min_x)
+    once = composite.render_video(sc, tmp_path / "u.mp4", png_dir=tmp_path / "u", frame_borders={})
+    assert once.n_frames == 3
+    composite.clear_render_border(sc)
+    assert not sc.render.use_border and composite.stored_frame_borders(sc) == {}
+    static = composite.fit_render_border(sc, [mesh], margin_px=2, per_frame=False)
+    assert static is not None and static.per_frame == () and composite.stored_frame_borders(sc) == {}
+    assert static.fraction == pytest.approx(border.fraction)
+
+
+def test_failed_frame_by_frame_render_leaves_nothing(doasido, composite, tmp_path, monkeypatch):
+    from doasido.solvers.errors import OutputError
+
+    sc, _cam, _plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
+    assert composite.fit_render_border(sc, [mesh], margin_px=2) is not None
+    keep = (sc.render.use_border, sc.render.border_min_x, sc.frame_current)
+    before = sorted(tmp_path.rglob("*"))
+    real = composite.bpy.ops.render
+
+    class _Ops:  # frame 1 renders, frame 2 is cancelled
+        def render(self, **kw):
+            if bpy.context.scene.frame_current == 2:
+                return {"CANCELLED"}
+            return real.render(**kw)
+
+    monkeypatch.setattr(composite.bpy.ops, "render", _Ops())
+    with pytest.raises(OutputError, match="frame 2"):
+        composite.render_video(sc, tmp_path / "out" / "v.mp4", png_dir=tmp_path / "out" / "png")
+    monkeypatch.undo()
+    assert sorted(p for p in tmp_path.rglob("*") if p.name != "out") == before
+    assert not list((tmp_path / "out").iterdir())
+    assert (sc.render.use_border, sc.render.border_min_x, sc.frame_current) == keep
+    assert sc.render.image_settings.media_type == "IMAGE" and "doasido encode" not in bpy.data.scenes

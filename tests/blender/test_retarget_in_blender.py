@@ -147,3 +147,34 @@ def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, se
     with pytest.raises(RuntimeError, match=message.replace("(", r"\(").replace(")", r"\)")):
         bpy.ops.doasido.retarget()
     assert _state(tgt) == before
+
+
+def test_contacts_per_support_level_plant_the_feet_on_the_box_and_the_ground(doasido):
+    """The demo motion played on a 1 m box for its first half, on the ground after: feet found on both."""
+    from doasido.doasido_addon import body, retarget
+    from doasido.solvers.contacts import FOOT_JOINTS, support_levels
+    from doasido.solvers.kinematics import forward_kinematics
+    from doasido.solvers.poses import Motion, demo_motion
+    from doasido.solvers.skeleton import PARENTS, joint_index
+
+    ctx = bpy.context
+    model = body.get_model(ctx)
+    m = demo_motion(36, fps=24.0)
+    pose = np.concatenate([m.pose, m.pose])
+    trans = np.concatenate([m.trans + [0.0, 1.0, 0.0], m.trans + [0.0, 0.0, 0.5]])  # body space: Y up
+    src = body.add_body(ctx, model.shape_default, name="Source").armature
+    body.apply_motion(src, Motion(pose, trans, 24.0), frame_start=1)
+    tgt = body.add_body(ctx, model.shape_default, name="Target").armature
+    rest = model.rest(model.shape_default)
+    feet = [joint_index(n) for n in FOOT_JOINTS]
+    mw = np.array(src.matrix_world)
+    world = forward_kinematics(PARENTS, rest.joints, pose, trans).joints[:, feet] @ mw[:3, :3].T + mw[:3, 3]
+    levels = support_levels(world, 24.0, up="z", sole_offsets=rest.joints[feet, 1] - rest.floor_offset)
+    np.testing.assert_allclose([lv.height for lv in levels], [0.0, 1.0], atol=0.03)
+    one_floor = retarget.detect_contacts(ctx, src, tgt, mode="auto")
+    assert all(o.doasido.contact.frame_start > 36 for o in one_floor if o.doasido.contact.kind == "FLOOR")
+    made = retarget.detect_contacts(ctx, src, tgt, mode="auto", levels=levels)
+    floor = [o.doasido.contact for o in made if o.doasido.contact.kind == "FLOOR"]
+    on_box = [c for c in floor if c.frame_end <= 36]
+    on_ground = [c for c in floor if c.frame_start > 36]
+    assert on_box and on_ground and len(on_box) + len(on_ground) == len(floor)

@@ -26,6 +26,7 @@ from solvers.texture import (
     makehuman_uv_layout,
     psnr,
     restore_face_onnx,
+    sampling_density,
     ssim,
     triangle_uvs_from_quads,
 )
@@ -183,6 +184,44 @@ def test_turnaround_bake_recovers_the_texture(layout, turnaround, texture):
     np.testing.assert_array_equal(parts[res.covered], 1)
     assert not parts[~res.covered].any()
     assert {"raster_and_sample", "fuse", "mirror", "inpaint", "gutter", "total"} <= set(res.timings)
+
+
+def test_bake_is_nearly_exact_when_the_views_oversample_the_texture(makehuman, rest, posed):
+    """At more than a pixel per texel the bake returns the texture almost exactly (issue #5).
+
+    So a low bench-target SSIM with exact meshes is the footage's resolution, not the bake.
+    256² texture, 8 views of 512² (median 1.6 px per texel; the ``turnaround`` fixture, 512² texture, has
+    about 0.8, the 540×960 bench clip about 0.4). Measured: SSIM 0.968, PSNR 33.2 dB on observed texels;
+    0.980 / 35.6 dB where the confidence exceeds 0.9.
+    """
+    lay = makehuman_uv_layout(makehuman, rest, size=256)
+    tex = checker_texture(256)
+    views = render_views(lay, posed, tex, 2 * np.pi * np.arange(8) / 8)
+    density = np.max([sampling_density(lay, o.vertices_cam, o.k_matrix) for o in views], axis=0)
+    res = bake_texture(lay, views)
+    seen = res.observed.reshape(-1)[lay.texel]
+    assert np.median(density[lay.texel_triangle[seen]]) > 1.4
+    assert ssim(res.image, tex, res.observed) > 0.95
+    assert psnr(res.image, tex, res.observed) > 31.0
+    sure = res.observed & (res.confidence > 0.9)
+    assert sure.sum() > 0.6 * res.observed.sum()
+    assert ssim(res.image, tex, sure) > 0.97
+    assert psnr(res.image, tex, sure) > 33.0
+
+
+def test_sampling_density_of_a_square_facing_the_camera():
+    """A 0.5 m square 2 m in front of a 1000 px focal length: 250 px across 256 texels, 0.977 px per texel."""
+    verts = np.array([[-0.25, 0.25, 2.0], [0.25, 0.25, 2.0], [0.25, -0.25, 2.0], [-0.25, -0.25, 2.0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3]])  # counter-clockwise seen from the camera (y down)
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    lay = build_uv_layout(tris, uv[tris], verts, size=256)
+    k = np.array([[1000.0, 0.0, 320.0], [0.0, 1000.0, 240.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(sampling_density(lay, verts, k), 250.0 / 256.0, rtol=1e-12)
+    np.testing.assert_allclose(sampling_density(lay, verts * [1.0, 1.0, 2.0], k), 125.0 / 256.0, rtol=1e-12)
+    back = verts * [-1.0, 1.0, 1.0]  # mirrored: the same square seen from behind
+    np.testing.assert_array_equal(sampling_density(lay, back, k), 0.0)
+    with pytest.raises(SolverInputError, match="camera frame"):
+        sampling_density(lay, verts[:3], k)
 
 
 def test_gutter_holds_island_colours(layout, turnaround):

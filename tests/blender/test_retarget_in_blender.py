@@ -161,7 +161,8 @@ def test_contacts_per_support_level_plant_the_feet_on_the_box_and_the_ground(doa
     model = body.get_model(ctx)
     m = demo_motion(36, fps=24.0)
     pose = np.concatenate([m.pose, m.pose])
-    trans = np.concatenate([m.trans + [0.0, 1.0, 0.0], m.trans + [0.0, 0.0, 0.5]])  # body space: Y up
+    up, ahead = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 0.5])  # body space: Y up
+    trans = np.concatenate([m.trans + up, m.trans + ahead])
     src = body.add_body(ctx, model.shape_default, name="Source").armature
     body.apply_motion(src, Motion(pose, trans, 24.0), frame_start=1)
     tgt = body.add_body(ctx, model.shape_default, name="Target").armature

@@ -1195,21 +1195,38 @@ def _render_frame_by_frame(scene, frames, frame_borders, folder, png_compression
 
 
 def _encode_pngs(scene, pngs, filepath, crf, preset):
-    """Encode a PNG sequence to H.264 with the sequencer of a temporary scene (same size and fps)."""
+    r = scene.render
+    pct = r.resolution_percentage / 100.0
+    encode_png_sequence(
+        pngs, filepath, size=(int(r.resolution_x * pct), int(r.resolution_y * pct)), fps=(r.fps, r.fps_base),
+        crf=crf, preset=preset, display_device=scene.display_settings.display_device,
+    )  # fmt: skip
+
+
+def encode_png_sequence(pngs, filepath, *, size, fps, crf="HIGH", preset="GOOD", display_device="sRGB"):
+    """Encode PNG frames of one folder to H.264 with the sequencer of a temporary scene.
+
+    Args:
+        pngs: the frame files in order, all in one folder, all ``size``.
+        filepath: Blender's output path prefix (``.../video_``; FFmpeg appends the frame range + .mp4).
+        size: (width, height) pixels, even.
+        fps: (render.fps, render.fps_base).
+        crf: ``ffmpeg.constant_rate_factor``.
+        preset: ``ffmpeg.ffmpeg_preset``.
+        display_device: the display the frames were written for ("sRGB": pixel values pass unchanged).
+
+    Raises:
+        OutputError: the sequencer encoded nothing.
+    """
+    pngs = [Path(p) for p in pngs]
     enc = bpy.data.scenes.new("doasido encode")
     try:
-        src = scene.render
         r = enc.render
-        r.resolution_x, r.resolution_y, r.resolution_percentage = (
-            src.resolution_x,
-            src.resolution_y,
-            src.resolution_percentage,
-        )
-        r.pixel_aspect_x, r.pixel_aspect_y = src.pixel_aspect_x, src.pixel_aspect_y
-        r.fps, r.fps_base = src.fps, src.fps_base
+        r.resolution_x, r.resolution_y, r.resolution_percentage = int(size[0]), int(size[1]), 100
+        r.fps, r.fps_base = int(fps[0]), float(fps[1])
         r.use_sequencer, r.use_compositing = True, False
         r.dither_intensity = 0.0
-        enc.display_settings.display_device = scene.display_settings.display_device
+        enc.display_settings.display_device = display_device
         enc.view_settings.view_transform = "Standard"
         enc.view_settings.look = "None"
         enc.view_settings.exposure, enc.view_settings.gamma = 0.0, 1.0

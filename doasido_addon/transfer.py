@@ -1302,6 +1302,7 @@ def encode_mp4(pngs, fps, out_mp4, *, overwrite=False, crf="HIGH", preset="GOOD"
     import cv2
 
     from ..solvers.video import blender_fps
+    from . import composite
     from .render import check_output
 
     out = check_output(out_mp4, overwrite=overwrite, suffixes=(".mp4",))
@@ -1316,41 +1317,19 @@ def encode_mp4(pngs, fps, out_mp4, *, overwrite=False, crf="HIGH", preset="GOOD"
         raise SolverInputError(f"H.264 needs an even width and height, the frames are {w}x{h}")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", suffix=".part", dir=out.parent))
-    link = tmp / "frames"
-    link.mkdir()
-    for i, p in enumerate(pngs, start=1):  # the sequencer wants one folder of names
-        os.symlink(p.resolve(), link / f"f_{i:06d}.png")
-    sc = bpy.data.scenes.new("doasido encode")
     try:
-        se = sc.sequence_editor_create()
-        strip = se.strips.new_image("frames", str(link / "f_000001.png"), 1, 1, fit_method="FIT")
-        for i in range(2, len(pngs) + 1):
-            strip.elements.append(f"f_{i:06d}.png")
-        sc.frame_start, sc.frame_end = 1, len(pngs)
-        r = sc.render
-        r.fps, r.fps_base = blender_fps(fps)
-        r.resolution_x, r.resolution_y, r.resolution_percentage = w, h, 100
-        r.use_sequencer, r.use_compositing = True, False
-        sc.view_settings.view_transform = "Standard"
-        sc.view_settings.look = "None"
-        r.dither_intensity = 0.0
-        s = r.image_settings
-        s.media_type = "VIDEO"
-        s.file_format = "FFMPEG"
-        s.color_mode = "RGB"
-        ff = r.ffmpeg
-        ff.format, ff.codec = "MPEG4", "H264"
-        ff.constant_rate_factor, ff.ffmpeg_preset = crf, preset
-        ff.audio_codec = "NONE"
-        r.use_file_extension = True
-        r.filepath = str(tmp / "video_")
-        result = bpy.ops.render.render(animation=True, scene=sc.name)
+        link = tmp / "frames"
+        link.mkdir()
+        for i, p in enumerate(pngs, start=1):  # the sequencer wants one folder of names
+            os.symlink(p.resolve(), link / f"f_{i:06d}.png")
+        composite.encode_png_sequence(
+            sorted(link.iterdir()), tmp / "video_", size=(w, h), fps=blender_fps(fps), crf=crf, preset=preset
+        )
         made = sorted(tmp.glob("*.mp4"))
-        if "FINISHED" not in result or len(made) != 1:
+        if len(made) != 1:
             raise OutputError(f"Blender wrote no video for {out}")
         os.replace(made[0], out)
     finally:
-        bpy.data.scenes.remove(sc)
         shutil.rmtree(tmp, ignore_errors=True)
     return out
 

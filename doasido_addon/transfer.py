@@ -773,6 +773,7 @@ class TransferJob:
         import cv2
 
         from . import composite
+        from .mocap import animated_range
 
         scene = context.scene
         info = self.footage
@@ -788,8 +789,11 @@ class TransferJob:
             raise FootageError(f"the plate frame {mid} is unreadable: delete {self.plate.frames_dir}")
         est = composite.estimate_lighting(bgr[..., ::-1])
         self.lighting = est
-        composite.add_shadow_catcher(scene)
-        _support_catchers(scene, self.levels[1:])
+        floor = composite.add_shadow_catcher(scene)
+        raised = _support_catchers(scene, self.levels[1:])
+        lo = animated_range(self.source_arm)[0]
+        for ob, lv in zip([floor, *raised], self.levels, strict=True):
+            _key_visibility(ob, lv.frames, lo)
         composite.apply_lighting(scene, est)
         composite.build_compositor(scene, self.plate.first_frame, self.plate.n_frames, lighting=est)
         for ob in (self.source_arm, self.source_arm.doasido.mesh):
@@ -824,7 +828,11 @@ class TransferJob:
             np.array(tgt.matrix_world), np.array(cam.matrix_world), cam.data.lens, cam.data.sensor_width,
             cam.data.sensor_fit, cam.data.shift_x, cam.data.shift_y, None if est is None else repr(est),
             scene.render.resolution_x, scene.render.resolution_y,
-            [(round(lv.height, 4), tuple(np.round(lv.lo, 3)), tuple(np.round(lv.hi, 3))) for lv in levels],
+            [
+                (round(lv.height, 4), tuple(np.round(lv.lo, 3)), tuple(np.round(lv.hi, 3)),
+                 np.packbits(lv.frames).tobytes().hex())
+                for lv in levels
+            ],
             _code_digest("doasido_addon/composite.py", "doasido_addon/transfer.py"),
         )  # fmt: skip
         res = self.run.result
@@ -1231,6 +1239,38 @@ def _support_catchers(scene, levels):
         scene.collection.objects.link(ob)
         made.append(ob)
     return made
+
+
+def _key_visibility(ob, frames, first_frame, pad=2):
+    """Key ``ob.hide_render`` so it renders only on ``frames`` (grown by ``pad``).
+
+    A surface's shadow catcher then catches shadows only while the person stands on that surface (a
+    body on a box casts none on the ground far behind it, which the box would hide in reality).
+
+    Args:
+        ob: the catcher object.
+        frames: (F,) bool, motion frames on the surface (frame 0 = scene frame ``first_frame``).
+        first_frame: the scene frame of motion frame 0.
+        pad: frames of overlap at each change.
+    """
+    from scipy.ndimage import binary_dilation
+
+    on = (
+        binary_dilation(np.asarray(frames, dtype=bool), iterations=pad)
+        if pad > 0
+        else np.asarray(frames, bool)
+    )
+    if ob.animation_data is not None:
+        ob.animation_data_clear()
+    ob.hide_render = False
+    if on.all():
+        return
+    prev = None
+    for i, v in enumerate(on):
+        if v != prev:
+            ob.hide_render = not bool(v)
+            ob.keyframe_insert("hide_render", frame=first_frame + i)
+            prev = v
 
 
 def _link_or_copy(src, dst):

@@ -500,3 +500,21 @@ def test_run_all_modal_esc_stops_and_keeps_finished_stages(doasido, two_clips):
     assert len(stopped) == 1 and stopped[0].state == "pending"
     assert op.reports[-1][0] == "WARNING" and "stopped at" in op.reports[-1][1]
     assert bpy.context.scene.doasido.transfer_result.summary == ""
+
+
+def test_surface_catchers_render_only_while_the_person_stands_on_them(doasido):
+    from doasido.doasido_addon import transfer as tf
+
+    scene = bpy.context.scene
+    ob = bpy.data.objects.new("catcher", bpy.data.meshes.new("catcher"))
+    scene.collection.objects.link(ob)
+    frames = np.zeros(20, bool)
+    frames[5:10] = True  # motion frames 5-9 = scene frames 6-10 (the motion starts at scene frame 1)
+    tf._key_visibility(ob, frames, 1, pad=1)
+    seen = []
+    for f in range(1, 21):
+        scene.frame_set(f)
+        seen.append(not ob.hide_render)
+    assert [f for f, v in zip(range(1, 21), seen, strict=True) if v] == list(range(5, 12))
+    tf._key_visibility(ob, np.ones(20, bool), 1)  # on every frame: no keys at all
+    assert ob.animation_data is None and not ob.hide_render

@@ -812,7 +812,7 @@ def stored_frame_borders(scene):
 
 
 def fit_render_border(
-    scene, objects, *, frames=None, margin_px=16, max_fraction=0.8, contact_m=0.3, per_frame=True
+    scene, objects, *, frames=None, margin_px=16, max_fraction=0.8, contact_m=0.3, per_frame=True, floor_z=0.0
 ):
     """Render only the part of the frame the bodies and their shadows can touch (a render border).
 
@@ -843,6 +843,8 @@ def fit_render_border(
         max_fraction: above this share of the frame a border is not worth it.
         contact_m: floor padding around the objects' footprint, metres.
         per_frame: also fit and store one border per frame.
+        floor_z: height of the surface the shadows fall on in these frames, metres (a box top the person
+            stands on, whose catcher is the only one rendered then); 0 for the ground.
 
     Returns:
         The :class:`RenderBorder` (the union; with ``per_frame``, the frames' borders in
@@ -876,11 +878,13 @@ def fit_render_border(
             for ob in objects:
                 v = _evaluated_points_world(ob, dg)  # (n, 3) metres, world
                 pts.append(v)
-                if to_light is not None:  # the shadow of every vertex on the floor z = 0
-                    pts.append(v - np.maximum(v[:, 2:3], 0.0) / to_light[2] * to_light)
-                low = v[v[:, 2] < 0.15] if np.any(v[:, 2] < 0.15) else v
+                z0 = float(floor_z)
+                if to_light is not None:  # the shadow of every vertex on the floor z = floor_z
+                    pts.append(v - np.maximum(v[:, 2:3] - z0, 0.0) / to_light[2] * to_light)
+                near = v[:, 2] < z0 + 0.15
+                low = v[near] if np.any(near) else v
                 (x0, y0), (x1, y1) = low[:, :2].min(axis=0) - contact_m, low[:, :2].max(axis=0) + contact_m
-                pts.append(np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x0, y1, 0.0], [x1, y1, 0.0]]))
+                pts.append(np.array([[x0, y0, z0], [x1, y0, z0], [x0, y1, z0], [x1, y1, z0]]))
             rel, ok = _project_relative(scene, cam, dg, np.concatenate(pts))
             box = None
             if ok:

@@ -884,7 +884,7 @@ class TransferJob:
                     continue
                 t0 = time.perf_counter()
                 scene.frame_set(f)
-                border = composite.fit_render_border(scene, [mesh], frames=[f])
+                border = composite.fit_render_border(scene, [mesh], frames=[f], floor_z=self._floor_at(f))
                 borders.append(1.0 if border is None else border.fraction)
                 _render_still(scene, path, fg_node, fg, f)
                 seconds += time.perf_counter() - t0
@@ -921,6 +921,14 @@ class TransferJob:
         st.numbers = dict(self._render_numbers)
         per = f", {seconds / rendered:.2f} s/frame" if rendered else ""
         st.summary = f"{w}x{h}: {rendered} frames rendered, {reused} from the cache{per}"
+
+    def _floor_at(self, frame):
+        """Height of the surface the person stands on at a scene frame (its catcher takes the shadow)."""
+        i = frame - self.run_lo
+        for lv in self.levels:
+            if 0 <= i < lv.frames.shape[0] and lv.frames[i]:
+                return float(lv.height)
+        return 0.0
 
     def _poisson(self, folder, frames, keys):
         import cv2

@@ -1321,12 +1321,15 @@ def _render_still(scene, path, fg_node, fg_path, frame):
         scene.render.filepath = str(tmp)
         return bpy.ops.render.render(write_still=True, scene=scene.name)
 
+    fg_dir = None if fg_node is None else Path(fg_node.directory)
+    if fg_dir is not None:  # a still render's File Output writes "fg_.png" (no frame number): one at a time
+        shutil.rmtree(fg_dir, ignore_errors=True)
     write_atomically(path, write)
-    if fg_node is not None:
-        made = Path(fg_node.directory) / f"fg_{frame:04d}.png"
-        if not made.is_file():
+    if fg_dir is not None:
+        made = sorted(fg_dir.glob("*.png")) if fg_dir.is_dir() else []
+        if len(made) != 1:
             raise OutputError(f"Blender wrote no foreground layer for frame {frame}")
-        os.replace(made, fg_path)
+        os.replace(made[0], fg_path)
 
 
 def encode_mp4(pngs, fps, out_mp4, *, overwrite=False, crf="HIGH", preset="GOOD"):

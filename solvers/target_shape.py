@@ -35,11 +35,28 @@ Energy (residual rows, all unitless):
        observed boundary points c (outward normal n_c), each matched to its nearest model contour
        vertex v_c. 2 and 3 are a symmetric chamfer between the two outlines; each (frame, view) weighs
        as ``contour_points`` rows per direction whatever its sampling.
-    4. pose prior, (B, 69): ``sqrt(λ_prior) ω_j`` for j ≥ 1 (joint limits are box constraints).
+    4. pose prior, (B, 69): ``sqrt(λ_prior) ω_j`` for j ≥ 1 (joint limits are box constraints); twist
+       prior, (B, T): ``sqrt(λ_twist) d_j · ω_j`` over :data:`TWIST_JOINTS`, d_j the joint's rest bone
+       direction (a twist about the bone barely changes keypoints or silhouettes but turns the texture
+       round the limb).
     5. shape prior, (6,): ``sqrt(λ_shape) (β − β_0)``; and when the height H is given, (1,):
        ``(height(β) − H) / σ_h`` (σ_h = 1 mm). At the end the height macro is re-solved exactly
        (:meth:`MakeHumanBody.solve_height`, the other macros kept) so the body has height H to 0.1 mm;
        the poses are not refitted after that sub-millimetre change.
+    6. temporal smoothness, (M,): ``sqrt(λ / g) (x_a − x_b)`` between the same parameter (ω_1 … ω_23, and
+       the root translation τ) of consecutive fitted frames of a pose group, g frames apart
+       (:func:`temporal_pairs`; off by default: the held pose below did far better).
+
+Held poses (``TargetSettings.hold_pose``, "auto" by default): a person turning round in an A-pose keeps
+every joint but the root still. Then one limb pose ω_1 … ω_23 is shared by all frames of a pose group
+and each frame keeps only its root rotation and translation (a reparametrisation ``x = z[tie]``; the
+damped normal equations are then solved as one sparse system instead of by the Schur complement).
+"auto" runs stage 1 both ways and keeps the shared pose when it fits the keypoints nearly as well.
+Measured on ``bench-target`` (48-frame synthetic turnaround, height given): reprojection error of the
+fitted mesh 9.44 → 3.2 px (max 35 → 4.3), texture SSIM 0.327 → 0.45, SSIM against the true-pose bake
+0.42 → 0.65, silhouette IoU 0.904 → 0.948, vertex error 4.4 → 2.1 mm (with ``twist_prior`` 1). The
+temporal term at λ = 10 gave 8.1 px / 0.346; the twist prior alone at λ = 10 10.5 px / 0.333. On the
+Pose2Sim person (4 calibrated views, stepping about) "auto" keeps a pose per frame.
 
 Solver: each frame is initialised from its keypoints alone (several headings from an A-pose, batched
 per-frame LM of :func:`solvers.motion_fit.fit_frames`, linear root translations over all its views);
@@ -71,12 +88,15 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, replace
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import numpy.typing as npt
+from scipy import sparse
+from scipy.sparse import linalg as sparse_linalg
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -211,6 +231,25 @@ class TargetSettings:
             scale of the frame scores (a frame's score is divided by ``1 + (jitter / 2 swap_sigma)²``).
         swap_cost: its ``swap_cost``.
         swap_agreement: its ``agreement``.
+        twist_prior: pull of the limb, spine and neck joints' rotation about their own bone
+            (:data:`TWIST_JOINTS`) towards none, per radian², on ``ω_j · d_j`` (d_j the bone's rest
+            direction). A twist barely changes keypoints or silhouettes but turns the texture round the
+            limb; 0 turns the term off.
+        temporal: pull of consecutive fitted frames' joint rotations (ω_1 … ω_23) towards each other,
+            per radian² per frame of gap (a gap of g frames weighs 1/g); 0 turns the term off.
+        temporal_translation: the same for the root translation parameters (τ), per metre²; 0: off.
+        hold_pose: "auto": one limb pose (ω_1 … ω_23) shared by all frames of a pose group, each frame
+            keeping its own root rotation and translation, when it explains the keypoints nearly as well
+            as a pose per frame (a person holding a pose: a turnaround). Stage 1 is run both ways and
+            the group's keypoint errors (90th percentile) compared (``hold_tolerance``). "always";
+            "never": a pose per frame. (The spread of the per-frame initial fits' limbs is no test: their
+            depths are too ambiguous in one view, 0.23 m of wrist and ankle spread on a held turnaround
+            against 0.45 m on a person stepping about.)
+        hold_tolerance: ``hold_pose="auto"`` shares the limb pose of a group when its keypoint error
+            with the shared pose exceeds that with a pose per frame by at most this fraction of the
+            person's image height (the keypoints' median vertical extent). Measured excess: 2.7 % on the
+            bench-target turnaround (held), 6.5 % on a synthetic arm raised every other frame, 11.8 % on
+            the Pose2Sim person stepping about.
     """
 
     max_frames: int = 24
@@ -238,6 +277,34 @@ class TargetSettings:
     swap_sigma: float = 0.1
     swap_cost: float = 1.0
     swap_agreement: float = 100.0
+    twist_prior: float = 1.0
+    temporal: float = 0.0
+    temporal_translation: float = 0.0
+    hold_pose: str = "auto"
+    hold_tolerance: float = 0.045
+
+
+#: Joints whose rotation about their own bone :attr:`TargetSettings.twist_prior` penalises, each with the
+#: child joint that gives the bone's rest direction.
+TWIST_JOINTS: tuple[tuple[str, str], ...] = (
+    ("spine1", "spine2"),
+    ("spine2", "spine3"),
+    ("spine3", "neck"),
+    ("neck", "head"),
+    ("left_collar", "left_shoulder"),
+    ("right_collar", "right_shoulder"),
+    ("left_shoulder", "left_elbow"),
+    ("right_shoulder", "right_elbow"),
+    ("left_elbow", "left_wrist"),
+    ("right_elbow", "right_wrist"),
+    ("left_wrist", "left_hand"),
+    ("right_wrist", "right_hand"),
+    ("left_hip", "left_knee"),
+    ("right_hip", "right_knee"),
+    ("left_knee", "left_ankle"),
+    ("right_knee", "right_ankle"),
+)
+HOLD_MODES = ("auto", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -255,6 +322,8 @@ class ViewFit:
         keypoint_rms_px: RMS error of the weighted keypoints, image pixels (after relabelling).
         label_swaps: the view's frames whose left/right labels were exchanged back before the fit
             (over all F frames of the view), or None when ``fix_label_swaps`` was off.
+        held_pose: one limb pose was shared by all of the view's fitted frames
+            (:attr:`TargetSettings.hold_pose`).
     """
 
     frames: IntArray
@@ -265,6 +334,7 @@ class ViewFit:
     silhouette_iou_frames: FloatArray
     keypoint_rms_px: float
     label_swaps: LabelSwaps | None = None
+    held_pose: bool = False
 
 
 @dataclass(frozen=True)
@@ -871,6 +941,12 @@ class ShapeProblem:
         scale_centre: (B, 3) float64 metres, fit frame: c of each block (the origin for an uncalibrated
             view, whose fit frame has the camera at its origin; unused where not scaled).
         height_ref_m: the body scale's reference height, metres.
+        twist_joints: (T,) int64 joints of the twist prior (empty when it is off).
+        twist_axes: (T, 3) float64 ``sqrt(λ_twist) d_j``, d_j the unit rest direction of joint j's bone
+            (body space, the start shape's rest); a twist row is ``twist_axes[t] · ω_j``.
+        pair_a: (M,) int64 parameter indices of the temporal rows ``pair_scale (x[a] − x[b])``.
+        pair_b: (M,) int64 the other parameter of each row.
+        pair_scale: (M,) float64 ``sqrt(λ / gap)``.
     """
 
     model: MakeHumanBody
@@ -904,6 +980,11 @@ class ShapeProblem:
     scaled_blocks: BoolArray
     scale_centre: FloatArray
     height_ref_m: float
+    twist_joints: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    twist_axes: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    pair_a: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pair_b: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pair_scale: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_parameters(self) -> int:
@@ -1084,19 +1165,23 @@ def _evaluate(x: FloatArray, prob: ShapeProblem, jac: bool) -> _Evaluation:
     s_pri = prob.pose_prior
     r_pri = (pose[:, 1:].reshape(prob.n_blocks, -1) * s_pri).ravel()
     rows_r.append(r_pri)
+    n_tw = prob.twist_joints.size
+    r_tw = np.einsum("btc,tc->bt", pose[:, prob.twist_joints], prob.twist_axes).ravel()
+    rows_r.append(r_tw)
     r_shape = (beta - prob.shape_center) * prob.shape_prior * prob.free_shape
     rows_r.append(r_shape)
     if prob.height_m is not None:
         rows_r.append(np.array([(rest.standing_height - prob.height_m) / prob.height_sigma_m]))
     r = np.concatenate(rows_r)
 
-    n_pri = r_pri.size
+    n_pri = r_pri.size + r_tw.size
     n_tail = S + (1 if prob.height_m is not None else 0)
     block = np.concatenate(
         [
             np.repeat(pts.block[:nk], 2),
             pts.block[nk:],
             np.repeat(np.arange(prob.n_blocks), 3 * (N_JOINTS - 1)),
+            np.repeat(np.arange(prob.n_blocks), n_tw),
             np.full(n_tail, -1),
         ]
     ).astype(np.int64)
@@ -1162,8 +1247,12 @@ def _evaluate(x: FloatArray, prob: ShapeProblem, jac: bool) -> _Evaluation:
         d_t_beta = tau[block[rows]][:, :, None] * d_rho[None, None, :] - d_rest[-N_JOINTS][None]  # (n, 3, S)
         jb[rows] += np.einsum("ra,ras->rs", dt, d_t_beta)
         jx[rows, :3] = rho * dt
-    pri_rows = n_pt_rows + np.arange(n_pri)
-    jx[pri_rows, 6 + np.arange(n_pri) % (3 * (N_JOINTS - 1))] = s_pri
+    pri_rows = n_pt_rows + np.arange(r_pri.size)
+    jx[pri_rows, 6 + np.arange(r_pri.size) % (3 * (N_JOINTS - 1))] = s_pri
+    if n_tw:
+        tw_rows = (n_pt_rows + r_pri.size + np.arange(r_tw.size)).reshape(prob.n_blocks, n_tw)
+        cols = 3 + 3 * prob.twist_joints[:, None] + np.arange(3)[None]  # (T, 3) within the block
+        jx[tw_rows[:, :, None], np.broadcast_to(cols, (prob.n_blocks, n_tw, 3))] = prob.twist_axes[None]
     shape_rows = n_pt_rows + n_pri + np.arange(S)
     jb[shape_rows, np.arange(S)] = prob.shape_prior * free
     if prob.height_m is not None:
@@ -1201,9 +1290,11 @@ def residuals(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
 
     Returns:
         (R,) float64: keypoints (2 Nk), model contour (Na), observed contour (Nb), pose prior (69 B),
-        shape prior (6), then the height row when a height is given.
+        twist prior (T B), shape prior (6), the height row when a height is given, then the temporal
+        rows (M, :func:`temporal_residuals`).
     """
-    return _evaluate(np.asarray(x, dtype=np.float64), problem, jac=False).r
+    a = np.asarray(x, dtype=np.float64)
+    return np.concatenate([_evaluate(a, problem, jac=False).r, temporal_residuals(a, problem)])
 
 
 def jacobian(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
@@ -1224,17 +1315,98 @@ def jacobian(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
     rows = np.flatnonzero(ev.block >= 0)
     cols = S + ev.block[rows, None] * D + np.arange(D)[None]
     out[rows[:, None], cols] = ev.jx[rows]
-    return out
+    return np.concatenate([out, temporal_jacobian(problem)])
 
 
 def jacobian_sparsity(problem: ShapeProblem) -> BoolArray:
-    """(R, 6 + 75 B) bool pattern: a row may depend on β and on its own pose block only."""
+    """(R, 6 + 75 B) bool pattern of :func:`jacobian`.
+
+    A row may depend on β and on its own pose block only; a temporal row on its two parameters.
+    """
     ev = _evaluate(np.zeros(problem.n_parameters) + _neutral(problem), problem, jac=False)
     out = np.zeros((ev.r.size, problem.n_parameters), dtype=bool)
     out[:, :S] = True
     rows = np.flatnonzero(ev.block >= 0)
     out[rows[:, None], S + ev.block[rows, None] * D + np.arange(D)[None]] = True
+    return np.concatenate([out, temporal_jacobian(problem) != 0])
+
+
+def temporal_residuals(x: npt.ArrayLike, problem: ShapeProblem) -> FloatArray:
+    """Temporal smoothness rows ``pair_scale (x[pair_a] − x[pair_b])`` (unitless).
+
+    Args:
+        x: (6 + 75 B,) parameters.
+        problem: the fixed structure of this linearisation.
+
+    Returns:
+        (M,) float64.
+    """
+    a = np.asarray(x, dtype=np.float64)
+    out: FloatArray = problem.pair_scale * (a[problem.pair_a] - a[problem.pair_b])
     return out
+
+
+def temporal_jacobian(problem: ShapeProblem) -> FloatArray:
+    """Jacobian of :func:`temporal_residuals` (the rows are linear: constant).
+
+    Args:
+        problem: the fixed structure of this linearisation.
+
+    Returns:
+        (M, 6 + 75 B) float64, dense: ``+pair_scale`` at pair_a, ``−pair_scale`` at pair_b.
+    """
+    m = problem.pair_a.size
+    out = np.zeros((m, problem.n_parameters))
+    out[np.arange(m), problem.pair_a] += problem.pair_scale
+    out[np.arange(m), problem.pair_b] -= problem.pair_scale
+    return out
+
+
+def temporal_pairs(
+    group_blocks: list[npt.NDArray[np.int64]] | tuple[npt.NDArray[np.int64], ...],
+    group_frames: list[npt.NDArray[np.int64]] | tuple[npt.NDArray[np.int64], ...],
+    joints_weight: float,
+    translation_weight: float,
+) -> tuple[IntArray, IntArray, FloatArray]:
+    """The temporal rows between consecutive fitted frames of each pose group.
+
+    For consecutive blocks b, b' of a group, fitted at frames f < f' (g = f' − f), one row per joint
+    rotation component of ω_1 … ω_23 with scale ``sqrt(joints_weight / g)`` and one per root translation
+    parameter with ``sqrt(translation_weight / g)``; a zero weight gives no rows.
+
+    Args:
+        group_blocks: per group, (n,) int pose block indices in frame order.
+        group_frames: per group, (n,) int increasing frame indices of those blocks.
+        joints_weight: λ of the joint rotations, per radian² per frame of gap.
+        translation_weight: λ of the translation parameters, per metre² per frame of gap.
+
+    Returns:
+        (M,) int64 pair_a, (M,) int64 pair_b (parameter indices, a the later frame), (M,) float64 scales.
+    """
+    cols: list[IntArray] = []
+    weights: list[float] = []
+    if joints_weight > 0:
+        cols.append(np.arange(6, D, dtype=np.int64))
+        weights.append(joints_weight)
+    if translation_weight > 0:
+        cols.append(np.arange(3, dtype=np.int64))
+        weights.append(translation_weight)
+    pa: list[IntArray] = []
+    pb: list[IntArray] = []
+    ps: list[FloatArray] = []
+    for blocks, frames in zip(group_blocks, group_frames, strict=True):
+        b = np.asarray(blocks, dtype=np.int64)
+        f = np.asarray(frames, dtype=np.float64)
+        for k in range(b.size - 1):
+            gap = max(float(f[k + 1] - f[k]), 1.0)
+            for c, lam in zip(cols, weights, strict=True):
+                pa.append(S + D * int(b[k + 1]) + c)
+                pb.append(S + D * int(b[k]) + c)
+                ps.append(np.full(c.size, np.sqrt(lam / gap)))
+    if not pa:
+        z = np.zeros(0, dtype=np.int64)
+        return z, z.copy(), np.zeros(0)
+    return np.concatenate(pa), np.concatenate(pb), np.concatenate(ps)
 
 
 def _neutral(problem: ShapeProblem) -> FloatArray:
@@ -1373,6 +1545,10 @@ class _Context:
     scaled_blocks: BoolArray
     scale_centre: FloatArray
     height_ref_m: float
+    twist_joints: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    twist_axes: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    pairs: tuple[IntArray, IntArray, FloatArray] | None = None
+    tie: IntArray | None = None  # (6 + 75 B,) parameter -> reduced parameter, or None
 
 
 def _build_problem(x: FloatArray, ctx: _Context, free_shape: BoolArray, use_silhouette: bool) -> ShapeProblem:
@@ -1460,6 +1636,11 @@ def _build_problem(x: FloatArray, ctx: _Context, free_shape: BoolArray, use_silh
         scaled_blocks=scaled_blocks,
         scale_centre=scale_centre,
         height_ref_m=height_ref_m,
+        twist_joints=ctx.twist_joints,
+        twist_axes=ctx.twist_axes,
+        pair_a=np.zeros(0, dtype=np.int64) if ctx.pairs is None else ctx.pairs[0],
+        pair_b=np.zeros(0, dtype=np.int64) if ctx.pairs is None else ctx.pairs[1],
+        pair_scale=np.zeros(0) if ctx.pairs is None else ctx.pairs[2],
     )
 
 
@@ -1520,6 +1701,75 @@ def _solve_step(
     return hb, hx.reshape(n_blocks, D)
 
 
+def _coupled_system(
+    hxx: FloatArray,
+    hxb: FloatArray,
+    hbb: FloatArray,
+    gx: FloatArray,
+    gb: FloatArray,
+    prob: ShapeProblem,
+    x: FloatArray,
+    tie: IntArray | None,
+) -> tuple[sparse.csr_matrix, FloatArray, IntArray]:
+    """Sparse normal equations of the block rows plus the temporal rows, in the reduced parameters.
+
+    Returns H (Z, Z), g (Z,) over the Z reduced parameters (``x = z[tie]``; the identity map when tie is
+    None), and the map used.
+    """
+    n_blocks = hxx.shape[0]
+    n = S + D * n_blocks
+    off = S + D * np.arange(n_blocks)
+    loc = np.arange(D)
+    ii = [
+        np.broadcast_to(off[:, None, None] + loc[None, :, None], hxx.shape).ravel(),
+        np.broadcast_to(off[:, None, None] + loc[None, :, None], hxb.shape).ravel(),
+        np.broadcast_to(np.arange(S)[None, :, None], (n_blocks, S, D)).ravel(),
+        np.repeat(np.arange(S), S),
+    ]
+    jj = [
+        np.broadcast_to(off[:, None, None] + loc[None, None, :], hxx.shape).ravel(),
+        np.broadcast_to(np.arange(S)[None, None, :], hxb.shape).ravel(),
+        np.broadcast_to(off[:, None, None] + loc[None, None, :], (n_blocks, S, D)).ravel(),
+        np.tile(np.arange(S), S),
+    ]
+    vv = [hxx.ravel(), hxb.ravel(), hxb.transpose(0, 2, 1).ravel(), hbb.ravel()]
+    g = np.concatenate([gb, gx.ravel()])
+    pa, pb, ps = prob.pair_a, prob.pair_b, prob.pair_scale
+    if pa.size:
+        w = ps**2
+        ii += [pa, pb, pa, pb]
+        jj += [pa, pb, pb, pa]
+        vv += [w, w, -w, -w]
+        rt = temporal_residuals(x, prob)
+        np.add.at(g, pa, ps * rt)
+        np.add.at(g, pb, -ps * rt)
+    m = np.arange(n, dtype=np.int64) if tie is None else tie
+    n_z = int(m.max()) + 1
+    h = sparse.coo_matrix(
+        (np.concatenate(vv), (m[np.concatenate(ii)], m[np.concatenate(jj)])), shape=(n_z, n_z)
+    ).tocsr()
+    gz: FloatArray = np.bincount(m, weights=g, minlength=n_z).astype(np.float64)
+    return h, gz, m
+
+
+def _solve_coupled(h: sparse.csr_matrix, g: FloatArray, damp: FloatArray, active: BoolArray) -> FloatArray:
+    """Damped step (Z,) of the reduced system over the active parameters (0 elsewhere).
+
+    Raises:
+        np.linalg.LinAlgError: the damped system is singular.
+    """
+    idx = np.flatnonzero(active)
+    a = h[idx][:, idx] + sparse.diags(damp[idx])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sparse_linalg.MatrixRankWarning)
+        step = sparse_linalg.spsolve(a.tocsc(), -g[idx])
+    if not np.all(np.isfinite(step)):
+        raise np.linalg.LinAlgError("singular damped system")
+    out = np.zeros(g.size)
+    out[idx] = step
+    return out
+
+
 def _clip(x: FloatArray, n_blocks: int, bounds: FloatArray | None) -> FloatArray:
     out = x.copy()
     out[:S] = np.clip(out[:S], 0.0, 1.0)
@@ -1546,37 +1796,56 @@ def _lm(
     lam = 1e-3
     dmax_x = np.zeros((n_blocks, D))
     dmax_b = np.zeros(S)
+    coupled = ctx.tie is not None or (ctx.pairs is not None and ctx.pairs[0].size > 0)
+    dmax_z = np.zeros(0)
     cost = np.inf
     converged = False
     it = 0
     n_small = 0
+
+    def total_cost(xx: FloatArray, prob: ShapeProblem) -> float:
+        c, _ = _robust(_evaluate(xx, prob, jac=False))
+        return c + 0.5 * float(np.sum(temporal_residuals(xx, prob) ** 2))
+
     for it in range(1, iterations + 1):
         prob = _build_problem(x, ctx, free, use_silhouette)
         ev = _evaluate(x, prob, jac=True)
         cost, w = _robust(ev)
+        cost += 0.5 * float(np.sum(temporal_residuals(x, prob) ** 2))
         hxx, hxb, hbb, gx, gb = _normal_equations(ev, w, n_blocks)
         idx = np.arange(D)
         dmax_x = np.maximum(dmax_x, hxx[:, idx, idx])
         dmax_b = np.maximum(dmax_b, np.diag(hbb))
-        floor = 1e-9 * max(float(dmax_x.max()), float(dmax_b.max()), 1e-12)
+        if coupled:
+            h_z, g_z, tie = _coupled_system(hxx, hxb, hbb, gx, gb, prob, x, ctx.tie)
+            dmax_z = np.maximum(dmax_z, h_z.diagonal()) if dmax_z.size else h_z.diagonal()
+            active = np.ones(g_z.size, dtype=bool)
+            active[tie[:S]] = free
+            floor = 1e-9 * max(float(dmax_z.max()), 1e-12)
+        else:
+            floor = 1e-9 * max(float(dmax_x.max()), float(dmax_b.max()), 1e-12)
         accepted = False
         for _ in range(10):
             try:
-                hb, hx = _solve_step(
-                    hxx,
-                    hxb,
-                    hbb,
-                    gx,
-                    gb,
-                    lam * np.maximum(dmax_x, floor),
-                    lam * np.maximum(dmax_b, floor),
-                    free,
-                )
+                if coupled:
+                    full = _solve_coupled(h_z, g_z, lam * np.maximum(dmax_z, floor), active)[tie]
+                else:
+                    hb, hx = _solve_step(
+                        hxx,
+                        hxb,
+                        hbb,
+                        gx,
+                        gb,
+                        lam * np.maximum(dmax_x, floor),
+                        lam * np.maximum(dmax_b, floor),
+                        free,
+                    )
+                    full = np.concatenate([hb, hx.ravel()])
             except np.linalg.LinAlgError:
                 lam *= 4.0
                 continue
-            x_new = _clip(x + np.concatenate([hb, hx.ravel()]), n_blocks, prob.pose_bounds)
-            cost_new, _ = _robust(_evaluate(x_new, prob, jac=False))
+            x_new = _clip(x + full, n_blocks, prob.pose_bounds)
+            cost_new = total_cost(x_new, prob)
             if np.isfinite(cost_new) and cost_new < cost:
                 step = x_new - x
                 x = x_new
@@ -1905,6 +2174,10 @@ def fit_target_shape(
     for i, v in enumerate(views):
         _check_view(i, v)
     views, swaps = _fix_label_swaps(views, st)
+    if st.hold_pose not in HOLD_MODES:
+        raise SolverInputError(f"hold_pose '{st.hold_pose}' is not one of {', '.join(HOLD_MODES)}")
+    if min(st.twist_prior, st.temporal, st.temporal_translation) < 0:
+        raise SolverInputError("twist_prior, temporal and temporal_translation must be >= 0 (0: off)")
     unknown = [n for n in st.fit_macros if n not in SHAPE_NAMES]
     if unknown:
         raise SolverInputError(f"unknown macro(s) {unknown}; available: {', '.join(SHAPE_NAMES)}")
@@ -1979,7 +2252,14 @@ def fit_target_shape(
     pose_all = np.concatenate(pose_blocks)
     trans_all = np.concatenate(trans_blocks)
     n_blocks = pose_all.shape[0]
+    held = [st.hold_pose != "never" and b.size > 1 for b in group_blocks]
+    pose_held = pose_all.copy()
+    for blocks, h in zip(group_blocks, held, strict=True):
+        if h:  # start the shared limb pose from the per-frame fits' median
+            pose_held[blocks, 1:] = np.median(pose_all[blocks, 1:], axis=0)
+    trans_held = trans_all.copy()
     _linear_translation(units, lms, rest0, pose_all, trans_all)
+    _linear_translation(units, lms, rest0, pose_held, trans_held)
     scaled = np.zeros(n_blocks, dtype=bool)
     centre = np.zeros((n_blocks, 3))
     for g, blocks in zip(groups, group_blocks, strict=True):
@@ -1989,11 +2269,63 @@ def fit_target_shape(
             centre[blocks] = -t_cf[:3, :3].T @ t_cf[:3, 3]
     h_ref = rest0.standing_height
     x = pack(beta0, pose_all, _block_parameters(trans_all, rest0, scaled, centre, h_ref))
+    x_held = pack(beta0, pose_held, _block_parameters(trans_held, rest0, scaled, centre, h_ref))
     timings["init"] = time.perf_counter() - t0
 
-    ctx = _Context(units, lms, mesh, model, n_blocks, st, beta0, height_m, scaled, centre, h_ref)
+    tw_joints, tw_axes = twist_axes(rest0, st.twist_prior)
+
+    def context(held_groups: list[bool]) -> _Context:
+        pa, pb, ps = [], [], []
+        for g, blocks, h in zip(groups, group_blocks, held_groups, strict=True):
+            a, b, c = temporal_pairs([blocks], [g.frames], 0.0 if h else st.temporal, st.temporal_translation)
+            pa.append(a)
+            pb.append(b)
+            ps.append(c)
+        tie = _tie_map(n_blocks, group_blocks, held_groups) if any(held_groups) else None
+        return _Context(
+            units, lms, mesh, model, n_blocks, st, beta0, height_m, scaled, centre, h_ref,
+            tw_joints, tw_axes, (np.concatenate(pa), np.concatenate(pb), np.concatenate(ps)), tie,
+        )  # fmt: skip
+
     t0 = time.perf_counter()
-    x, n_kp, _, _ = _lm(x, ctx, free, False, st.keypoint_iterations)
+    n_kp = 0
+    if any(held):
+        x_held, n_kp, _, _ = _lm(x_held, context(held), free, False, st.keypoint_iterations)
+    if st.hold_pose == "auto" and any(held):
+        x, n_free, _, _ = _lm(x, context([False] * len(groups)), free, False, st.keypoint_iterations)
+        n_kp += n_free
+        ctx_free = context([False] * len(groups))
+        for gi, blocks in enumerate(group_blocks):
+            if not held[gi]:
+                continue
+            e_held = _keypoint_error_px(x_held, ctx_free, blocks)
+            e_free = _keypoint_error_px(x, ctx_free, blocks)
+            extent = [
+                np.ptp(u.kp[u.kp_weight > 0, 1]) for u in units if u.block in blocks and u.kp_weight.any()
+            ]
+            height_px = float(np.median(extent)) if extent else 0.0
+            held[gi] = e_held - e_free <= st.hold_tolerance * height_px
+            log.info(
+                "target shape: group %d, keypoint error (90th percentile) %.1f px with one limb pose, "
+                "%.1f px with a pose per frame (person %.0f px tall): %s",
+                gi,
+                e_held,
+                e_free,
+                height_px,
+                "one limb pose" if held[gi] else "a pose per frame",
+            )
+        if any(held):  # β from the shared-pose fit; each group's blocks from the reading it keeps
+            x_mix = x_held.copy()
+            for blocks, h in zip(group_blocks, held, strict=True):
+                if not h:
+                    for b in blocks:
+                        x_mix[S + D * b : S + D * (b + 1)] = x[S + D * b : S + D * (b + 1)]
+            x = x_mix
+    elif any(held):
+        x = x_held
+    else:
+        x, n_kp, _, _ = _lm(x, context(held), free, False, st.keypoint_iterations)
+    ctx = context(held)
     timings["keypoints"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     x, n_pose, _, _ = _lm(x, ctx, np.zeros(S, dtype=bool), True, st.pose_iterations)
@@ -2048,6 +2380,7 @@ def fit_target_shape(
                     silhouette_iou_frames=ious,
                     keypoint_rms_px=float(np.sqrt(err2 / wsum)) if wsum > 0 else float("nan"),
                     label_swaps=swaps[vi],
+                    held_pose=held[gi_group],
                 )
             )
     timings["metrics"] = time.perf_counter() - t0
@@ -2096,6 +2429,63 @@ def _fix_label_swaps(
         out.append(v)
         found.append(sw)
     return tuple(out), found
+
+
+def _keypoint_error_px(x: FloatArray, ctx: _Context, blocks: IntArray) -> float:
+    """90th percentile of the image distances of the weighted keypoints of ``blocks`` at x, pixels.
+
+    A high quantile rather than the median: one moving limb moves only a few of the keypoints. inf when
+    the blocks have none.
+    """
+    prob = _build_problem(x, ctx, np.zeros(S, dtype=bool), False)
+    nk = prob.kp_points.size
+    ev = _evaluate(x, prob, jac=False)
+    e = ev.r[: 2 * nk].reshape(nk, 2) / np.maximum(prob.kp_scale, 1e-12)[:, None]
+    sel = np.isin(prob.kp_points.block, blocks) & (prob.kp_scale > 0)
+    return float(np.quantile(np.linalg.norm(e[sel], axis=1), 0.9)) if sel.any() else float("inf")
+
+
+def _tie_map(n_blocks: int, group_blocks: list[IntArray], held: list[bool]) -> IntArray:
+    """(6 + 75 B,) int64 map of the parameters onto the reduced ones (``x = z[map]``).
+
+    β and each block's τ and ω_0 are their own; ω_1 … ω_23 are shared by all blocks of a held group.
+    """
+    out = np.full(S + D * n_blocks, -1, dtype=np.int64)
+    out[:S] = np.arange(S)
+    nxt = S
+    for blocks, h in zip(group_blocks, held, strict=True):
+        shared = np.arange(nxt, nxt + D - 6) if h else None
+        if shared is not None:
+            nxt += D - 6
+        for b in blocks:
+            o = S + D * int(b)
+            out[o : o + 6] = np.arange(nxt, nxt + 6)
+            nxt += 6
+            if shared is None:
+                out[o + 6 : o + D] = np.arange(nxt, nxt + D - 6)
+                nxt += D - 6
+            else:
+                out[o + 6 : o + D] = shared
+    return out
+
+
+def twist_axes(rest: RestBody, weight: float) -> tuple[IntArray, FloatArray]:
+    """The twist prior's joints and scaled bone axes (see :attr:`ShapeProblem.twist_axes`).
+
+    Args:
+        rest: the rest body whose bone directions are used.
+        weight: λ_twist per radian²; 0 gives no rows.
+
+    Returns:
+        (T,) int64 joints and (T, 3) float64 ``sqrt(weight) d_j`` (body space, unit d_j).
+    """
+    if weight <= 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    joints = np.array([joint_index(j) for j, _ in TWIST_JOINTS], dtype=np.int64)
+    child = np.array([joint_index(c) for _, c in TWIST_JOINTS], dtype=np.int64)
+    d = rest.joints[child] - rest.joints[joints]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return joints, np.sqrt(weight) * d
 
 
 def _view_transform(v: TargetView) -> FloatArray:

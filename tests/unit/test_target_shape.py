@@ -1,6 +1,7 @@
 """Target-person shape from keypoints and silhouettes (solvers.target_shape), on synthetic turnarounds."""
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,7 +23,12 @@ TRUE_SHAPE = np.array([0.2, 0.5, 0.5, 0.7, 0.8, 0.5])
 SIZE = (360, 480)  # image pixels (W, H)
 MASK_SCALE = 0.5
 #: Few frames and linearisations: the tests stay within about a minute on two shared cores.
-FAST = ts.TargetSettings(contour_points=150, keypoint_iterations=8, pose_iterations=4, iterations=10)
+#: a_pose() jitters every joint of every frame independently (0.04 rad): not a held pose, although
+#: hold_pose="auto" takes it for one (2.5 px keypoint error held against 0.2 px per frame at a 324 px
+#: person; IoU then 0.855 instead of 0.97), so these tests fit a pose per frame; the held mode has its own.
+FAST = ts.TargetSettings(
+    contour_points=150, keypoint_iterations=8, pose_iterations=4, iterations=10, hold_pose="never"
+)
 
 
 def a_pose(rng, yaw=0.0):
@@ -466,3 +472,173 @@ def test_back_views_with_swapped_labels_fit_the_right_heading(makehuman):
     log.info("headings after the swap fix, error per frame: %s", np.round(err, 1))
     assert np.all(np.abs(err) < 30.0)
     assert fit.silhouette_iou >= 0.9
+
+
+# ---------------------------------------------------------------------- held poses, twist, temporal (#5)
+
+
+def _two_block_problem(makehuman, settings, *, pairs=None, twist=0.0):
+    """Two pose blocks (one mono, one calibrated) as in the Jacobian test, with the optional new terms."""
+    rng = np.random.default_rng(11)
+    rest = makehuman.rest(TRUE_SHAPE)
+    pose_mono = a_pose(rng, 0.5)[None]
+    trans_mono = np.array([[0.0, -rest.joints[0, 1], -3.2]])
+    mono = render_view(makehuman, rest, pose_mono, trans_mono)
+    t_cam = look_at([0.0, -4.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0])
+    pose_w = a_pose(rng)[None]
+    pose_w[0, 0] = (Rotation.from_rotvec([0, 0, 0.4]) * Rotation.from_rotvec([np.pi / 2, 0, 0])).as_rotvec()
+    trans_w = np.array([[0.0, 0.0, 1.05]]) - rest.joints[0]
+    calib = render_view(makehuman, rest, pose_w, trans_w, t_cam)
+    lms = ts._landmarks(makehuman, makehuman.rest())
+    units = [
+        ts._make_unit(mono, 0, 0, 0, ts._view_transform(mono), lms, settings),
+        ts._make_unit(calib, 1, 0, 1, t_cam, lms, settings),
+    ]
+    scaled = np.array([True, False])
+    centre = np.zeros((2, 3))
+    tw_j, tw_a = ts.twist_axes(makehuman.rest(), twist)
+    ctx = ts._Context(
+        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, scaled, centre, 1.8,
+        tw_j, tw_a, pairs, None,
+    )  # fmt: skip
+    beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])
+    pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, 0.05, (2, N_JOINTS, 3))
+    trans = np.concatenate([trans_mono, trans_w]) + rng.normal(0.0, 0.02, (2, 3))
+    x = ts.pack(beta, pose, ts._block_parameters(trans, makehuman.rest(beta), scaled, centre, 1.8))
+    return ctx, x
+
+
+def test_twist_and_temporal_rows_match_finite_differences_and_sparsity(makehuman):
+    st = ts.TargetSettings(contour_points=40)
+    pairs = ts.temporal_pairs([np.array([0, 1])], [np.array([3, 7])], 2.0, 5.0)
+    ctx, x = _two_block_problem(makehuman, st, pairs=pairs, twist=4.0)
+    prob = ts._build_problem(x, ctx, np.ones(6, dtype=bool), True)
+    n_tw = len(ts.TWIST_JOINTS)
+    assert prob.twist_joints.size == n_tw and prob.pair_a.size == 69 + 3
+    r = ts.residuals(x, prob)
+    jac = ts.jacobian(x, prob)
+    assert jac.shape == (r.size, x.size)
+    # the new rows: twist prior (after the 2 x 69 pose-prior rows) and the temporal rows at the end
+    n_sh = 6 + 1  # shape prior and height row
+    tw_rows = np.arange(r.size - 72 - n_sh - 2 * n_tw, r.size - 72 - n_sh)
+    tm_rows = np.arange(r.size - 72, r.size)
+    rng = np.random.default_rng(2)
+    cols = np.concatenate([6 + rng.choice(x.size - 6, 80, replace=False), [6 + 75 + 6, 6 + 75 + 30, 6 + 3]])
+    for i in cols:
+        e = 1e-6
+        xp, xm = x.copy(), x.copy()
+        xp[i] += e
+        xm[i] -= e
+        num = (ts.residuals(xp, prob) - ts.residuals(xm, prob)) / (2 * e)
+        np.testing.assert_allclose(jac[tw_rows, i], num[tw_rows], atol=1e-7)
+        np.testing.assert_allclose(jac[tm_rows, i], num[tm_rows], atol=1e-7)
+        assert not np.any(np.abs(num[~ts.jacobian_sparsity(prob)[:, i]]) > 1e-9)
+    # known values: a twist row is sqrt(λ) d_j · ω_j, a temporal row sqrt(λ / gap) (x_later − x_earlier)
+    _, pose, tau = ts.unpack(x, 2)
+    j = joint_index("left_elbow")
+    t = int(np.flatnonzero(prob.twist_joints == j)[0])
+    d = makehuman.rest().joints[joint_index("left_wrist")] - makehuman.rest().joints[j]
+    assert r[tw_rows[t]] == pytest.approx(2.0 * pose[0, j] @ d / np.linalg.norm(d))
+    assert r[tm_rows[0]] == pytest.approx(np.sqrt(2.0 / 4.0) * (pose[1, 1, 0] - pose[0, 1, 0]))
+    assert r[tm_rows[-1]] == pytest.approx(np.sqrt(5.0 / 4.0) * (tau[1, 2] - tau[0, 2]))
+
+
+def test_temporal_pairs_weigh_by_the_frame_gap():
+    a, b, s = ts.temporal_pairs([np.array([2, 3, 4])], [np.array([0, 1, 5])], 3.0, 0.0)
+    assert a.size == 2 * 69 and np.all(a - b == 75)
+    np.testing.assert_allclose(s[:69], np.sqrt(3.0))
+    np.testing.assert_allclose(s[69:], np.sqrt(3.0 / 4.0))
+    assert b[0] == 6 + 75 * 2 + 6  # ω_1 of block 2
+    a, b, s = ts.temporal_pairs([np.array([0])], [np.array([0])], 3.0, 1.0)
+    assert a.size == 0
+    a, _, _ = ts.temporal_pairs([np.array([0, 1]), np.array([2, 3])], [np.arange(2), np.arange(2)], 0.0, 1.0)
+    assert a.tolist() == [6 + 75, 7 + 75, 8 + 75, 6 + 225, 7 + 225, 8 + 225]
+
+
+def test_coupled_solver_without_coupling_equals_the_schur_step():
+    """The sparse solve of the whole system gives the Schur-complement step when nothing couples blocks."""
+    rng = np.random.default_rng(4)
+    n_blocks = 3
+    jac = rng.normal(size=(400, 6 + 75 * n_blocks))
+    jac[:, 6:] *= rng.random(400)[:, None] < 0.5
+    h = jac.T @ jac
+    g = rng.normal(size=h.shape[0])
+    blocks = [slice(6 + 75 * b, 6 + 75 * (b + 1)) for b in range(n_blocks)]
+    hxx = np.stack([h[s, s] for s in blocks])
+    hxb = np.stack([h[s, :6] for s in blocks])
+    gx = np.stack([g[s] for s in blocks])
+    free = np.array([True, True, False, True, True, True])
+    damp_x, damp_b = np.full((n_blocks, 75), 0.1), np.full(6, 0.2)
+    hb, hx = ts._solve_step(hxx, hxb, h[:6, :6], gx, g[:6], damp_x, damp_b, free)
+    empty = ts.ShapeProblem.__new__(ts.ShapeProblem)
+    for name in ("pair_a", "pair_b"):
+        object.__setattr__(empty, name, np.zeros(0, dtype=np.int64))
+    object.__setattr__(empty, "pair_scale", np.zeros(0))
+    hz, gz, _ = ts._coupled_system(hxx, hxb, h[:6, :6], gx, g[:6], empty, np.zeros(h.shape[0]), None)
+    keep = np.zeros_like(h, dtype=bool)  # the block-arrow pattern: β rows/columns and each block's own
+    keep[:6], keep[:, :6] = True, True
+    for sl in blocks:
+        keep[sl, sl] = True
+    np.testing.assert_allclose(hz.toarray(), np.where(keep, h, 0.0), atol=1e-9)
+    active = np.ones(gz.size, dtype=bool)
+    active[:6] = free
+    step = ts._solve_coupled(hz, gz, np.concatenate([damp_b, damp_x.ravel()]), active)
+    np.testing.assert_allclose(step[:6], hb, atol=1e-9)
+    np.testing.assert_allclose(step[6:], hx.ravel(), atol=1e-9)
+
+
+def test_tie_map_shares_the_limbs_of_held_groups_only():
+    tie = ts._tie_map(3, [np.array([0, 1]), np.array([2])], [True, False])
+    blocks = tie[6:].reshape(3, 75)
+    assert tie[:6].tolist() == list(range(6))
+    np.testing.assert_array_equal(blocks[0, 6:], blocks[1, 6:])  # limbs shared in the held group
+    assert len(set(blocks[0, :6]) & set(blocks[1, :6])) == 0  # each frame keeps its root
+    assert len(set(blocks[2]) & set(blocks[0])) == 0
+    assert tie.max() + 1 == 6 + 69 + 2 * 6 + 75
+
+
+@pytest.mark.parametrize("hold", ["always", "auto"])
+def test_turnaround_with_a_held_pose_shares_one_limb_pose(makehuman, hold):
+    """Known answer (#5): a held A-pose turning round is fitted with one limb pose, close to the truth."""
+    rest = makehuman.rest(TRUE_SHAPE)
+    n = 12
+    yaw = 2.0 * np.pi * np.arange(n) / n
+    pose = np.stack([a_pose(np.random.default_rng(12), y) for y in yaw])
+    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    view = render_view(makehuman, rest, pose, trans, seed=13)
+    st = replace(FAST, hold_pose=hold, twist_prior=1.0)
+    fit = ts.fit_target_shape(makehuman, [view], height_m=rest.standing_height, settings=st)
+    (vf,) = fit.views
+    assert vf.held_pose
+    np.testing.assert_array_equal(vf.pose[1:, 1:], np.broadcast_to(vf.pose[0, 1:], vf.pose[1:, 1:].shape))
+    err = (_heading_deg(vf.pose) - np.degrees(yaw[vf.frames]) + 180.0) % 360.0 - 180.0
+    assert np.all(np.abs(err) < 15.0)
+    arms = [joint_index(n) for n in ("left_shoulder", "right_shoulder", "left_elbow", "right_elbow")]
+    ang = np.degrees(
+        (Rotation.from_rotvec(vf.pose[0, arms]).inv() * Rotation.from_rotvec(pose[0, arms])).magnitude()
+    )
+    log.info("held pose: heading errors %s, arm joint errors %s deg", np.round(err, 1), np.round(ang, 1))
+    assert np.all(ang < 20.0)
+    assert fit.silhouette_iou >= 0.9
+    assert vertex_error_mm(makehuman, fit.shape, rest) < 6.0
+
+
+def test_moving_limbs_keep_a_pose_per_frame_and_bad_modes_are_named(makehuman, small_view):
+    rest = makehuman.rest(TRUE_SHAPE)
+    n = 6
+    pose = np.stack([a_pose(np.random.default_rng(14), 0.3) for _ in range(n)])
+    pose[:, joint_index("left_shoulder"), 2] += np.radians([0.0, 70.0, 0.0, 70.0, 0.0, 70.0])
+    pose[:, joint_index("right_hip"), 0] -= np.radians([0.0, 0.0, 40.0, 40.0, 0.0, 0.0])
+    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    view = render_view(makehuman, rest, pose, trans, seed=15)
+    st = replace(FAST, hold_pose="auto", temporal=0.5, iterations=4, pose_iterations=2)
+    fit = ts.fit_target_shape(makehuman, [view], height_m=rest.standing_height, settings=st)
+    (vf,) = fit.views
+    assert not vf.held_pose
+    lifted = vf.pose[1::2, joint_index("left_shoulder"), 2] - vf.pose[0::2, joint_index("left_shoulder"), 2]
+    assert np.all(np.degrees(lifted) > 40.0)  # the smoothness term does not flatten the motion
+    assert fit.silhouette_iou >= 0.85
+    with pytest.raises(SolverInputError, match="hold_pose 'sometimes' is not one of auto, always, never"):
+        ts.fit_target_shape(makehuman, [small_view], settings=ts.TargetSettings(hold_pose="sometimes"))
+    with pytest.raises(SolverInputError, match="must be >= 0"):
+        ts.fit_target_shape(makehuman, [small_view], settings=ts.TargetSettings(temporal=-1.0))

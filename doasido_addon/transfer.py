@@ -201,17 +201,23 @@ def _digest(*parts):
     return h.hexdigest()
 
 
-def _write_npz_atomically(path, **arrays):
+def _atomic(path, write):
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then move it onto ``path`` (0644)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
     try:
-        np.savez(tmp, **arrays)
+        write(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _write_npz_atomically(path, **arrays):
+    _atomic(path, lambda tmp: np.savez(tmp, **arrays))
 
 
 def _load_npz(path):
@@ -1179,18 +1185,7 @@ def _person_height_px(track):
 
 
 def _write_json(path, data):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".json")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=2)
-            fh.write("\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    _atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8"))
 
 
 def _read_json(path):
@@ -1203,15 +1198,11 @@ def _read_json(path):
 def _imwrite_atomically(path, img):
     import cv2
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.part.png")
-    try:
+    def write(tmp):
         if not cv2.imwrite(str(tmp), img):
             raise OutputError(f"cannot write {path}: is the disk full?")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+    _atomic(path, write)
 
 
 def _write_texture(folder, rgb):

@@ -29,6 +29,8 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from fetch_models import default_cache, sha256_file  # the same download cache and hashing
+
 ROOT = Path(__file__).resolve().parent.parent
 log = logging.getLogger("fetch_demo")
 
@@ -94,21 +96,6 @@ WHEELS = (
 
 class FetchError(Exception):
     """A step failed; the message says what to do."""
-
-
-def sha256_file(path: Path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def default_cache() -> Path:
-    """The download cache, ``$XDG_CACHE_HOME/doasido/downloads`` (as fetch_models.py)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "doasido" / "downloads"
 
 
 def up_to_date(out: Path, wheel: Wheel) -> bool:

@@ -6,11 +6,6 @@ from .. import ids
 from . import body
 from .props import SHAPE_SLIDERS, STAGE_ICONS
 
-#: ``ids.PT_TRANSFER`` once ids.py has it (every bl_idname lives there).
-PT_TRANSFER = ids.PT_TRANSFER
-#: ``ids.OP_RUN_ALL`` (operators/run_all.py).
-OP_RUN_ALL = ids.OP_RUN_ALL
-
 
 class DOASIDO_PT_main(bpy.types.Panel):
     """Top-level doasido panel."""
@@ -193,7 +188,7 @@ def _measured(value, fmt):
 class DOASIDO_PT_transfer(bpy.types.Panel):
     """The whole transfer: every step's status and numbers, the output settings, Run All."""
 
-    bl_idname = PT_TRANSFER
+    bl_idname = ids.PT_TRANSFER
     bl_label = "Transfer"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
@@ -231,7 +226,7 @@ class DOASIDO_PT_transfer(bpy.types.Panel):
         row = box.row(align=True)
         row.prop(d, "transfer_denoise")
         row.prop(d, "transfer_quality")
-        layout.operator(OP_RUN_ALL, icon="RENDER_ANIMATION")
+        layout.operator(ids.OP_RUN_ALL, icon="RENDER_ANIMATION")
         res = d.transfer_result
         if not res.summary:
             return

@@ -21,8 +21,6 @@ from ..doasido_addon import body, transfer
 from ..doasido_addon.target import TARGET_NAME
 from ..solvers.errors import DoAsIDoError, OutputError, SceneError
 
-#: ``ids.OP_RUN_ALL`` once ids.py has it (every bl_idname lives there).
-OP_RUN_ALL = ids.OP_RUN_ALL
 #: Seconds between the modal operator's timer ticks.
 TICK_S = 0.1
 #: Seconds of stepping per tick at most (the rest of the tick is the UI's).
@@ -153,7 +151,7 @@ def store_result(scene, job, replaced):
 class DOASIDO_OT_run_all(bpy.types.Operator):
     """Run every transfer step in order (import, estimate, target, contacts, retarget, render); Esc stops"""
 
-    bl_idname = OP_RUN_ALL
+    bl_idname = ids.OP_RUN_ALL
     bl_label = "Run All"
     bl_options = {"REGISTER"}  # no UNDO: the stages write caches and files; a re-run replaces the result
 

@@ -20,7 +20,8 @@ texture bake, face fusion), once with the true height given and once without, an
 * ``reprojection_px`` / ``reprojection_px_max``: per fitted frame, the mean image distance between the
   fitted and the true mesh over the true mesh's visible vertices; median and maximum over the frames
   (what misregisters the texture);
-* ``face_ssim_before`` / ``face_ssim_after``: the face region, fusion only vs fusion + enhancement;
+* ``face_ssim_before`` / ``face_ssim_after``: the face region, fusion only vs fusion + enhancement
+  (``face_ssim_bake``: the plain bake's face, before the face step);
 * timings per stage.
 
 Run: ``.venv/bin/python doasido_addon/batch.py bench-target --out DIR [--shape gender=0.2,height=0.3]``
@@ -307,6 +308,7 @@ def _scores(
         out["face_ssim_before"] = round(float(tex.ssim(build.face.fused, true_tex, region)), 4)
         out["face_ssim_after"] = round(float(tex.ssim(build.face.enhanced, true_tex, region)), 4)
         out["face_ssim_unregistered"] = round(float(tex.ssim(build.face.unregistered, true_tex, region)), 4)
+        out["face_ssim_bake"] = round(float(tex.ssim(build.texture.image, true_tex, region)), 4)
     out["timings_s"] = {kk: round(v, 3) for kk, v in build.timings.items()}
     return out
 

@@ -151,6 +151,9 @@ def build_parser():
     )
     bt.add_argument("--texture-size", type=int, default=1024, choices=(1024, 2048))
     bt.add_argument("--face-model", type=Path, default=None, help="your ONNX face-restoration model (README)")
+    bt.add_argument(
+        "--face-enhance", action="store_true", help="also sharpen the fused face (off: see BENCHMARKS)"
+    )
     bt.add_argument("--out", required=True, type=Path, help="output .blend (the texture PNG goes beside it)")
     bt.add_argument("--overwrite", action="store_true", help="replace existing output files")
     rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
@@ -611,7 +614,7 @@ def cmd_build_target(pkg, args):
     render.check_output(tex_path, overwrite=args.overwrite, suffixes=(".png",))
     job = target.BuildTargetJob(
         args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
-        texture_size=args.texture_size, face_model=args.face_model,
+        texture_size=args.texture_size, face_model=args.face_model, face_enhance=args.face_enhance,
     )  # fmt: skip
     for _ in job.steps():
         pass
@@ -639,7 +642,8 @@ def cmd_build_target(pkg, args):
         "frames_fitted": [len(v.frames) for v in fit.views],
         "texture_size": int(build.texture.image.shape[0]),
         "texture_unseen_fraction": round(float(build.texture.unseen_fraction), 4),
-        "face_enhanced": build.face is not None,
+        "face_fused": build.face is not None,
+        "face_enhanced": build.face is not None and build.face_enhance,
         "warnings": build.warnings,
         "timings_s": {k: round(v, 3) for k, v in build.timings.items()},
         "summary": summary,

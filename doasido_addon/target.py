@@ -44,6 +44,7 @@ class TargetBuild:
     tracks: list
     warnings: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    face_enhance: bool = False
 
 
 class BuildTargetJob:
@@ -58,10 +59,12 @@ class BuildTargetJob:
         pose_model: BlazePose variant.
         texture_size: texture side, texels (1024 or 2048).
         face_model: optional user ONNX image-restoration model for the face (see README), or None.
+        face_enhance: also sharpen the fused face (edge-preserving detail enhancement). Off by default: on
+            the bench it lowers the face SSIM (BENCHMARKS.md); the registered multi-frame fusion is kept.
     """
 
     def __init__(self, videos, *, height_m=None, focal_mm=28.0, calibration=None, pose_model="full",
-                 texture_size=1024, face_model=None):  # fmt: skip
+                 texture_size=1024, face_model=None, face_enhance=False):  # fmt: skip
         from ..solvers.errors import SolverInputError
         from ..solvers.video import validate_video_path
 
@@ -80,6 +83,7 @@ class BuildTargetJob:
         self.pose_model = pose_model
         self.texture_size = int(texture_size)
         self.face_model = None if face_model is None else Path(face_model)
+        self.face_enhance = bool(face_enhance)
         if self.face_model is not None and not self.face_model.is_file():
             raise SolverInputError(
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
@@ -152,7 +156,7 @@ class BuildTargetJob:
             "fit_s": t["fit"] - t["track"],
             "texture_s": t["bake"] - t["fit"],
         }
-        self.result = TargetBuild(fit, texture, face, infos, tracks, warnings, timings)
+        self.result = TargetBuild(fit, texture, face, infos, tracks, warnings, timings, self.face_enhance)
         self.progress = 1.0
         yield self.progress
 
@@ -249,9 +253,15 @@ def footage_frames(info, indices):
 
 
 def texture_image(build):
-    """(S, S, 3) uint8 RGB texture of a build: the face-enhanced one when the face step ran."""
+    """(S, S, 3) uint8 RGB texture of a build: with the face re-fused when the face step ran.
+
+    The user's restoration model's output when one was given, else the enhanced face when
+    ``face_enhance`` was asked for, else the registered multi-frame fusion.
+    """
     if build.face is not None:
-        return build.face.restored if build.face.restored is not None else build.face.enhanced
+        if build.face.restored is not None:
+            return build.face.restored
+        return build.face.enhanced if build.face_enhance else build.face.fused
     return build.texture.image
 
 

@@ -5,7 +5,7 @@ import time
 from pathlib import Path
 
 import bpy
-from bpy.props import CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
@@ -40,6 +40,11 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
     calibration: StringProperty(
         name="Calibration", subtype="FILE_PATH", description="Optional Qualisys .qca of synchronised views"
     )
+    face_enhance: BoolProperty(
+        name="Enhance Face",
+        default=False,
+        description="Also sharpen the fused face (off by default: it lowered face fidelity in the benchmark)",
+    )
     face_model: StringProperty(
         name="Face Model",
         subtype="FILE_PATH",
@@ -66,6 +71,7 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
             calibration=self.calibration or None,
             texture_size=int(self.texture_size),
             face_model=self.face_model or None,
+            face_enhance=self.face_enhance,
         )
 
     def _finish(self, context):

@@ -747,7 +747,7 @@ class TransferJob:
             "camera": seq.camera,
             "cache": str(seq.frames_dir),
         }
-        static = seq.camera is None or seq.camera.get("static", True)
+        static = seq.camera is None or not seq.camera.get("moving", False)
         st.summary = (
             f"plate: {100 * seq.seen_fraction:.1f}% seen, {100 * seq.inpainted_fraction:.2f}% inpainted, "
             f"camera {'static' if static else 'MOVING (the plate will smear)'}"

@@ -518,3 +518,56 @@ def test_surface_catchers_render_only_while_the_person_stands_on_them(doasido):
     assert [f for f, v in zip(range(1, 21), seen, strict=True) if v] == list(range(5, 12))
     tf._key_visibility(ob, np.ones(20, bool), 1)  # on every frame: no keys at all
     assert ob.animation_data is None and not ob.hide_render
+
+
+def test_a_target_filmed_small_is_warned_about(doasido):
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import transfer as tf
+
+    def track(height_px, frames=5):
+        kp = np.zeros((frames, 33, 2))
+        kp[:, :, 1] = np.linspace(100.0, 100.0 + height_px, 33)
+        return SimpleNamespace(keypoints_2d=kp, visibility=np.ones((frames, 33)), lost=np.zeros(frames, bool))
+
+    job = tf.TransferJob.__new__(tf.TransferJob)
+    job.footage = SimpleNamespace(height=994)
+    job._render_numbers = {"resolution": [1280, 720]}
+    job.track = track(600.0)  # the source person: 600 px of 994, so 435 px in the 720p output
+    job.status = {"target": tf.StageStatus("target", numbers={"person_height_px": [150.0, 200.0]})}
+    (warning,) = job._resolution_warnings()
+    assert "200 px tall in its video but 435 px in the output" in warning
+    job.status["target"].numbers["person_height_px"] = [400.0]  # 435 / 400 < 1.5: sharp enough
+    assert job._resolution_warnings() == []
+
+
+def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers import plate
+
+    moving = "the camera moves (40 px over the clip): the background plate will smear; use a tripod"
+    seq = SimpleNamespace(
+        warnings=(moving,), cached=False, seen_fraction=1.0, inpainted_fraction=0.0,
+        camera={"moving": True, "drift_px": 40.0}, frames_dir=Path("/nowhere"),
+    )  # fmt: skip
+
+    class FakePlateJob:
+        def __init__(self, *args, **kwargs):
+            self.result = seq
+
+        def steps(self):
+            yield SimpleNamespace(fraction=1.0)
+
+    monkeypatch.setattr(plate, "PlateSequenceJob", FakePlateJob)
+    monkeypatch.setattr(plate, "actor_masks", lambda *a, **k: None)
+    job = tf.TransferJob.__new__(tf.TransferJob)
+    job.footage = SimpleNamespace(width=64, height=48)
+    job.track = SimpleNamespace(masks=np.zeros((2, 12, 16), np.uint8))
+    job.cancelled, job.progress, job.warnings = tf.threading.Event(), 0.0, []
+    job._source_silhouettes = lambda context: None
+    st = tf.StageStatus("plate")
+    list(job._plate(bpy.context, st))
+    assert job.warnings == [moving]
+    assert "MOVING (the plate will smear)" in st.summary

@@ -27,7 +27,7 @@ import dataclasses
 import importlib
 import json
 import os
-import platform
+import runpy
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -35,6 +35,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 #: Heel and toe-tip markers per foot (OpenSim gait2354 names).
 FOOT_MARKERS = {"right": ("R.Heel", "R.Toe.Tip"), "left": ("L.Heel", "L.Toe.Tip")}
@@ -105,21 +108,7 @@ def _score_dict(s: Any) -> dict[str, Any]:
 
 
 def _machine() -> dict[str, Any]:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu_cores": os.cpu_count(),
-        "cpu": cpu,
-        "gpu": None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-    }
+    return _COMMON["machine_info"](numpy=np.__version__)
 
 
 def run(pkg: Any, args: argparse.Namespace) -> dict[str, Any]:
@@ -130,11 +119,7 @@ def run(pkg: Any, args: argparse.Namespace) -> dict[str, Any]:
     """
     errors, contacts = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.contacts")
     out_dir = Path(args.out)
-    report_path = out_dir / "report.json"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise errors.OutputError(f"{out_dir} is a file: --out takes a folder")
-    if report_path.exists() and not args.overwrite:
-        raise errors.OutputError(f"{report_path} exists: pass --overwrite to replace it")
+    report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     t0 = time.perf_counter()
     trc = contacts.read_trc(args.trc)
     grf = contacts.read_mot(args.grf)

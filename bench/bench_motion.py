@@ -37,13 +37,16 @@ import importlib
 import json
 import math
 import os
-import platform
+import runpy
 import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 #: The common joint set (SMPL names); BlazePose landmark indices of the same joints follow.
 EVAL_JOINTS = (
@@ -374,23 +377,9 @@ def _machine():
     import bpy
     import onnxruntime
 
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu_cores": os.cpu_count(),
-        "cpu": cpu,
-        "gpu": None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "onnxruntime": onnxruntime.__version__,
-        "blender": bpy.app.version_string,
-    }
+    return _COMMON["machine_info"](
+        numpy=np.__version__, onnxruntime=onnxruntime.__version__, blender=bpy.app.version_string
+    )
 
 
 def _commit():

@@ -31,7 +31,7 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
+import runpy
 import statistics
 import sys
 import time
@@ -43,6 +43,9 @@ import numpy as np
 
 from solvers import plate as pl
 from solvers import video
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 DEFAULT_VIDEO = Path(__file__).resolve().parents[1] / "../shared/data/video/sports2d/demo.mp4"
 SHARED_VIDEO = Path("/work/shared/data/video/sports2d/demo.mp4")
@@ -64,23 +67,11 @@ PSNR_CAP_DB = 99.0
 
 
 def _machine() -> dict[str, Any]:
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu_cores": os.cpu_count(),
-        "cpu": cpu,
-        "gpu": None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "opencv": cv2.__version__,
-        "load_average_at_start": os.getloadavg() if hasattr(os, "getloadavg") else None,
-    }
+    return _COMMON["machine_info"](
+        numpy=np.__version__,
+        opencv=cv2.__version__,
+        load_average_at_start=os.getloadavg() if hasattr(os, "getloadavg") else None,
+    )
 
 
 def _ms(samples: list[float]) -> dict[str, float]:

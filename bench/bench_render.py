@@ -28,7 +28,6 @@ import importlib
 import json
 import math
 import os
-import platform
 import runpy
 import sys
 import time
@@ -37,6 +36,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_VIDEO = Path("/work/shared/data/video/sports2d/demo.mp4")
@@ -80,22 +82,7 @@ def _sub(pkg: Any, name: str) -> Any:
 def _machine() -> dict[str, Any]:
     import bpy
 
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "cpu_cores": os.cpu_count(),
-        "cpu": cpu,
-        "gpu": None,
-        "python": platform.python_version(),
-        "blender": bpy.app.version_string,
-        "numpy": np.__version__,
-    }
+    return _COMMON["machine_info"](blender=bpy.app.version_string, numpy=np.__version__)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -27,11 +27,15 @@ import importlib
 import json
 import os
 import platform
+import runpy
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 FPS = 30.0
 
@@ -114,11 +118,7 @@ def run(pkg: Any, args: Any) -> dict:
     if path.suffix.lower() != ".bvh":
         raise errors.SolverInputError(f"{path}: the motion must be a .bvh file")
     out_dir = Path(args.out)
-    report_path = out_dir / "report.json"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise errors.OutputError(f"{out_dir} is a file: --out takes a folder")
-    if report_path.exists() and not args.overwrite:
-        raise errors.OutputError(f"{report_path} exists: pass --overwrite to replace it")
+    report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     model = mh.MakeHumanBody()
     target_shape = model.shape_default.copy()
     if args.target_shape:

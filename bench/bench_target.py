@@ -32,12 +32,16 @@ from __future__ import annotations
 
 import importlib
 import math
+import runpy
 import shutil
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 FPS = 30.0
 DEFAULT_SHAPE = "gender=0.15,age=0.5,muscle=0.4,weight=0.7,height=0.25,proportions=0.5"
@@ -323,11 +327,7 @@ def run(pkg: Any, args: Any) -> dict:
     target = _sub(pkg, "doasido_addon.target")
     video_mod = _sub(pkg, "solvers.video")
     out_dir = Path(args.out)
-    report_path = out_dir / "report.json"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise errors.OutputError(f"{out_dir} is a file: --out takes a folder")
-    if report_path.exists() and not args.overwrite:
-        raise errors.OutputError(f"{report_path} exists: pass --overwrite to replace it")
+    report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     if args.frames < 8:
         raise errors.SolverInputError(f"--frames {args.frames}: a turnaround needs at least 8")
     shape = parse_shape(mh, errors, args.shape)

@@ -675,39 +675,6 @@ def render_silhouette(
                 ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= -1e-9
             out[py[ok], px[ok]] = 255
     return out
-    p = project(k_matrix, v)[f] - 0.5  # (T, 3, 2) pixel-index coordinates (pixel centres at integers)
-    lo = np.ceil(p.min(axis=1) - 1e-9).astype(np.int64)
-    hi = np.floor(p.max(axis=1) + 1e-9).astype(np.int64)
-    lo = np.maximum(lo, 0)
-    hi = np.minimum(hi, [w - 1, h - 1])
-    area = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (
-        p[:, 2, 0] - p[:, 0, 0]
-    )
-    keep = np.all(hi >= lo, axis=1) & (np.abs(area) > 1e-12)
-    p, lo, hi, area = p[keep], lo[keep], hi[keep], area[keep]
-    flip = area < 0
-    p[flip] = p[flip][:, [0, 2, 1]]  # counter-clockwise in (x right, y down) index coordinates
-    ext = hi - lo + 1  # (T, 2) bounding-box width, height in pixels
-    side = ext.max(axis=1)
-    for lo_side, hi_side in ((1, 1), (2, 2), (3, 4), (5, 8), (9, 16), (17, 64), (65, 1 << 30)):
-        sel = np.flatnonzero((side >= lo_side) & (side <= hi_side))
-        if sel.size == 0:
-            continue
-        m = int(side[sel].max())
-        oy, ox = np.divmod(np.arange(m * m), m)
-        step = max(1, 2_000_000 // (m * m))
-        for s0 in range(0, sel.size, step):
-            idx = sel[s0 : s0 + step]
-            px = lo[idx, 0, None] + ox[None]
-            py = lo[idx, 1, None] + oy[None]
-            ok = (ox[None] < ext[idx, 0, None]) & (oy[None] < ext[idx, 1, None])
-            t = p[idx]
-            for a, b in ((0, 1), (1, 2), (2, 0)):
-                ax, ay = t[:, a, 0, None], t[:, a, 1, None]
-                bx, by = t[:, b, 0, None], t[:, b, 1, None]
-                ok &= (bx - ax) * (py - ay) - (by - ay) * (px - ax) >= -1e-9
-            out[py[ok], px[ok]] = 255
-    return out
 
 
 def _facing(v_cam: FloatArray, faces: npt.NDArray[np.int64]) -> BoolArray:

@@ -31,7 +31,9 @@ Run: ``.venv/bin/python doasido_addon/batch.py bench-target --out DIR [--shape g
 from __future__ import annotations
 
 import importlib
+import inspect
 import math
+import re
 import runpy
 import shutil
 import time
@@ -91,6 +93,17 @@ def parse_shape(mh: Any, errors: Any, text: str) -> np.ndarray:
         except ValueError:
             raise errors.SolverInputError(f"--shape: '{item}' needs a number, e.g. height=0.3") from None
     return shape
+
+
+def parse_size(errors: Any, text: str) -> tuple[int, int]:
+    """``"WxH"`` -> (W, H) image pixels; a one-line SolverInputError when malformed or out of range."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if m is None:
+        raise errors.SolverInputError(f"--size {text!r}: give WIDTHxHEIGHT in pixels, e.g. 540x960")
+    w, h = int(m.group(1)), int(m.group(2))
+    if not (128 <= w <= 4096 and 128 <= h <= 4096):
+        raise errors.SolverInputError(f"--size {text}: width and height must be 128-4096 pixels")
+    return w, h
 
 
 def turnaround_pose(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -331,9 +344,9 @@ def run(pkg: Any, args: Any) -> dict:
     if args.frames < 8:
         raise errors.SolverInputError(f"--frames {args.frames}: a turnaround needs at least 8")
     shape = parse_shape(mh, errors, args.shape)
+    size = parse_size(errors, args.size)  # portrait by default, like a phone: the body fills the height
     _load_bench_motion()
     out_dir.mkdir(parents=True, exist_ok=True)
-    size = (540, 960)  # portrait, like a phone filming a person: the body fills most of the height
     t0 = time.perf_counter()
     video, masks, truth = render_turnaround(pkg, out_dir, shape, int(args.frames), size, int(args.samples))
     render_s = time.perf_counter() - t0
@@ -357,6 +370,7 @@ def run(pkg: Any, args: Any) -> dict:
             os.environ["XDG_CACHE_HOME"] = old
         shutil.rmtree(cache, ignore_errors=True)
     given, est = runs["height_given"], runs["height_estimated"]
+    enhance_default = bool(inspect.signature(target.BuildTargetJob).parameters["face_enhance"].default)
     report: dict[str, Any] = {
         "command": "bench-target",
         "frames": int(args.frames),
@@ -375,7 +389,12 @@ def run(pkg: Any, args: Any) -> dict:
             "silhouette_iou_ge_0.9": given["silhouette_iou"] >= 0.9,
             "texture_ssim_ge_0.8": given["texture_ssim"] >= 0.8,
             "face_step_raises_ssim": given.get("face_ssim_after", 0.0) > given.get("face_ssim_before", 1.0),
+            # the issue's face goal: the enhancement raises face SSIM, or it is off by default
+            "face_step_raises_ssim_or_is_off": (
+                given.get("face_ssim_after", 0.0) > given.get("face_ssim_before", 1.0) or not enhance_default
+            ),
         },
+        "face_enhance_default": enhance_default,
     }
     part = out_dir / ".report.part.json"
     part.write_text(json.dumps(report, indent=2) + "\n")

@@ -154,6 +154,9 @@ def build_parser():
     bt.add_argument(
         "--face-enhance", action="store_true", help="also sharpen the fused face (off: see BENCHMARKS)"
     )
+    bt.add_argument(
+        "--offsets", action="store_true", help="also fit free-form offsets to the silhouettes (clothing)"
+    )
     bt.add_argument("--out", required=True, type=Path, help="output .blend (the texture PNG goes beside it)")
     bt.add_argument("--overwrite", action="store_true", help="replace existing output files")
     rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
@@ -203,6 +206,9 @@ def build_parser():
     )
     bg.add_argument("--frames", type=int, default=48, help="frames of the turnaround (default 48)")
     bg.add_argument("--samples", type=int, default=8, help="Cycles samples (default 8)")
+    bg.add_argument(
+        "--size", default="540x960", help="clip size WxH in pixels (default 540x960, a portrait phone clip)"
+    )
     bg.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
     br = sub.add_parser(
         "bench-retarget", help="retarget a BVH onto another body: our solver vs the naive copy"
@@ -615,14 +621,24 @@ def cmd_build_target(pkg, args):
     job = target.BuildTargetJob(
         args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
         texture_size=args.texture_size, face_model=args.face_model, face_enhance=args.face_enhance,
+        offsets=args.offsets,
     )  # fmt: skip
-    for _ in job.steps():
+    for _ in job.steps():  # every input check runs here: a bad input stops before anything is written
         pass
-    _new_scene()
-    arm, summary = target.apply_target(bpy.context, job, tex_path)
-    render.save_blend(args.out)
     build = job.result
+    for w in build.warnings:
+        sys.stderr.write(f"doasido: warning: {w}\n")
+    _new_scene()
+    tex_existed = tex_path.exists()
+    try:
+        arm, summary = target.apply_target(bpy.context, job, tex_path)
+        render.save_blend(args.out)
+    except BaseException:
+        if not tex_existed:  # no texture left behind without its .blend
+            tex_path.unlink(missing_ok=True)
+        raise
     fit = build.fit
+    off_max = None if fit.offsets is None else round(float(((fit.offsets**2).sum(axis=1) ** 0.5).max()), 4)
     return {
         "command": "build-target",
         "videos": [str(Path(v).resolve()) for v in args.video],
@@ -644,7 +660,10 @@ def cmd_build_target(pkg, args):
         "texture_unseen_fraction": round(float(build.texture.unseen_fraction), 4),
         "face_fused": build.face is not None,
         "face_enhanced": build.face is not None and build.face_enhance,
+        "offsets_max_m": off_max,
+        "offsets_s": round(fit.timings_s["offsets"], 3) if "offsets" in fit.timings_s else None,
         "warnings": build.warnings,
+        "input_checks": [v.summary() for v in build.checks.views] if build.checks is not None else None,
         "timings_s": {k: round(v, 3) for k, v in build.timings.items()},
         "summary": summary,
         "armature": arm.name,

@@ -26,6 +26,10 @@ from .props import SHAPE_SLIDERS
 
 #: Slider names, in the order of solvers.makehuman.SHAPE_NAMES (a test checks they agree).
 SHAPE_NAMES = tuple(name for name, _label, _desc in SHAPE_SLIDERS)
+#: Mesh attribute (POINT, FLOAT_VECTOR; metres, body space) holding a body's kept free-form offsets (the
+#: target fit's clothing and hair, solvers.target_offsets). :func:`rebuild_body` adds it to the shaped rest
+#: vertices, so the shape sliders keep working: the same per-vertex displacement rides on the new shape.
+OFFSETS_ATTRIBUTE = "doasido_offsets"
 
 _suspended = 0
 _models: dict = {}
@@ -180,6 +184,9 @@ def remove_body(arm):
 def rebuild_body(arm, context=None):
     """Re-shape a body in place from its sliders: mesh rest coordinates and rest joints.
 
+    Kept free-form offsets (:data:`OFFSETS_ATTRIBUTE`, :func:`set_offsets`) are added to the new rest
+    vertices.
+
     The soles stay on the same ground: the armature moves along its body-space Y by the change of
     the rest floor offset.
 
@@ -194,7 +201,7 @@ def rebuild_body(arm, context=None):
         raise SceneError(f"body '{arm.name}' has lost its mesh: delete it and click Add Body again")
     model = get_model(context)
     rest = model.rest(shape_of(arm))
-    bridge.set_vertex_coordinates(mesh.data, rest.vertices)
+    bridge.set_vertex_coordinates(mesh.data, offset_rest(rest, offsets_of(arm)).vertices)
     bridge.set_rest_joints(arm, JOINT_NAMES, rest.joints)
     old = float(arm.get("doasido_rest_floor", rest.floor_offset))
     arm.location += arm.matrix_basis.to_3x3() @ Vector((0.0, old - rest.floor_offset, 0.0))
@@ -202,6 +209,44 @@ def rebuild_body(arm, context=None):
     arm.doasido.standing_height = rest.standing_height
     arm.doasido.status = f"Shape rebuilt: {rest.standing_height:.3f} m"
     return rest
+
+
+def offset_rest(rest, offsets):
+    """The rest body with per-vertex offsets added ((V, 3) float, metres, body space); ``rest`` for None."""
+    if offsets is None:
+        return rest
+    from dataclasses import replace
+
+    return replace(rest, vertices=rest.vertices + np.asarray(offsets, dtype=np.float64))
+
+
+def offsets_of(arm):
+    """(V, 3) float64 metres, body space: the body's kept free-form offsets, or None."""
+    mesh = arm.doasido.mesh
+    if mesh is None or mesh.type != "MESH":
+        return None
+    return bridge.get_point_vectors(mesh.data, OFFSETS_ATTRIBUTE)
+
+
+def set_offsets(arm, offsets, context=None):
+    """Keep free-form offsets on a body (None removes them) and rebuild it; they survive slider changes.
+
+    Args:
+        arm: the body armature.
+        offsets: (V, 3) float, metres, body space (added to the shaped rest vertices), or None.
+        context: Blender context (for the body model).
+
+    Returns:
+        the new RestBody (without the offsets; the mesh carries them).
+
+    Raises:
+        SceneError: the body's mesh is missing or has another vertex count.
+    """
+    mesh = arm.doasido.mesh
+    if mesh is None or mesh.type != "MESH":
+        raise SceneError(f"body '{arm.name}' has lost its mesh: delete it and click Add Body again")
+    bridge.set_point_vectors(mesh.data, OFFSETS_ATTRIBUTE, offsets)
+    return rebuild_body(arm, context)
 
 
 def set_height(arm, height_m, context=None):

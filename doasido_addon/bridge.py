@@ -74,6 +74,45 @@ def set_vertex_coordinates(mesh, vertices):
     mesh.update()
 
 
+def get_point_vectors(mesh, name):
+    """A per-vertex float-vector attribute of a mesh as (V, 3) float64, or None when it has none.
+
+    Args:
+        mesh: ``bpy.types.Mesh``.
+        name: attribute name (POINT domain, FLOAT_VECTOR).
+    """
+    attr = mesh.attributes.get(name)
+    if attr is None or attr.domain != "POINT" or attr.data_type != "FLOAT_VECTOR":
+        return None
+    out = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    attr.data.foreach_get("vector", out)
+    return out.reshape(-1, 3).astype(np.float64)
+
+
+def set_point_vectors(mesh, name, values):
+    """Write (or, with None, remove) a per-vertex float-vector attribute of a mesh.
+
+    Args:
+        mesh: ``bpy.types.Mesh`` with V vertices.
+        name: attribute name (POINT domain, FLOAT_VECTOR).
+        values: (V, 3) float, or None to remove the attribute.
+    """
+    attr = mesh.attributes.get(name)
+    if values is None:
+        if attr is not None:
+            mesh.attributes.remove(attr)
+        return
+    v = np.asarray(values, dtype=np.float32)
+    if v.shape != (len(mesh.vertices), 3):
+        raise SceneError(f"mesh '{mesh.name}' has {len(mesh.vertices)} vertices, got {v.shape} vectors")
+    if attr is not None and (attr.domain != "POINT" or attr.data_type != "FLOAT_VECTOR"):
+        mesh.attributes.remove(attr)
+        attr = None
+    if attr is None:
+        attr = mesh.attributes.new(name, "FLOAT_VECTOR", "POINT")
+    attr.data.foreach_set("vector", v.ravel())
+
+
 def set_vertex_groups(obj, names, weights):
     """Create one vertex group per joint and fill it from a sparse weight matrix.
 

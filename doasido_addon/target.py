@@ -33,8 +33,12 @@ class TargetBuild:
         face: the face fusion result (before / after enhancement), or None.
         footage: the decoded videos (solvers.video.FootageInfo), one per view.
         tracks: their pose tracks.
-        warnings: one-line messages for the user (unseen area filled, short clip…).
+        warnings: one-line messages for the user (unseen area filled, short clip, frames or views left
+            out by the input checks…).
         timings: seconds per stage.
+        face_enhance: the enhanced face was asked for.
+        checks: solvers.target_checks.InputCheck: per view the person's height, masks and identity,
+            and which views and frames were used (``footage`` and ``tracks`` hold the used views only).
     """
 
     fit: object
@@ -45,6 +49,12 @@ class TargetBuild:
     warnings: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     face_enhance: bool = False
+    checks: object = None
+
+    @property
+    def unseen_fraction(self):
+        """Fraction of the body's texels no frame saw (filled by mirroring and inpainting), [0, 1]."""
+        return float(self.texture.unseen_fraction)
 
 
 class BuildTargetJob:
@@ -61,10 +71,13 @@ class BuildTargetJob:
         face_model: optional user ONNX image-restoration model for the face (see README), or None.
         face_enhance: also sharpen the fused face (edge-preserving detail enhancement). Off by default: on
             the bench it lowers the face SSIM (BENCHMARKS.md); the registered multi-frame fusion is kept.
+        offsets: also fit free-form vertex offsets along the normals to the silhouettes (loose clothing,
+            hair; ``TargetSettings.offsets``, ``solvers.target_offsets``). Off by default; the texture is
+            then baked on, and the body built with, the offset mesh.
     """
 
     def __init__(self, videos, *, height_m=None, focal_mm=28.0, calibration=None, pose_model="full",
-                 texture_size=1024, face_model=None, face_enhance=False):  # fmt: skip
+                 texture_size=1024, face_model=None, face_enhance=False, offsets=False):  # fmt: skip
         from ..solvers.errors import SolverInputError
         from ..solvers.video import validate_video_path
 
@@ -84,6 +97,7 @@ class BuildTargetJob:
         self.texture_size = int(texture_size)
         self.face_model = None if face_model is None else Path(face_model)
         self.face_enhance = bool(face_enhance)
+        self.offsets = bool(offsets)
         if self.face_model is not None and not self.face_model.is_file():
             raise SolverInputError(
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
@@ -93,6 +107,7 @@ class BuildTargetJob:
         self.cancelled = threading.Event()
         self.result: TargetBuild | None = None
         self.error: Exception | None = None
+        self._view_index = None  # the input views fitted and baked (set by the input checks)
 
     # ------------------------------------------------------------------------------------ stages
     def _decode(self, share):
@@ -111,6 +126,7 @@ class BuildTargetJob:
         return infos
 
     def _track(self, infos, start, share):
+        """Per view the person's track, or None for a view with nobody in it (all None: an error)."""
         tracks = []
         for i, info in enumerate(infos):
             self.stage = f"tracking the person in {info.path.name}"
@@ -118,28 +134,104 @@ class BuildTargetJob:
             def progress(frac, i=i):
                 self.progress = start + share * (i + frac) / len(infos)
 
-            track = pose_track(info.frames_dir, info.n_frames, info.hash, info.fps, self.pose_model,
-                               progress=progress, cancelled=self.cancelled)  # fmt: skip
+            try:
+                track = pose_track(info.frames_dir, info.n_frames, info.hash, info.fps, self.pose_model,
+                                   progress=progress, cancelled=self.cancelled)  # fmt: skip
+            except TrackingError:  # nobody plausible in the clip (its pin advice does not apply here)
+                track = False
             if track is None:
                 return None
-            if not np.any(~track.lost):
-                raise TrackingError(f"no person found in {info.path.name}: film the target person")
-            tracks.append(track)
+            tracks.append(track if track is not False and np.any(~track.lost) else None)
+        if all(t is None for t in tracks):
+            names = ", ".join(i.path.name for i in infos)
+            raise TrackingError(
+                f"no person found in {names}: film the target person, whole and upright, from the first "
+                "frames on"
+            )
         return tracks
+
+    def _check(self, infos, tracks):
+        """The input checks (``solvers.target_checks``) before anything is fitted or built.
+
+        Returns:
+            (infos, tracks) of the views used, the tracks with the frames left out marked lost and their
+            masks cleared (so the fit and the bake skip them); the warnings; the InputCheck.
+        """
+        from dataclasses import replace
+
+        from ..solvers.target_checks import ViewInput, check_views
+
+        inputs = []
+        for info, t in zip(infos, tracks, strict=True):
+            if t is None:  # nobody in this view: no frames to check
+                kp, vis, valid = np.zeros((0, 33, 2)), np.zeros((0, 33)), np.zeros(0, dtype=bool)
+                masks, scale = np.zeros((0, 8, 8), np.uint8), 1.0
+            else:
+                kp, vis, valid, masks, scale = t.keypoints_2d, t.visibility, ~t.lost, t.masks, t.mask_scale
+            inputs.append(ViewInput(info.path.name, kp, vis, valid, masks, scale, info.fps))
+
+        def descriptors(i, frames):
+            self.stage = f"checking the person in {infos[i].path.name}"
+            return self._descriptors(infos[i], tracks[i], frames)
+
+        check = check_views(inputs, descriptors)
+        used = list(check.used)
+        kept = []
+        for i in used:
+            t, keep = tracks[i], check.views[i].keep
+            masks = np.where(keep[:, None, None], t.masks, 0).astype(np.uint8)
+            kept.append(replace(t, lost=~keep, masks=masks))
+        self._view_index = used
+        return [infos[i] for i in used], kept, list(check.warnings), check
+
+    def _descriptors(self, info, track, frames):
+        """(n, 2, 128) appearance of the person in ``frames`` (0-based), read at the masks' resolution."""
+        import cv2
+
+        from ..solvers.errors import FootageError
+        from ..solvers.target_checks import appearance_descriptor
+        from ..solvers.video import frame_name
+
+        h, w = track.masks.shape[1:]
+        reduce = max(r for r in (1, 2, 4, 8) if r <= 1.0 / track.mask_scale + 1e-6)
+        flag = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                8: cv2.IMREAD_REDUCED_COLOR_8}[reduce]  # fmt: skip
+        out = np.full((len(frames), 2, 128), np.nan)
+        for n, f in enumerate(frames):
+            if self.cancelled.is_set():
+                break
+            img = cv2.imread(str(Path(info.frames_dir) / frame_name(int(f) + 1)), flag)
+            if img is None:
+                raise FootageError(
+                    f"frame {int(f) + 1} of {info.frames_dir} is unreadable: import the video again"
+                )
+            if img.shape[:2] != (h, w):
+                img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+            out[n] = appearance_descriptor(img, track.masks[f], track.keypoints_2d[f] * track.mask_scale)
+        return out
 
     def steps(self):
         """Run, yielding between stages; sets :attr:`result` (or stops early when cancelled)."""
         t = {"start": time.perf_counter()}
+        self._view_index = None
         infos = self._decode(0.15)
         yield self.progress
         if infos is None:
             return
         t["decode"] = time.perf_counter()
+        self._cameras(infos)  # a calibration that does not match the videos fails before the tracking
         tracks = self._track(infos, 0.15, 0.45)
         yield self.progress
         if tracks is None:
             return
         t["track"] = time.perf_counter()
+        self.stage = "checking the input"
+        infos, tracks, check_warnings, checks = self._check(infos, tracks)
+        self.progress = 0.62
+        yield self.progress
+        if self.cancelled.is_set():
+            return
+        t["check"] = time.perf_counter()
         self.stage = "fitting the body shape"
         fit, views = self._fit(infos, tracks)
         self.progress = 0.8
@@ -153,10 +245,12 @@ class BuildTargetJob:
         timings = {
             "decode_s": t["decode"] - t["start"],
             "track_s": t["track"] - t["decode"],
-            "fit_s": t["fit"] - t["track"],
+            "check_s": t["check"] - t["track"],
+            "fit_s": t["fit"] - t["check"],
             "texture_s": t["bake"] - t["fit"],
         }
-        self.result = TargetBuild(fit, texture, face, infos, tracks, warnings, timings, self.face_enhance)
+        self.result = TargetBuild(fit, texture, face, infos, tracks, check_warnings + warnings, timings,
+                                  self.face_enhance, checks)  # fmt: skip
         self.progress = 1.0
         yield self.progress
 
@@ -174,11 +268,13 @@ class BuildTargetJob:
         from ..solvers.multiview import parse_qca
 
         cams = parse_qca(self.calibration)
-        if len(cams) != len(infos):
+        if len(cams) != len(self.videos):
             raise SolverInputError(
-                f"{self.calibration.name} has {len(cams)} cameras for {len(infos)} videos: "
+                f"{self.calibration.name} has {len(cams)} cameras for {len(self.videos)} videos: "
                 "give one video per camera, in the calibration's order"
             )
+        if self._view_index is not None:  # views the input checks left out have no camera here
+            cams = [cams[i] for i in self._view_index]
         out = []
         for cam, info in zip(cams, infos, strict=True):
             # The calibrated field of view may be padded by a few pixels (Pose2Sim: 1088 for 1080 wide).
@@ -199,7 +295,7 @@ class BuildTargetJob:
         from dataclasses import replace
 
         from ..solvers.multiview import undistort_pixels
-        from ..solvers.target_shape import TargetView, fit_target_shape
+        from ..solvers.target_shape import TargetSettings, TargetView, fit_target_shape
 
         self._cams = self._cameras(infos)
         views = []
@@ -208,34 +304,36 @@ class BuildTargetJob:
             if cam is not None:
                 view = replace(view, keypoints=undistort_pixels(cam, view.keypoints))
             views.append(view)
-        fit = fit_target_shape(body.get_model(), views, height_m=self.height_m)
+        settings = TargetSettings(offsets=True) if self.offsets else None
+        fit = fit_target_shape(body.get_model(), views, height_m=self.height_m, settings=settings)
         return fit, views
 
     def _bake(self, infos, tracks, fit, views):
         import cv2
 
+        from ..solvers.target_checks import unseen_warning
         from ..solvers.texture import Observation, bake_texture, fuse_face, makehuman_uv_layout
 
         model = body.get_model()
-        rest = model.rest(fit.shape)
+        rest = body.offset_rest(model.rest(fit.shape), fit.offsets)  # the free-form offsets, when fitted
         layout = makehuman_uv_layout(model, rest, size=self.texture_size)
         observations = []
         for (k, cam, _t), info, track, vf in zip(self._cams, infos, tracks, fit.views, strict=True):
             posed = model.pose(rest, vf.pose, vf.trans).vertices  # (F_sel, V, 3) fit frame
             cam_v = posed @ vf.T_cam_from_fit[:3, :3].T + vf.T_cam_from_fit[:3, 3]
+            k_fit = np.array(k, dtype=np.float64)
+            k_fit[:2, 2] += vf.principal_shift_px  # the fit's refinement of a calibrated view's centre
             for n, (img, f) in enumerate(zip(footage_frames(info, vf.frames), vf.frames, strict=True)):
                 if self.cancelled.is_set():
                     return None, None, []
                 if cam is not None:
                     img = cv2.undistort(img, cam.k_matrix, cam.distortion)
-                observations.append(Observation(cam_v[n], k, img, track.masks[f]))
+                observations.append(Observation(cam_v[n], k_fit, img, track.masks[f]))
         tex = bake_texture(layout, observations)
         warnings = []
-        if tex.unseen_fraction > 0.25:
-            warnings.append(
-                f"{100 * tex.unseen_fraction:.0f}% of the body was never seen (filled by mirroring and "
-                "inpainting): film the person from all sides for a better texture"
-            )
+        unseen = unseen_warning(tex.unseen_fraction)
+        if unseen is not None:
+            warnings.append(unseen)
         face = None
         try:
             face = fuse_face(layout, observations, tex, restore_model_path=self.face_model)
@@ -290,11 +388,11 @@ def apply_target(context, job, texture_path=None):
         f"({100 * (1 - build.texture.unseen_fraction):.0f}% seen), "
         f"{len(build.footage)} video(s), {sum(len(v.frames) for v in fit.views)} frames fitted"
     )
-    arm = apply_target_body(context, fit.shape, rgb, texture_path, summary)
+    arm = apply_target_body(context, fit.shape, rgb, texture_path, summary, offsets=fit.offsets)
     return arm, summary
 
 
-def apply_target_body(context, shape, rgb, texture_path=None, summary=""):
+def apply_target_body(context, shape, rgb, texture_path=None, summary="", offsets=None):
     """Build (or replace) the "Target" body: a doasido body of ``shape`` with ``rgb`` as its texture.
 
     Args:
@@ -303,6 +401,9 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary=""):
         rgb: (S, S, 3) uint8 RGB texture on the MakeHuman UV layout, row 0 at the top (V = 1).
         texture_path: where to write the texture PNG, or None to pack it into the .blend.
         summary: the status line stored on the body.
+        offsets: (V, 3) float free-form vertex offsets (metres, body space, ``TargetFit.offsets``) or
+            None. They are kept on the mesh as the ``body.OFFSETS_ATTRIBUTE`` attribute and re-added
+            whenever the shape sliders rebuild the body.
 
     Returns:
         The armature. On failure the scene is unchanged.
@@ -334,6 +435,8 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary=""):
             img.pack()
         objs = body.add_body(context, shape, name="Target build", color=(0.8, 0.8, 0.8))
         made += [objs.armature, objs.mesh]
+        if offsets is not None:
+            body.set_offsets(objs.armature, offsets, context)
         mat = objs.mesh.data.materials[0]
         nodes, links = mat.node_tree.nodes, mat.node_tree.links
         tex = nodes.new("ShaderNodeTexImage")

@@ -45,6 +45,12 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
         default=False,
         description="Also sharpen the fused face (off by default: it lowered face fidelity in the benchmark)",
     )
+    offsets: BoolProperty(
+        name="Fit Clothing",
+        default=False,
+        description="Also fit free-form offsets along the body's normals to the silhouettes (loose clothing, "
+        "hair); off by default: a small gain on real footage (BENCHMARKS.md)",
+    )
     face_model: StringProperty(
         name="Face Model",
         subtype="FILE_PATH",
@@ -72,6 +78,7 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
             texture_size=int(self.texture_size),
             face_model=self.face_model or None,
             face_enhance=self.face_enhance,
+            offsets=self.offsets,
         )
 
     def _finish(self, context):

@@ -60,7 +60,9 @@ Pose2Sim person (4 calibrated views, stepping about) "auto" keeps a pose per fra
 
 Solver: each frame is initialised from its keypoints alone (several headings from an A-pose, batched
 per-frame LM of :func:`solvers.motion_fit.fit_frames`, linear root translations over all its views);
-then three stages of ICP-style Gauss-Newton / Levenberg-Marquardt: keypoints with β free; keypoints and
+with synchronised calibrated views, each instant's start is instead fitted in 3D to the robust
+triangulation of its keypoints (:func:`pose_from_points`) where that reprojects them better; then three
+stages of ICP-style Gauss-Newton / Levenberg-Marquardt: keypoints with β free; keypoints and
 silhouettes with β fixed; both with β free. Each linearisation renders the model silhouettes
 (:func:`render_silhouette`), picks the contour vertices and the observed-to-model matches (held fixed
 for that step), and forms the normal equations with exact pose derivatives (skinning × FK × projection
@@ -80,8 +82,13 @@ test settings ``contour_points=150``, 8/4/10 iterations, ≈ 6-8 s a fit):
       a 1.96 m one differ by 3.4 mm after scaling): give the height, or use calibrated views;
     * two calibrated views, 6 frames, height not given: height within 0.4 cm, vertex error 0.9-1.7 mm.
 
-Not done: free-form vertex offsets for clothing or hair (``TargetFit.offsets`` is None); lens
-distortion (undistort the keypoints and masks first).
+Free-form offsets (``TargetSettings.offsets``, off by default): after the shape stage, a scalar offset
+per rest vertex along its normal is fitted to the silhouettes with the shape and poses held
+(:func:`solvers.target_offsets.fit_offsets`: contour chamfer, Laplacian, left/right symmetry and
+magnitude terms), for loose clothing and hair; ``TargetFit.offsets`` then holds them and the views'
+silhouette IoU is that of the body with them.
+
+Not done: lens distortion (undistort the keypoints and masks first).
 """
 
 from __future__ import annotations
@@ -103,7 +110,13 @@ from scipy.spatial.transform import Rotation
 from .body_model import RestBody
 from .camera import MIN_DEPTH_M, R_CAM_FROM_BODY, project
 from .errors import SolverInputError, TrackingError
-from .kinematic_jacobian import AttachedPoints, ancestors, attached_positions, so3_left_jacobian
+from .kinematic_jacobian import (
+    AttachedPoints,
+    ancestors,
+    attached_positions,
+    point_jacobian,
+    so3_left_jacobian,
+)
 from .kinematics import FKResult, FloatArray, forward_kinematics
 from .landmarks import N_LANDMARKS, makehuman_correspondence
 from .makehuman import SHAPE_NAMES, MakeHumanBody
@@ -207,6 +220,25 @@ class TargetSettings:
         iterations: stage 3, keypoints and silhouettes, shape free.
         sigma_keypoint_px: keypoint error that counts as one unit, image pixels.
         sigma_silhouette_px: contour distance that counts as one unit, image pixels.
+        refine_principal_point: in a synchronised group of three or more calibrated views, shift each
+            view's principal point by the median of its keypoint residuals (``principal_rounds`` times
+            in the keypoint stage, once more after the pose stage): one body in the world cannot explain
+            a view being off by a constant image offset, its calibration can. Only part of the shifts is
+            observable (a shift common to all views is the body moving up or turning; with cameras
+            round the person, sideways shifts are the body moving across the floor); the body takes the
+            rest, so the shifts are not calibration corrections to reuse. On the Pose2Sim views it raised
+            the four views' IoU from 0.78/0.88/0.76/0.89 to 0.91/0.90/0.89/0.90 (BENCHMARKS.md). Never done
+            for one or two views.
+        principal_rounds: rounds of (shift by the median residuals, refit the keypoint stage) before
+            the pose stage; one more shift follows the pose stage. One round left 9 px of a synthetic
+            9 px error spread over all three views.
+        max_principal_shift: the shift is clipped to this fraction of the image's longer side.
+        sigma_reference_px: the two σ above are for a person this tall in the image (median vertical
+            extent of the visible keypoints, eyes to heels, over the views' tracked frames); a taller
+            person scales both up in proportion (BlazePose runs on a crop of the person, so its errors
+            grow with the person's size), never down. None: the σ are absolute. On the bench-target
+            turnaround at 1080×1920 (a person 825 px tall) the unscaled σ gave IoU 0.880 and +147 mm of
+            height error without the height, scaled 0.906 and −60 mm (at 540×960: 0.948, −64 mm).
         robust_keypoint: Cauchy scale of the keypoint term, in σ units (3 let a leg stay crossed in a
             back view, IoU 0.61; 6 did not).
         robust_silhouette: Cauchy scale of the silhouette terms, in σ units.
@@ -225,6 +257,26 @@ class TargetSettings:
         fix_label_swaps: relabel the frames whose left/right landmark labels are swapped
             (:func:`resolve_label_swaps`) before fitting; without it the back views of a turnaround fit a
             body turned round (regression for #5).
+        swap_cross_view: with two or more synchronised calibrated views, choose those views' labels in
+            their common frames by agreement across the views
+            (:func:`solvers.multiview.resolve_label_agreement`: the labelling that triangulates
+            consistently); the single-view resolver keeps the cells it cannot decide (a frame seen by one
+            view, a half seen side-on). On the Pose2Sim person (4 views, no height) it relabelled 26 of
+            cam02's frames 41-74, where BlazePose swaps left and right almost every frame and the
+            single-view resolver declines: cam02's keypoint RMS 161 -> 38 px, the other views' 50.6 /
+            39.6 / 44.7 -> 42.6 / 36.4 / 46.3 px; silhouette IoU unchanged (0.772 mean); about 8 s for
+            100 frames.
+        init_triangulated: with two or more synchronised calibrated views, initialise each instant from
+            the robust triangulation of its (relabelled) keypoints (:func:`pose_from_points`: the root by
+            Procrustes on the torso, then a per-frame LM of the landmarks onto the 3D points) where that
+            reprojects the keypoints of all views better than the best one-view fit. On the Pose2Sim
+            person (4 views, no height; issue #5) it was kept in all 24 frames: silhouette IoU per view
+            0.733 / 0.830 / 0.710 / 0.817 -> 0.777 / 0.872 / 0.741 / 0.884, keypoint RMS 42.6 / 38.4 / 36.4
+            / 46.3 -> 29.8 / 24.1 / 30.3 / 24.3 px, fitted landmarks to the triangulation 5.2 -> 4.3 cm
+            median (90th percentile 14.3 -> 8.9 cm). On 3 synthetic views of a pose far from the A-pose
+            the start's joint error fell from 121 to 11 mm (median). Without a given height the start
+            body is scaled to the triangulated limb lengths (:func:`_size_ratio`; the default-size start
+            left a 2.05 m synthetic person at 1.83 m).
         init_heading_smoothness: the initial headings' continuity weight per radian² per frame
             (:func:`choose_hypotheses`); 0 keeps each frame's best keypoint fit.
         swap_sigma: :func:`resolve_label_swaps`'s ``sigma``, torso lengths per frame; also the jitter
@@ -250,6 +302,15 @@ class TargetSettings:
             person's image height (the keypoints' median vertical extent). Measured excess: 2.7 % on the
             bench-target turnaround (held), 6.5 % on a synthetic arm raised every other frame, 11.8 % on
             the Pose2Sim person stepping about.
+        offsets: after the fit, fit free-form offsets along the rest normals to the silhouettes
+            (:func:`solvers.target_offsets.fit_offsets`, shape and poses held; it uses
+            ``sigma_silhouette_px``, ``robust_silhouette`` and ``contour_points`` too). Off by default
+            (see that module for measurements); kept only when they raise the mean silhouette IoU.
+        offset_iterations: its linearisations.
+        offset_laplacian: its Laplacian weight λ_L, per metre².
+        offset_symmetry: its left/right symmetry weight, per metre².
+        offset_magnitude: its pull towards no offset, per metre².
+        offset_max_m: the largest outward offset, metres (inward: at most a third of it).
     """
 
     max_frames: int = 24
@@ -261,6 +322,10 @@ class TargetSettings:
     iterations: int = 30
     sigma_keypoint_px: float = 4.0
     sigma_silhouette_px: float = 2.0
+    sigma_reference_px: float | None = 420.0
+    refine_principal_point: bool = True
+    principal_rounds: int = 3
+    max_principal_shift: float = 0.03
     robust_keypoint: float = 6.0
     robust_silhouette: float = 3.0
     silhouette: float = 0.3
@@ -273,6 +338,8 @@ class TargetSettings:
     fit_macros: tuple[str, ...] = SHAPE_NAMES
     xtol: float = 1e-3
     fix_label_swaps: bool = True
+    swap_cross_view: bool = True
+    init_triangulated: bool = True
     init_heading_smoothness: float = 0.0
     swap_sigma: float = 0.1
     swap_cost: float = 1.0
@@ -282,6 +349,12 @@ class TargetSettings:
     temporal_translation: float = 0.0
     hold_pose: str = "auto"
     hold_tolerance: float = 0.045
+    offsets: bool = False
+    offset_iterations: int = 8
+    offset_laplacian: float = 1.0e6
+    offset_symmetry: float = 1.0e4
+    offset_magnitude: float = 10.0
+    offset_max_m: float = 0.15
 
 
 #: Joints whose rotation about their own bone :attr:`TargetSettings.twist_prior` penalises, each with the
@@ -324,6 +397,9 @@ class ViewFit:
             (over all F frames of the view), or None when ``fix_label_swaps`` was off.
         held_pose: one limb pose was shared by all of the view's fitted frames
             (:attr:`TargetSettings.hold_pose`).
+        principal_shift_px: (2,) float64 image pixels (du, dv) added to the view's principal point by
+            :attr:`TargetSettings.refine_principal_point` (zeros when not refined): the fitted body
+            projects through ``K`` with ``K[0, 2] += du``, ``K[1, 2] += dv``.
     """
 
     frames: IntArray
@@ -335,6 +411,7 @@ class ViewFit:
     keypoint_rms_px: float
     label_swaps: LabelSwaps | None = None
     held_pose: bool = False
+    principal_shift_px: FloatArray = field(default_factory=lambda: np.zeros(2))
 
 
 @dataclass(frozen=True)
@@ -345,13 +422,15 @@ class TargetFit:
         shape: (6,) float64 β, MakeHuman macros in [0, 1] (order of ``SHAPE_NAMES``).
         height_m: standing height of that body, metres.
         views: per input view, its fitted poses and quality.
-        offsets: (V, 3) float64 metres, rest-space free-form vertex offsets, or None (not fitted).
+        offsets: (V, 3) float64 metres, rest body space: free-form vertex offsets to add to
+            ``model.rest(shape).vertices``, or None (not asked for, or dropped because they lowered the
+            silhouette IoU).
         status: how the last stage ended (MAX_ITERATIONS is usual: the re-matched contours keep the
             steps from shrinking below ``xtol``; FAILED on non-finite parameters).
         iterations: linearisations of the three stages together.
         cost: robust objective at the end of the last stage (unitless).
         timings_s: seconds per stage: "select", "init", "keypoints", "pose", "shape", "metrics",
-            "total".
+            ("offsets" when fitted), "total".
     """
 
     shape: FloatArray
@@ -2091,9 +2170,342 @@ def _linear_translation(
         trans[blk] = np.linalg.lstsq(a, b, rcond=None)[0]
 
 
+def _block_keypoint_cost(
+    units: list[_Unit],
+    lms: _Landmarks,
+    rest: RestBody,
+    pose: FloatArray,
+    trans: FloatArray,
+    st: TargetSettings,
+) -> FloatArray:
+    """(B,) robust keypoint cost of each pose block over all of its views (the init's Cauchy, σ units)."""
+    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
+    p = attached_positions(fk, _attached(lms, rest))  # (B, P, 3)
+    c2 = st.robust_keypoint**2
+    out = np.zeros(pose.shape[0])
+    for un in units:
+        uv = project(un.k_matrix, p[un.block] @ un.R_cam_from_fit.T + un.t_cam_from_fit)
+        e2 = np.sum((uv - un.kp) ** 2, axis=1) / st.sigma_keypoint_px**2
+        out[un.block] += float(np.sum(un.kp_weight * c2 * np.log1p(e2 / c2)))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Initialisation from triangulated keypoints (synchronised calibrated views)
+# --------------------------------------------------------------------------------------------------
+
+#: σ of :func:`pose_from_points`'s landmark-to-point residuals, metres.
+POINTS_SIGMA_M = 0.02
+#: Their Cauchy scale, in σ units.
+POINTS_ROBUST = 3.0
+#: BlazePose's shoulders and hips: the root rotation is first aligned on these (Procrustes).
+TORSO_LANDMARKS: tuple[int, ...] = (11, 12, 23, 24)
+
+
+@dataclass(frozen=True)
+class PointsFit:
+    """Per-frame poses fitted to 3D landmark positions (:func:`pose_from_points`).
+
+    Attributes:
+        pose: (n, 24, 3) float64 radians.
+        trans: (n, 3) float64 metres, the targets' frame: root translation.
+        ok: (n,) bool, the frame had enough points (3 torso points, 8 in all) and was fitted; elsewhere
+            pose and trans are zero.
+        rms_m: (n,) float64 weighted RMS distance of the landmarks to their targets, metres (NaN where
+            not ok).
+    """
+
+    pose: FloatArray
+    trans: FloatArray
+    ok: BoolArray
+    rms_m: FloatArray
+
+
+def pose_from_points(
+    rest: RestBody,
+    points: AttachedPoints,
+    targets: npt.ArrayLike,
+    weights: npt.ArrayLike,
+    torso: npt.ArrayLike,
+    *,
+    pose_prior: float = 0.1,
+    twist: tuple[IntArray, FloatArray] | None = None,
+    bounds: FloatArray | None = None,
+    iterations: int = 30,
+) -> PointsFit:
+    """Fit each frame's pose so that the body's attached points reach 3D targets (triangulated keypoints).
+
+    The root is first aligned on the torso points by Procrustes from an A-pose (no heading hypotheses
+    needed: the torso fixes it in 3D); then a batched per-frame Levenberg-Marquardt of all the points
+    (Cauchy-robust, σ = :data:`POINTS_SIGMA_M`, scale :data:`POINTS_ROBUST` σ) with a pull of the joint
+    rotations ω_1 … ω_23 towards zero and an optional twist prior, inside the joint limits.
+
+    Args:
+        rest: the rest body (its joints are the skeleton).
+        points: P attached points (body space offsets on their joints).
+        targets: (n, P, 3) float metres, the frame the pose lives in (world); NaN where unknown.
+        weights: (n, P) float >= 0, per-point weight (0 = unused).
+        torso: (T,) int indices into P of the torso points for the root alignment.
+        pose_prior: λ of the pull of ω_1 … ω_23 towards zero, per radian² (residuals in σ units).
+        twist: (joints (T,), scaled axes (T, 3)) of :func:`twist_axes`, or None.
+        bounds: (24, 3, 2) joint limits (:func:`solvers.skeleton.pose_bounds`), or None.
+        iterations: LM iterations.
+
+    Returns:
+        PointsFit.
+    """
+    tgt = np.asarray(targets, dtype=np.float64)
+    w0 = np.where(np.isfinite(tgt).all(axis=-1), np.asarray(weights, dtype=np.float64), 0.0)
+    tgt = np.nan_to_num(tgt)
+    n = tgt.shape[0]
+    tor = np.asarray(torso, dtype=np.int64)
+    ok = (np.count_nonzero(w0[:, tor] > 0, axis=1) >= 3) & (np.count_nonzero(w0 > 0, axis=1) >= 8)
+    pose = np.zeros((n, N_JOINTS, 3))
+    trans = np.zeros((n, 3))
+    rms = np.full(n, np.nan)
+    if not ok.any():
+        return PointsFit(pose, trans, ok, rms)
+    idx = np.flatnonzero(ok)
+    a_pose = _a_pose_guess(0.0)
+    ref = attached_positions(forward_kinematics(PARENTS, rest.joints, a_pose[None]), points)[0]  # (P, 3)
+    j0 = rest.joints[0]
+    for k in idx:
+        use = tor[w0[k, tor] > 0]
+        src, dst = ref[use], tgt[k, use]
+        ms, md = src.mean(axis=0), dst.mean(axis=0)
+        u, _, vt = np.linalg.svd((dst - md).T @ (src - ms))
+        r = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0]) @ vt
+        pose[k] = a_pose
+        pose[k, 0] = Rotation.from_matrix(r).as_rotvec()
+        trans[k] = md - r @ ms + r @ j0 - j0  # p = R (q - J_0) + J_0 + t for q at zero translation
+    x = np.concatenate([trans[idx], pose[idx].reshape(idx.size, -1)], axis=1)  # (m, 75)
+    w = w0[idx]
+    t_pts = tgt[idx]
+    lam_pri = np.zeros(D)
+    lam_pri[6:] = pose_prior
+    tw_j, tw_a = twist if twist is not None else (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    h_tw = np.zeros((D, D))
+    for j, a in zip(tw_j, tw_a, strict=True):
+        c = 3 + 3 * int(j) + np.arange(3)
+        h_tw[np.ix_(c, c)] += np.outer(a, a)
+    c2 = POINTS_ROBUST**2
+    lo = np.full(D, -np.inf)
+    hi = np.full(D, np.inf)
+    if bounds is not None:
+        lo[3:], hi[3:] = bounds[..., 0].ravel(), bounds[..., 1].ravel()
+
+    def state(xx: FloatArray) -> tuple[FloatArray, FloatArray, FKResult]:
+        p = xx[:, 3:].reshape(-1, N_JOINTS, 3)
+        fk = forward_kinematics(PARENTS, rest.joints, p, xx[:, :3])
+        e = (attached_positions(fk, points) - t_pts) / POINTS_SIGMA_M  # (m, P, 3)
+        e2 = np.sum(e**2, axis=-1)
+        pri = 0.5 * np.sum(lam_pri * xx**2, axis=1) + 0.5 * np.einsum("md,de,me->m", xx, h_tw, xx)
+        cost = 0.5 * np.sum(w * c2 * np.log1p(e2 / c2), axis=1) + pri
+        return cost, e, fk
+
+    cost, e, fk = state(x)
+    damp = np.full(idx.size, 1e-2)
+    for _ in range(iterations):
+        jac = point_jacobian(PARENTS, x[:, 3:].reshape(-1, N_JOINTS, 3), fk, points) / POINTS_SIGMA_M
+        wr = w / (1.0 + np.sum(e**2, axis=-1) / c2)  # (m, P) IRLS weights
+        h = np.einsum("mp,mpai,mpaj->mij", wr, jac, jac) + np.diag(lam_pri) + h_tw
+        g = np.einsum("mp,mpai,mpa->mi", wr, jac, e) + lam_pri * x + x @ h_tw
+        diag = np.maximum(np.einsum("mii->mi", h), 1e-6)
+        step = np.linalg.solve(h + damp[:, None, None] * diag[:, :, None] * np.eye(D), -g[..., None])[..., 0]
+        x_new = np.clip(x + step, lo, hi)
+        cost_new, e_new, _ = state(x_new)
+        better = cost_new < cost
+        x = np.where(better[:, None], x_new, x)
+        cost = np.where(better, cost_new, cost)
+        e = np.where(better[:, None, None], e_new, e)
+        damp = np.where(better, np.maximum(damp / 3.0, 1e-7), damp * 4.0)
+        fk = forward_kinematics(PARENTS, rest.joints, x[:, 3:].reshape(-1, N_JOINTS, 3), x[:, :3])
+        if np.all(np.abs(np.where(better[:, None], step, 0.0)) < 1e-5):
+            break
+    trans[idx] = x[:, :3]
+    pose[idx] = x[:, 3:].reshape(-1, N_JOINTS, 3)
+    d2 = np.sum(e**2, axis=-1) * POINTS_SIGMA_M**2
+    rms[idx] = np.sqrt(np.sum(w * d2, axis=1) / np.maximum(w.sum(axis=1), 1e-12))
+    return PointsFit(pose, trans, ok, rms)
+
+
+#: BlazePose landmark pairs along the limbs and the torso sides: the body size from triangulated points.
+SIZE_SEGMENTS: tuple[tuple[int, int], ...] = (
+    (11, 13), (13, 15), (12, 14), (14, 16), (23, 25), (25, 27), (24, 26), (26, 28), (11, 23), (12, 24),
+)  # fmt: skip
+
+
+def _size_ratio(points: FloatArray, lms: _Landmarks, rest: RestBody) -> float:
+    """Median ratio of triangulated segment lengths to the rest body's (NaN when none is seen).
+
+    ``points``: (n, P, 3) float64 metres, the used landmarks (``lms.ids``); NaN where not triangulated.
+    """
+    ref = _rest_array(rest)[lms.source] + lms.delta  # (P, 3)
+    pos = {int(i): k for k, i in enumerate(lms.ids)}
+    ratios = []
+    for a, b in SIZE_SEGMENTS:
+        if a in pos and b in pos:
+            ka, kb = pos[a], pos[b]
+            length = np.linalg.norm(points[:, ka] - points[:, kb], axis=-1)
+            ratios.append(length / max(float(np.linalg.norm(ref[ka] - ref[kb])), 1e-6))
+    r = np.concatenate(ratios) if ratios else np.zeros(0)
+    r = r[np.isfinite(r)]
+    return float(np.median(r)) if r.size else float("nan")
+
+
+def _triangulate_group(
+    views: tuple[TargetView, ...], g: _Group, lms: _Landmarks, st: TargetSettings
+) -> FloatArray:
+    """(n, P, 3) float64 metres, world: robust triangulation of a synchronised group's used landmarks."""
+    from .multiview import CameraCalibration, triangulate_robust
+
+    cams, kps, viss = [], [], []
+    for i in g.views:
+        v = views[i]
+        t_cam_from_world = np.asarray(v.T_cam_from_world)
+        # the keypoints are undistorted pixels (TargetView): cameras without distortion, metres
+        cams.append(
+            CameraCalibration(
+                f"view {i}",
+                v.image_size,
+                np.asarray(v.k_matrix),
+                np.zeros(5),
+                t_cam_from_world[:3, :3],
+                t_cam_from_world[:3, 3],
+            )
+        )
+        kps.append(np.asarray(v.keypoints, dtype=np.float64)[g.frames])
+        vis = np.asarray(v.visibility, dtype=np.float64)[g.frames]
+        viss.append(np.where(np.asarray(v.valid)[g.frames, None], vis, 0.0))
+    tri = triangulate_robust(
+        cams, np.stack(kps, axis=2), np.stack(viss, axis=2), min_visibility=st.min_visibility
+    )
+    out: FloatArray = tri.points[:, lms.ids]
+    return out
+
+
+def _triangulated_init(points: FloatArray, lms: _Landmarks, rest: RestBody, st: TargetSettings) -> PointsFit:
+    """:func:`pose_from_points` on a group's triangulated landmarks (n, P, 3)."""
+    torso = np.flatnonzero(np.isin(lms.ids, TORSO_LANDMARKS))
+    weights = np.broadcast_to(lms.trust, (points.shape[0], lms.ids.size))
+    return pose_from_points(
+        rest,
+        _attached(lms, rest),
+        points,
+        weights,
+        torso,
+        twist=twist_axes(rest, st.twist_prior),
+        bounds=pose_bounds() if st.joint_limits else None,
+    )
+
+
+def _use_triangulated_init(
+    points: FloatArray,
+    g: _Group,
+    blocks: IntArray,
+    units: list[_Unit],
+    lms: _Landmarks,
+    rest: RestBody,
+    st: TargetSettings,
+    pose: FloatArray,
+    trans: FloatArray,
+) -> None:
+    """Replace a synchronised group's one-view initial poses by :func:`_triangulated_init` (in place).
+
+    ``points``: (n, P, 3) the group's triangulated landmarks (:func:`_triangulate_group`).
+
+    Per frame, the triangulated start is kept where its robust keypoint cost over all the group's views
+    (:func:`_block_keypoint_cost`) is no higher than that of the one-view start (with linear root
+    translations over all views).
+    """
+    t0 = time.perf_counter()
+    fit = _triangulated_init(points, lms, rest, st)
+    old_t = trans.copy()
+    _linear_translation(units, lms, rest, pose, old_t)
+    cand_p, cand_t = pose.copy(), trans.copy()
+    cand_p[blocks[fit.ok]], cand_t[blocks[fit.ok]] = fit.pose[fit.ok], fit.trans[fit.ok]
+    c_old = _block_keypoint_cost(units, lms, rest, pose, old_t, st)[blocks]
+    c_new = _block_keypoint_cost(units, lms, rest, cand_p, cand_t, st)[blocks]
+    keep = fit.ok & (c_new <= c_old)
+    pose[blocks[keep]], trans[blocks[keep]] = fit.pose[keep], fit.trans[keep]
+    log.info(
+        "target shape: views %s, triangulated start kept in %d of %d frames (%d triangulated; landmark "
+        "RMS %.1f cm median; keypoint cost %.0f -> %.0f), %.1f s",
+        list(g.views),
+        int(keep.sum()),
+        g.frames.size,
+        int(fit.ok.sum()),
+        100.0 * float(np.nanmedian(fit.rms_m)) if fit.ok.any() else float("nan"),
+        float(c_old.sum()),
+        float(np.where(keep, c_new, c_old).sum()),
+        time.perf_counter() - t0,
+    )
+
+
 # --------------------------------------------------------------------------------------------------
 # The solve
 # --------------------------------------------------------------------------------------------------
+
+
+def _principal_shifts(
+    x: FloatArray, ctx: _Context, views: tuple[TargetView, ...], st: TargetSettings
+) -> FloatArray:
+    """(n_views, 2) float64 pixels: per view the median keypoint residual (observed − model) at x.
+
+    Clipped to ``max_principal_shift`` of the image's longer side; zeros for a view with no keypoints.
+    """
+    prob = _build_problem(x, ctx, np.zeros(S, dtype=bool), False)
+    nk = prob.kp_points.size
+    ev = _evaluate(x, prob, jac=False)
+    used = prob.kp_scale > 0
+    e = -ev.r[: 2 * nk].reshape(nk, 2) / np.where(used, prob.kp_scale, 1.0)[:, None]
+    view_of = np.array([u.view for u in ctx.units], dtype=np.int64)[prob.kp_points.unit]
+    out = np.zeros((len(views), 2))
+    for vi, v in enumerate(views):
+        sel = used & (view_of == vi)
+        if sel.sum() >= 20:
+            lim = st.max_principal_shift * max(v.image_size)
+            out[vi] = np.clip(np.median(e[sel], axis=0), -lim, lim)
+    return out
+
+
+def _shifted_k(k_matrix: npt.ArrayLike, shift_px: npt.ArrayLike) -> FloatArray:
+    """(3, 3) intrinsics with the principal point moved by ``shift_px`` (2,) pixels."""
+    k = np.array(k_matrix, dtype=np.float64)
+    k[:2, 2] += np.asarray(shift_px, dtype=np.float64)
+    return k
+
+
+def _shift_units(units: list[_Unit], shifts: FloatArray) -> list[_Unit]:
+    """The units with each view's principal point moved by ``shifts[view]`` (pixels)."""
+    return [replace(u, k_matrix=_shifted_k(u.k_matrix, shifts[u.view])) for u in units]
+
+
+def person_height_px(view: TargetView, min_visibility: float = 0.5) -> float:
+    """Median vertical extent of a view's visible keypoints over its tracked frames, pixels (0: none)."""
+    kp = np.asarray(view.keypoints)
+    vis = np.asarray(view.visibility) >= min_visibility
+    ext = [np.ptp(kp[f, vis[f], 1]) for f in np.flatnonzero(view.valid) if vis[f].sum() >= 6]
+    return float(np.median(ext)) if ext else 0.0
+
+
+def scaled_sigmas(views: tuple[TargetView, ...], settings: TargetSettings) -> TargetSettings:
+    """``settings`` with the keypoint and silhouette σ scaled to the person's image size.
+
+    See :attr:`TargetSettings.sigma_reference_px`: factor max(1, h / reference), h the median over
+    views of :func:`person_height_px`.
+    """
+    if settings.sigma_reference_px is None:
+        return settings
+    if settings.sigma_reference_px <= 0:
+        raise SolverInputError(f"sigma_reference_px must be > 0 or None, got {settings.sigma_reference_px}")
+    heights = [h for h in (person_height_px(v) for v in views) if h > 0]
+    factor = max(1.0, float(np.median(heights)) / settings.sigma_reference_px) if heights else 1.0
+    return replace(
+        settings,
+        sigma_keypoint_px=settings.sigma_keypoint_px * factor,
+        sigma_silhouette_px=settings.sigma_silhouette_px * factor,
+    )
 
 
 def fit_target_shape(
@@ -2140,7 +2552,8 @@ def fit_target_shape(
         raise SolverInputError("give at least one TargetView")
     for i, v in enumerate(views):
         _check_view(i, v)
-    views, swaps = _fix_label_swaps(views, st)
+    st = scaled_sigmas(views, st)
+    views, swaps = _fix_label_swaps(views, st, synchronized)
     if st.hold_pose not in HOLD_MODES:
         raise SolverInputError(f"hold_pose '{st.hold_pose}' is not one of {', '.join(HOLD_MODES)}")
     if min(st.twist_prior, st.temporal, st.temporal_translation) < 0:
@@ -2219,14 +2632,37 @@ def fit_target_shape(
     pose_all = np.concatenate(pose_blocks)
     trans_all = np.concatenate(trans_blocks)
     n_blocks = pose_all.shape[0]
+    # synchronised calibrated groups: start from the triangulated keypoints, the body scaled to their size
+    tri_points = {
+        gi: _triangulate_group(views, g, lms, st)
+        for gi, g in enumerate(groups)
+        if st.init_triangulated and len(g.views) >= 2
+    }
+    beta_start = beta0
+    if tri_points and height_m is None:
+        ratio = _size_ratio(np.concatenate(list(tri_points.values())), lms, rest0)
+        if np.isfinite(ratio) and ratio > 0:
+            try:
+                beta_start = model.solve_height(ratio * rest0.standing_height, beta0).shape
+                log.info(
+                    "target shape: start height %.3f m from the triangulated keypoints",
+                    ratio * rest0.standing_height,
+                )
+            except SolverInputError as err:
+                log.info("target shape: start height from the triangulation not reachable (%s)", err)
+    rest_start = model.rest(beta_start) if beta_start is not beta0 else rest0
+    for gi, pts in tri_points.items():
+        _use_triangulated_init(
+            pts, groups[gi], group_blocks[gi], units, lms, rest_start, st, pose_all, trans_all
+        )
     held = [st.hold_pose != "never" and b.size > 1 for b in group_blocks]
     pose_held = pose_all.copy()
     for blocks, h in zip(group_blocks, held, strict=True):
         if h:  # start the shared limb pose from the per-frame fits' median
             pose_held[blocks, 1:] = np.median(pose_all[blocks, 1:], axis=0)
     trans_held = trans_all.copy()
-    _linear_translation(units, lms, rest0, pose_all, trans_all)
-    _linear_translation(units, lms, rest0, pose_held, trans_held)
+    _linear_translation(units, lms, rest_start, pose_all, trans_all)
+    _linear_translation(units, lms, rest_start, pose_held, trans_held)
     scaled = np.zeros(n_blocks, dtype=bool)
     centre = np.zeros((n_blocks, 3))
     for g, blocks in zip(groups, group_blocks, strict=True):
@@ -2235,8 +2671,8 @@ def fit_target_shape(
             scaled[blocks] = True
             centre[blocks] = -t_cf[:3, :3].T @ t_cf[:3, 3]
     h_ref = rest0.standing_height
-    x = pack(beta0, pose_all, _block_parameters(trans_all, rest0, scaled, centre, h_ref))
-    x_held = pack(beta0, pose_held, _block_parameters(trans_held, rest0, scaled, centre, h_ref))
+    x = pack(beta_start, pose_all, _block_parameters(trans_all, rest_start, scaled, centre, h_ref))
+    x_held = pack(beta_start, pose_held, _block_parameters(trans_held, rest_start, scaled, centre, h_ref))
     timings["init"] = time.perf_counter() - t0
 
     tw_joints, tw_axes = twist_axes(rest0, st.twist_prior)
@@ -2294,8 +2730,31 @@ def fit_target_shape(
         x, n_kp, _, _ = _lm(x, context(held), free, False, st.keypoint_iterations)
     ctx = context(held)
     timings["keypoints"] = time.perf_counter() - t0
+    shifts = np.zeros((len(views), 2))
+    refine = st.refine_principal_point and any(
+        len(g.views) >= 3 and all(views[vi].T_cam_from_world is not None for vi in g.views) for g in groups
+    )
+    if refine:
+        refinable = np.zeros(len(views), dtype=bool)
+        for g in groups:
+            if len(g.views) >= 3:
+                refinable[list(g.views)] = True
+        for _ in range(st.principal_rounds):  # alternate: shift by the residuals, refit the keypoints
+            step = _principal_shifts(x, ctx, views, st) * refinable[:, None]
+            shifts += step
+            units = _shift_units(units, step)
+            ctx = context(held)
+            x, n_more, _, _ = _lm(x, ctx, free, False, st.keypoint_iterations)
+            n_kp += n_more
     t0 = time.perf_counter()
     x, n_pose, _, _ = _lm(x, ctx, np.zeros(S, dtype=bool), True, st.pose_iterations)
+    if refine:
+        lim = st.max_principal_shift * np.array([max(v.image_size) for v in views])[:, None]
+        step = np.clip(shifts + _principal_shifts(x, ctx, views, st), -lim, lim) * refinable[:, None] - shifts
+        shifts += step
+        units = _shift_units(units, step)
+        ctx = context(held)
+        log.info("target shape: principal points shifted by %s px", np.round(shifts, 1).tolist())
     timings["pose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     x, n_shape, converged, cost = _lm(x, ctx, free, True, st.iterations)
@@ -2348,15 +2807,47 @@ def fit_target_shape(
                     keypoint_rms_px=float(np.sqrt(err2 / wsum)) if wsum > 0 else float("nan"),
                     label_swaps=swaps[vi],
                     held_pose=held[gi_group],
+                    principal_shift_px=shifts[vi].copy(),
                 )
             )
     timings["metrics"] = time.perf_counter() - t0
+    offsets = None
+    if st.offsets:
+        from .target_offsets import OffsetSettings, fit_offsets  # target_offsets imports this module
+
+        off = fit_offsets(
+            model,
+            beta,
+            tuple(
+                replace(v, k_matrix=_shifted_k(v.k_matrix, vf.principal_shift_px))
+                for v, vf in zip(views, view_fits, strict=True)
+            ),
+            view_fits,
+            settings=OffsetSettings(
+                iterations=st.offset_iterations,
+                sigma_silhouette_px=st.sigma_silhouette_px,
+                robust_silhouette=st.robust_silhouette,
+                contour_points=st.contour_points,
+                laplacian=st.offset_laplacian,
+                symmetry=st.offset_symmetry,
+                magnitude=st.offset_magnitude,
+                max_outward_m=st.offset_max_m,
+                max_inward_m=st.offset_max_m / 3.0,
+            ),
+        )
+        if off.accepted:
+            offsets = off.offsets
+            view_fits = [
+                replace(vf, silhouette_iou=iou, silhouette_iou_frames=frames)
+                for vf, iou, frames in zip(view_fits, off.iou_after, off.iou_frames, strict=True)
+            ]
+        timings["offsets"] = off.timings_s["total"]
     timings["total"] = time.perf_counter() - t_start
     return TargetFit(
         shape=beta,
         height_m=float(rest.standing_height),
         views=tuple(view_fits),  # groups hold the views in order
-        offsets=None,
+        offsets=offsets,
         status=status,
         iterations=n_kp + n_pose + n_shape,
         cost=float(cost),
@@ -2365,15 +2856,20 @@ def fit_target_shape(
 
 
 def _fix_label_swaps(
-    views: tuple[TargetView, ...], st: TargetSettings
+    views: tuple[TargetView, ...], st: TargetSettings, synchronized: bool | None = None
 ) -> tuple[tuple[TargetView, ...], list[LabelSwaps | None]]:
-    """The views with their swapped left/right labels exchanged back, and the swaps found per view."""
+    """The views with their swapped left/right labels exchanged back, and the swaps found per view.
+
+    Each view's labels come from :func:`resolve_label_swaps` on its own frames. With ``swap_cross_view``,
+    two or more calibrated views and ``synchronized`` not False (frame k of every view is one instant),
+    the cells (view, frame, body half) that :func:`solvers.multiview.resolve_label_agreement` decides in
+    the calibrated views' common frames take its labels instead. A combined labelling's ``jitter`` and
+    ``cost`` are those of the single-view path that keeps it.
+    """
     if not st.fix_label_swaps:
         return views, [None] * len(views)
-    out: list[TargetView] = []
-    found: list[LabelSwaps | None] = []
-    for i, v in enumerate(views):
-        sw = resolve_label_swaps(
+    found = [
+        resolve_label_swaps(
             v.keypoints,
             v.visibility,
             v.valid,
@@ -2381,21 +2877,64 @@ def _fix_label_swaps(
             swap_cost=st.swap_cost,
             agreement=st.swap_agreement,
         )
+        for v in views
+    ]
+    calibrated = [i for i, v in enumerate(views) if v.T_cam_from_world is not None]
+    n_cross = dict.fromkeys(range(len(views)), 0)
+    if st.swap_cross_view and synchronized is not False and len(calibrated) >= 2:
+        from .multiview import CameraCalibration, resolve_label_agreement
+
+        cams = []
+        for i in calibrated:
+            t_cam_from_world = np.asarray(views[i].T_cam_from_world)
+            # the keypoints are undistorted pixels (TargetView): cameras without distortion
+            cams.append(
+                CameraCalibration(
+                    f"view {i}",
+                    views[i].image_size,
+                    np.asarray(views[i].k_matrix),
+                    np.zeros(5),
+                    t_cam_from_world[:3, :3],
+                    t_cam_from_world[:3, 3],
+                )
+            )
+        agree = resolve_label_agreement(
+            cams,
+            [views[i].keypoints for i in calibrated],
+            [views[i].visibility for i in calibrated],
+            [views[i].valid for i in calibrated],
+            mirror=MIRROR_LANDMARKS,
+            lower=np.arange(N_LANDMARKS) >= FIRST_LOWER_LANDMARK,
+            min_visibility=st.min_visibility,
+        )
+        keep_labels = 1e9  # a swap_cost that lets the single-view path relabel nothing
+        for n, i in enumerate(calibrated):
+            v, sw = views[i], found[i]
+            upper = np.where(agree.decided_upper[n], agree.upper[n], sw.upper)
+            lower = np.where(agree.decided_lower[n], agree.lower[n], sw.lower)
+            n_cross[i] = int(np.count_nonzero(agree.decided_upper[n] | agree.decided_lower[n]))
+            kp, vis = LabelSwaps(upper, lower, sw.jitter, sw.cost).apply(v.keypoints, v.visibility)
+            path = resolve_label_swaps(
+                kp, vis, v.valid, sigma=st.swap_sigma, swap_cost=keep_labels, agreement=st.swap_agreement
+            )
+            found[i] = LabelSwaps(upper, lower, path.jitter, path.cost)
+    out: list[TargetView] = []
+    for i, (v, sw) in enumerate(zip(views, found, strict=True)):
         if sw.n_swapped:
             kp, vis = sw.apply(v.keypoints, v.visibility)
             v = replace(v, keypoints=kp, visibility=vis)
             log.info(
                 "target shape: view %d, left/right labels exchanged back in %d of %d frames (upper body "
-                "%d, lower body %d)",
+                "%d, lower body %d; %d frames decided across views)",
                 i,
                 sw.n_swapped,
                 v.n_frames,
                 int(sw.upper.sum()),
                 int(sw.lower.sum()),
+                n_cross[i],
             )
         out.append(v)
-        found.append(sw)
-    return tuple(out), found
+    return tuple(out), [*found]
 
 
 def _keypoint_error_px(x: FloatArray, ctx: _Context, blocks: IntArray) -> float:

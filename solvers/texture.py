@@ -20,6 +20,9 @@ rasterised into an exact z-buffer (:mod:`solvers.raster`); every texel's surface
 kept when it is in front (depth within a tolerance of the z-buffer), inside the image and in the mask,
 and weighted by viewing angle × mask confidence × a fall-off near silhouettes and depth edges. The
 best-weighted samples per texel (at most ``max_samples``) are fused by a weighted median per channel.
+Then, a few times, the fused texture is rendered back into every frame and the optical flow from that
+render to the frame re-reads each frame's colours where the surface really is (the fit is a few pixels
+off), and the samples are fused again.
 Unseen texels are filled from their mirror texel, then by Telea inpainting in UV space, and the islands
 get a gutter of their own colours so bilinear sampling across seams does not bleed background.
 :func:`fuse_face` re-fuses the face region with sub-pixel registration and detail enhancement.
@@ -35,7 +38,7 @@ import importlib
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
@@ -392,12 +395,16 @@ class Observation:
         image: (H, W, 3) uint8 RGB.
         mask: (h, w) uint8 0..255 person mask (≥ 128 is the person), at the image size or a reduced
             scale with the same aspect ratio.
+        flow: (H, W, 2) float32 image pixels (dx, dy), or None: where the mesh projects a surface point
+            to pixel p, its colour is read at p + flow(p) (the residual misalignment of the fitted mesh,
+            :func:`observation_flow`); visibility and the angle and border weights stay geometric.
     """
 
     vertices_cam: npt.ArrayLike
     k_matrix: npt.ArrayLike
     image: npt.ArrayLike
     mask: npt.ArrayLike
+    flow: npt.ArrayLike | None = None
 
 
 @dataclass(frozen=True)
@@ -419,6 +426,13 @@ class BakeSettings:
         inpaint_radius: Telea inpainting radius, texels.
         gutter_px: texels of island colour grown outward into the background (0 for none); the rest of
             the background is black.
+        align_iterations: rounds of flow alignment after the first fusion (0: off). Each
+            renders the current texture into every observation, measures the optical flow from that
+            render to the frame and re-fuses with the colours read through the flow ("floating
+            textures", Eisemann et al. 2008): a fitted mesh a few pixels off no longer blurs and ghosts
+            the texture.
+        max_flow_px: flow vectors are clipped to this length, image pixels (a larger misalignment is
+            the fit's problem, not the texture's).
     """
 
     min_cos: float = 0.15
@@ -430,6 +444,8 @@ class BakeSettings:
     mirror_fill: bool = True
     inpaint_radius: int = 3
     gutter_px: int = 4
+    align_iterations: int = 0
+    max_flow_px: float = 12.0
 
     def check(self) -> None:
         """Raise SolverInputError when a setting is out of range."""
@@ -443,6 +459,8 @@ class BakeSettings:
             raise SolverInputError("depth_tolerance_m must be > 0 and border_px >= 0")
         if self.max_samples < 1 or self.inpaint_radius < 1 or self.gutter_px < 0:
             raise SolverInputError("max_samples and inpaint_radius must be >= 1, gutter_px >= 0")
+        if self.align_iterations < 0 or self.max_flow_px <= 0:
+            raise SolverInputError("align_iterations must be >= 0 and max_flow_px > 0")
 
 
 @dataclass(frozen=True)
@@ -496,6 +514,13 @@ def _check_observation(
     mf = m.astype(np.float32) / 255.0
     if (h, w) != (h_img, w_img):
         mf = np.asarray(cv2.resize(mf, (w_img, h_img), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+    if obs.flow is not None:
+        fl = np.asarray(obs.flow)
+        if fl.shape != (h_img, w_img, 2) or not np.all(np.isfinite(fl)):
+            raise SolverInputError(
+                f"{where}: flow must be finite ({h_img}, {w_img}, 2) pixels (the image's size), "
+                f"got {fl.shape}"
+            )
     return v, k, img, mf
 
 
@@ -594,8 +619,12 @@ def project_observation(
     ok &= z <= zmin.astype(np.float64) + st.depth_tolerance_m
     xy = np.stack([x, y], axis=1)
     idx = np.flatnonzero(ok)
-    conf = sample_bilinear(mask, xy[idx])
     bw = sample_bilinear(border, xy[idx])
+    xy_img = xy[idx]
+    if observation.flow is not None:  # read the colour (and the mask) where the surface point really is
+        xy_img = xy_img + sample_bilinear(np.asarray(observation.flow, dtype=np.float32), xy_img)
+        xy_img = np.clip(xy_img, 0.0, [w_img - 1.0, h_img - 1.0])
+    conf = sample_bilinear(mask, xy_img)
     w_angle = np.clip((cos[idx] - st.min_cos) / (1.0 - st.min_cos), 0.0, 1.0)
     w = (w_angle * conf * bw * (conf >= 0.5)).astype(np.float32)
     good = w > 0
@@ -603,8 +632,83 @@ def project_observation(
     weight = np.zeros(n_out, dtype=np.float32)
     weight[out_idx] = w[good]
     colour = np.zeros((n_out, 3), dtype=np.float32)
-    colour[out_idx] = sample_bilinear(img, xy[idx[good]])
+    colour[out_idx] = sample_bilinear(img, xy_img[good])
     return ObservationSamples(colour=colour, weight=weight)
+
+
+def observation_flow(
+    layout: UVLayout,
+    observation: Observation,
+    texture: npt.ArrayLike,
+    *,
+    max_flow_px: float = 12.0,
+    margin_px: int = 16,
+    work_px: int = 640,
+) -> Float32Array:
+    """Optical flow from the texture rendered through an observation's mesh to its frame.
+
+    The texture is rendered (:func:`solvers.raster.render_texture`) through the posed mesh and pasted
+    over the frame (so the background matches itself and pulls the flow to zero there); DIS optical
+    flow (OpenCV's FAST preset, grey levels) then gives, per pixel p, the offset at which the frame
+    shows what the render shows at p. Computed in the bounding box of the projected body plus
+    ``margin_px``, scaled down so that box's longer side is at most ``work_px`` (the flow is then
+    resized back and scaled up); zero elsewhere.
+
+    Args:
+        layout: the UV layout (its triangles and corner UVs are the mesh's).
+        observation: posed mesh in the camera frame, K, image (H, W, 3) uint8 RGB and mask.
+        texture: (S, S, 3) uint8 RGB texture on the layout, top row first.
+        max_flow_px: vectors are clipped to this length, image pixels.
+        margin_px: pixels of frame round the body's box given to the flow.
+        work_px: longer side of the box the flow is computed at, pixels.
+
+    Returns:
+        (H, W, 2) float32 flow (dx, dy), image pixels.
+    """
+    from .raster import render_texture
+
+    v, k, img, _mask = _check_observation(replace(observation, flow=None), layout, 0)
+    h_img, w_img = img.shape[:2]
+    flow = np.zeros((h_img, w_img, 2), dtype=np.float32)
+    front = v[:, 2] > 1e-3
+    if not front.any():
+        return flow
+    q = v[front] @ k.T
+    uv = q[:, :2] / q[:, 2:3]
+    c0 = int(np.clip(np.floor(uv[:, 0].min()) - margin_px, 0, w_img))
+    c1 = int(np.clip(np.ceil(uv[:, 0].max()) + margin_px + 1, 0, w_img))
+    r0 = int(np.clip(np.floor(uv[:, 1].min()) - margin_px, 0, h_img))
+    r1 = int(np.clip(np.ceil(uv[:, 1].max()) + margin_px + 1, 0, h_img))
+    cw, ch = c1 - c0, r1 - r0
+    if cw < 16 or ch < 16:
+        return flow
+    scale = min(1.0, work_px / max(cw, ch))
+    size = (max(8, round(cw * scale)), max(8, round(ch * scale)))
+    sx, sy = size[0] / cw, size[1] / ch
+    k_work = k.copy()
+    k_work[0, 2] -= c0
+    k_work[1, 2] -= r0
+    k_work[0] *= sx
+    k_work[1] *= sy
+    r = render_texture(v, layout.triangles, layout.triangle_uvs, texture, k_work, size)
+    body = r.mask >= 128
+    if body.sum() < 64:
+        return flow
+    crop = np.ascontiguousarray(img[r0:r1, c0:c1])
+    frame = crop if size == (cw, ch) else cv2.resize(crop, size, interpolation=cv2.INTER_AREA)
+    render = np.where(body[..., None], r.image, frame)
+    grey_r = cv2.cvtColor(np.ascontiguousarray(render), cv2.COLOR_RGB2GRAY)
+    grey_f = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
+    dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+    f = np.asarray(dis.calc(grey_r, grey_f, np.zeros((*grey_r.shape, 2), np.float32)), dtype=np.float32)
+    if size != (cw, ch):
+        f = np.asarray(cv2.resize(f, (cw, ch), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+        f[..., 0] /= sx
+        f[..., 1] /= sy
+    length = np.linalg.norm(f, axis=2, keepdims=True)
+    f *= np.minimum(1.0, np.float32(max_flow_px) / np.maximum(length, 1e-6))
+    flow[r0:r1, c0:c1] = f
+    return flow
 
 
 # ---------------------------------------------------------------------------------------------- fusion
@@ -799,7 +903,13 @@ def bake_texture(
         layout: UV layout of the mesh (``makehuman_uv_layout``); its size S is the texture size.
         observations: one per frame of a view: posed vertices (V, 3) metres in that camera's frame,
             K (3, 3), image (H, W, 3) uint8 RGB and person mask (h, w) uint8 (same or reduced scale).
-        settings: weights, fusion method and fill options; None for the defaults.
+        settings: weights, fusion method, alignment and fill options; None for the defaults.
+
+    After the first fusion, ``settings.align_iterations`` rounds render the current texture into each
+    observation, take the optical flow from that render to the frame (:func:`observation_flow`) and
+    fuse again with the colours read through the flow: the residual misalignment of a fitted mesh
+    (a few pixels) is taken out per frame. Measured on the bench-target turnaround and in
+    ``tests/unit/test_texture.py`` (BENCHMARKS.md).
 
     Returns:
         TextureResult.
@@ -811,6 +921,28 @@ def bake_texture(
     st.check()
     _check_observations(observations)
     t_all = time.perf_counter()
+    result = _bake_once(layout, observations, st)
+    t_align = 0.0
+    for _ in range(st.align_iterations):
+        result = _bake_once(layout, observations, st, align_to=result.image)
+        t_align += result.timings["align"]
+    timings = {**result.timings, "align": t_align, "total": time.perf_counter() - t_all}
+    return replace(result, timings=timings)
+
+
+def _bake_once(
+    layout: UVLayout,
+    observations: Sequence[Observation],
+    st: BakeSettings,
+    align_to: UInt8Array | None = None,
+) -> TextureResult:
+    """One sampling and fusion pass of :func:`bake_texture`.
+
+    ``align_to``: (S, S, 3) uint8 texture; each observation's flow towards it is computed on the fly
+    (:func:`observation_flow`, one frame's flow in memory at a time) and replaces its own.
+    """
+    t_all = time.perf_counter()
+    t_align = 0.0
     n = layout.texel.size
     k_keep = min(st.max_samples, len(observations))
     best_w = np.zeros((k_keep, n), dtype=np.float32)
@@ -820,6 +952,10 @@ def bake_texture(
     cols = np.arange(n)
     t0 = time.perf_counter()
     for i, obs in enumerate(observations):
+        if align_to is not None:
+            t1 = time.perf_counter()
+            obs = replace(obs, flow=observation_flow(layout, obs, align_to, max_flow_px=st.max_flow_px))
+            t_align += time.perf_counter() - t1
         smp = project_observation(layout, obs, settings=st, index=i)
         seen = smp.weight > 0
         count += seen
@@ -847,7 +983,13 @@ def bake_texture(
     covered = layout.covered
     unseen = float(np.mean(count == 0))
     unfilled = float((covered & ~observed.reshape(s, s) & ~mirrored).sum() / max(n, 1))
-    timings = {"raster_and_sample": t_sample, "fuse": t_fuse, **fill_t, "total": time.perf_counter() - t_all}
+    timings = {
+        "raster_and_sample": t_sample - t_align,
+        "align": t_align,
+        "fuse": t_fuse,
+        **fill_t,
+        "total": time.perf_counter() - t_all,
+    }
     log.debug("baked %d observations into %dx%d: unseen %.3f, %s", len(observations), s, s, unseen, timings)
     return TextureResult(
         image=image,

@@ -48,6 +48,8 @@ def test_body_command_saves_renders_and_refuses_to_overwrite(tmp_path, doasido):
         (["body", "--out", "x.txt"], "use a .blend file name"),
         (["body", "--out", "x.blend", "--resolution", "big"], "must look like 640x480"),
         (["body"], "required: --out"),
+        (["bench-target", "--out", "b", "--size", "big"], "give WIDTHxHEIGHT in pixels"),
+        (["bench-target", "--out", "b", "--size", "64x5000"], "must be 128-4096 pixels"),
         (["fly"], "invalid choice"),
     ],
 )

@@ -24,6 +24,7 @@ from solvers.texture import (
     fuse_face,
     fuse_samples,
     makehuman_uv_layout,
+    observation_flow,
     psnr,
     restore_face_onnx,
     sampling_density,
@@ -225,7 +226,7 @@ def test_sampling_density_of_a_square_facing_the_camera():
 
 
 def test_gutter_holds_island_colours(layout, turnaround):
-    res = bake_texture(layout, turnaround, settings=BakeSettings(gutter_px=4))
+    res = bake_texture(layout, turnaround, settings=BakeSettings(gutter_px=4, align_iterations=0))
     cov = layout.covered
     dist = cv2.distanceTransform((~cov).astype(np.uint8), cv2.DIST_L2, 5)
     band = (~cov) & (dist <= 4)
@@ -274,8 +275,9 @@ def test_front_view_leaves_much_unseen_and_the_mirror_fills_it(layout, rest, pos
     tex = np.where(layout.covered[..., None], np.clip(tex, 0, 255), grown).astype(np.uint8)
 
     front = render_views(layout, posed, tex, [0.0])
-    res = bake_texture(layout, front)
-    plain = bake_texture(layout, front, settings=BakeSettings(mirror_fill=False))
+    # Without the flow alignment, which reads the masks through flows that depend on the filled texture.
+    res = bake_texture(layout, front, settings=BakeSettings(align_iterations=0))
+    plain = bake_texture(layout, front, settings=BakeSettings(mirror_fill=False, align_iterations=0))
     assert res.unseen_fraction > 0.55  # measured 0.62: the back and the sides
     assert plain.unseen_fraction == res.unseen_fraction and not plain.mirrored.any()
     assert (
@@ -284,10 +286,58 @@ def test_front_view_leaves_much_unseen_and_the_mirror_fills_it(layout, rest, pos
     assert ssim(res.image, tex, res.observed) > 0.95
 
     three_quarter = render_views(layout, posed, tex, [np.deg2rad(35.0)])
-    res = bake_texture(layout, three_quarter)
+    res = bake_texture(layout, three_quarter, settings=BakeSettings(align_iterations=0))
     assert res.unfilled_after_mirror_fraction < res.unseen_fraction - 0.12  # measured 0.62 -> 0.45
     assert ssim(res.image, tex, res.mirrored) > 0.9  # measured 0.96
     assert psnr(res.image, tex, res.mirrored) > 27.0  # measured 30.2 dB
+
+
+def misaligned(views, seed=0, rotation_rad=0.02, shift_m=0.012):
+    """The views with each mesh moved off its image by a small random rigid motion (10-15 px here)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for o in views:
+        v = np.asarray(o.vertices_cam)
+        c = v.mean(axis=0)
+        r = Rotation.from_rotvec(rng.normal(0.0, rotation_rad, 3)).as_matrix()
+        shift = rng.normal(0.0, shift_m, 3) * [1.0, 1.0, 0.0]
+        out.append(Observation((v - c) @ r.T + c + shift, o.k_matrix, o.image, o.mask))
+    return out
+
+
+def test_flow_alignment_recovers_a_texture_through_misaligned_meshes(layout, turnaround, texture):
+    """Meshes 10-15 px off their images: the optical-flow alignment brings back much of the texture (#5).
+
+    Measured when written: SSIM 0.328 without alignment, 0.56 after two rounds, 0.59 after three; with
+    the exact meshes 0.936 either way.
+    """
+    bad = misaligned(turnaround)
+    plain = bake_texture(layout, bad, settings=BakeSettings(align_iterations=0))
+    aligned = bake_texture(layout, bad, settings=BakeSettings(align_iterations=2))
+    s0 = ssim(plain.image, texture, plain.observed)
+    s1 = ssim(aligned.image, texture, aligned.observed)
+    assert s1 > s0 + 0.15, (s0, s1)
+    assert aligned.timings["align"] > 0 and plain.timings["align"] == 0
+    exact = bake_texture(layout, turnaround[:4], settings=BakeSettings(align_iterations=1))
+    exact0 = bake_texture(layout, turnaround[:4], settings=BakeSettings(align_iterations=0))
+    both = exact.observed & exact0.observed
+    assert ssim(exact.image, texture, both) > ssim(exact0.image, texture, both) - 0.005
+
+
+def test_observation_flow_finds_a_known_image_shift(layout, turnaround, texture):
+    """The frame shifted by (+3, −2) px against its mesh: the flow on the body says so, within 0.75 px."""
+    o = turnaround[0]
+    img = np.asarray(o.image)
+    shifted = np.ascontiguousarray(np.roll(np.roll(img, 3, axis=1), -2, axis=0))
+    mask = np.roll(np.roll(np.asarray(o.mask), 3, axis=1), -2, axis=0)
+    flow = observation_flow(layout, Observation(o.vertices_cam, o.k_matrix, shifted, mask), texture)
+    body = np.asarray(o.mask) >= 250
+    body = cv2.erode(body.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    med = np.median(flow[body], axis=0)
+    np.testing.assert_allclose(med, [3.0, -2.0], atol=0.75)  # measured (2.46, -1.96)
+    assert flow.shape == (*img.shape[:2], 2)
+    rows, cols = np.nonzero(np.asarray(o.mask) >= 128)  # beyond the body's box + 16 px margin: no flow
+    assert not flow[: max(rows.min() - 20, 0)].any() and not flow[:, cols.max() + 20 :].any()
 
 
 def test_median_fusion_resists_occluders(layout, posed, texture, turnaround):
@@ -304,7 +354,7 @@ def test_median_fusion_resists_occluders(layout, posed, texture, turnaround):
         views[i] = Observation(views[i].vertices_cam, views[i].k_matrix, img, views[i].mask)
     scores = {}
     for method in ("median", "trimmed_mean", "mean"):
-        res = bake_texture(layout, views, settings=BakeSettings(fusion=method))
+        res = bake_texture(layout, views, settings=BakeSettings(fusion=method, align_iterations=0))
         scores[method] = psnr(res.image, texture, res.observed)
     # measured: median 26.7 dB, trimmed mean 24.9 dB, mean 24.2 dB (clean views: 29.0, 29.2, 29.1 dB)
     assert scores["median"] > scores["trimmed_mean"] > scores["mean"], scores
@@ -320,8 +370,9 @@ def test_reduced_scale_mask_gives_the_same_texture(layout, turnaround, texture):
         )
         for o in turnaround[:4]
     ]
-    full = bake_texture(layout, turnaround[:4])
-    low = bake_texture(layout, half)
+    no_flow = BakeSettings(align_iterations=0)
+    full = bake_texture(layout, turnaround[:4], settings=no_flow)
+    low = bake_texture(layout, half, settings=no_flow)
     both = full.observed & low.observed
     assert both.sum() > 0.95 * full.observed.sum()
     assert abs(ssim(low.image, texture, both) - ssim(full.image, texture, both)) < 0.01
@@ -385,7 +436,7 @@ def face_views(makehuman, rest, layout):
 
 def test_face_registration_sharpens_the_fused_face(layout, face_views):
     views, tex = face_views
-    base = bake_texture(layout, views)
+    base = bake_texture(layout, views, settings=BakeSettings(align_iterations=0))
     region = layout.face_mask & base.observed
     res = fuse_face(layout, views, base, settings=FaceSettings(motion="translation"))
     assert res.used.all() and res.restored is None
@@ -442,7 +493,7 @@ def test_restore_face_onnx_hook(tmp_path, layout, face_views):
     with pytest.raises(ModelFileError, match="cannot load"):
         restore_face_onnx(patch, tmp_path / "junk.onnx")
     views, _ = face_views
-    base = bake_texture(layout, views[:3])
+    base = bake_texture(layout, views[:3], settings=BakeSettings(align_iterations=0))
     res = fuse_face(layout, views[:3], base, restore_model_path=ident)
     np.testing.assert_array_equal(res.restored, res.enhanced)
 

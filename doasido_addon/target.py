@@ -137,7 +137,9 @@ class BuildTargetJob:
             try:
                 track = pose_track(info.frames_dir, info.n_frames, info.hash, info.fps, self.pose_model,
                                    progress=progress, cancelled=self.cancelled)  # fmt: skip
-            except TrackingError:  # nobody plausible in the clip (its pin advice does not apply here)
+            except TrackingError as err:  # nobody plausible in the clip (its pin advice does not apply here)
+                if "no person found" not in str(err):
+                    raise
                 track = False
             if track is None:
                 return None
@@ -422,17 +424,6 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary="", offset
             [rgb[::-1].astype(np.float32) / 255.0, np.ones((size, size, 1), np.float32)], axis=2
         )
         img.pixels.foreach_set(rgba.ravel())  # Blender stores rows bottom-up
-        if texture_path is not None:
-            import cv2
-
-            path = Path(texture_path)
-            bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-            write_atomically(path, lambda tmp: {"FINISHED"} if cv2.imwrite(str(tmp), bgr) else set())
-            img.filepath_raw = str(path)
-            img.source = "FILE"
-            img.reload()
-        else:
-            img.pack()
         objs = body.add_body(context, shape, name="Target build", color=(0.8, 0.8, 0.8))
         made += [objs.armature, objs.mesh]
         if offsets is not None:
@@ -444,6 +435,18 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary="", offset
         bsdf = nodes.get("Principled BSDF")
         links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
         bsdf.inputs["Roughness"].default_value = 0.6
+        # the texture file last: nothing is written when building the body failed
+        if texture_path is not None:
+            import cv2
+
+            path = Path(texture_path)
+            bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+            write_atomically(path, lambda tmp: {"FINISHED"} if cv2.imwrite(str(tmp), bgr) else set())
+            img.filepath_raw = str(path)
+            img.source = "FILE"
+            img.reload()
+        else:
+            img.pack()
     except BaseException:
         for idb in reversed(made):
             if isinstance(idb, bpy.types.Object) and idb.type == "ARMATURE":

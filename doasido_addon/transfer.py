@@ -584,7 +584,11 @@ class TransferJob:
         return _digest(
             "target", CACHE_VERSION, [_sha256_file(v) for v in self.targets], s.target_height_m, calib,
             s.texture_size, s.pose_model,
-            _code_digest("solvers/target_shape.py", "solvers/texture.py", "doasido_addon/target.py"),
+            _code_digest(
+                "solvers/target_shape.py", "solvers/texture.py", "solvers/target_checks.py",
+                "solvers/target_offsets.py", "solvers/multiview.py", "doasido_addon/target.py",
+                "doasido_addon/body.py",
+            ),
         )  # fmt: skip
 
     def _target(self, context, st):
@@ -636,6 +640,7 @@ class TransferJob:
                 "face_enhanced": build.face is not None and build.face_enhance,
                 "person_height_px": [_person_height_px(t) for t in build.tracks],
                 "video_size": [[int(f.width), int(f.height)] for f in build.footage],
+                "videos_used": [str(f.path.name) for f in build.footage],
                 "warnings": list(build.warnings),
                 "timings_s": {k: round(float(v), 3) for k, v in build.timings.items()},
             }
@@ -652,7 +657,7 @@ class TransferJob:
         summary = (
             f"Target: height {rec['height_m']:.3f} m, silhouette IoU {np.mean(rec['silhouette_iou']):.3f}, "
             f"texture {rgb.shape[0]}² ({100 * (1 - rec['texture_unseen_fraction']):.0f}% seen), "
-            f"{len(self.targets)} video(s)"
+            f"{len(rec.get('videos_used', self.targets))} of {len(self.targets)} video(s)"
         )
         tex_out = None
         if self.outputs.blend is not None:

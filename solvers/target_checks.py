@@ -374,7 +374,7 @@ def frame_runs(frames: npt.ArrayLike) -> list[tuple[int, int]]:
 
 
 def describe_runs(runs: Sequence[tuple[int, int]], fps: float, limit: int = 3) -> str:
-    """'frames 81–121 (1.33–2.00 s), 300–340 (…)': 1-based frame numbers and seconds, at most ``limit`` runs.
+    """'frames 81–121 (1.33–2.02 s), 301–341 (…)' at 60 fps: 1-based frames and seconds, ``limit`` runs.
 
     Args:
         runs: (first, last) 0-based frame indices.
@@ -505,8 +505,8 @@ def check_views(
         The check.
 
     Raises:
-        TrackingError: no view is usable (one line naming why for each), or in a view no identity
-            dominates.
+        TrackingError: no view is usable (one line naming why for each: no person, too small, masked
+            out, or several people and none dominating).
     """
     st = settings or CheckSettings()
     st.check()
@@ -558,10 +558,14 @@ def check_views(
                 )
             if descriptors is not None:
                 sel = sample_frames(has_mask, st.max_samples)
-                ident = split_identities(sel, descriptors(i, sel), has_mask, v.fps, st, v.name)
-                other = has_mask & ~ident.kept
+                try:
+                    ident = split_identities(sel, descriptors(i, sel), has_mask, v.fps, st, v.name)
+                except TrackingError as err:  # no identity dominates: this view is not used
+                    reason = str(err).removeprefix(f"{v.name}: ")
+                    keep[:] = False
+                other = has_mask & ~ident.kept if ident is not None else np.zeros_like(has_mask)
                 n_other = int(np.count_nonzero(other))
-                if n_other:
+                if n_other and ident is not None:
                     keep &= ident.kept
                     runs = frame_runs(np.flatnonzero(other))
                     view_warn.append(

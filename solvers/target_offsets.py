@@ -83,6 +83,7 @@ from .target_shape import (
     _bilinear,
     _facing,
     _observed_contour,
+    mesh_edges,
     render_silhouette,
     signed_distance,
     silhouette_iou,
@@ -492,21 +493,6 @@ class _Setup:
     regulariser: sparse.csr_matrix
 
 
-def _edges(faces: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Unique edges (E, 2) and their one or two faces (E, 2), −1 where there is one."""
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    face_of = np.tile(np.arange(faces.shape[0]), 3)
-    key = np.sort(e, axis=1)
-    order = np.lexsort((key[:, 1], key[:, 0]))
-    key, face_of = key[order], face_of[order]
-    first = np.ones(key.shape[0], dtype=bool)
-    first[1:] = np.any(key[1:] != key[:-1], axis=1)
-    starts = np.flatnonzero(first)
-    counts = np.diff(np.append(starts, key.shape[0]))
-    second = np.where(counts >= 2, face_of[np.minimum(starts + 1, key.shape[0] - 1)], -1)
-    return key[starts], np.stack([face_of[starts], second], axis=1)
-
-
 def _check_inputs(
     model: MakeHumanBody, views: Sequence[TargetView], view_fits: Sequence[ViewFit], st: OffsetSettings
 ) -> None:
@@ -594,7 +580,7 @@ def _setup(
     reg = sparse.vstack(
         [np.sqrt(st.laplacian) * lap, np.sqrt(st.symmetry) * sym, np.sqrt(st.magnitude) * mag], format="csr"
     )
-    edge_vertices, edge_faces = _edges(faces)
+    edge_vertices, edge_faces = mesh_edges(faces)
     return _Setup(
         units=units,
         n_frames=[int(np.size(vf.frames)) for vf in view_fits],
@@ -727,7 +713,9 @@ def fit_offsets(
     Args:
         model: the MakeHuman body.
         shape: (6,) β of the fitted body (``TargetFit.shape``).
-        views: the views the body was fitted to (their masks are used).
+        views: the views the body was fitted to (their masks are used), with each view's
+            ``ViewFit.principal_shift_px`` already added to its ``k_matrix`` (as ``fit_target_shape``
+            passes them); the shift itself is not read here.
         view_fits: ``TargetFit.views``, one per view: fitted frames, poses, root translations and
             ``T_cam_from_fit``.
         settings: solver settings.

@@ -1509,10 +1509,18 @@ class _Mesh:
     skin_weights: FloatArray  # (V, 4)
 
 
-def _mesh(model: MakeHumanBody) -> _Mesh:
-    f = model.faces.astype(np.int64)
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    face_of = np.tile(np.arange(f.shape[0]), 3)
+def mesh_edges(faces: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Unique edges of a triangle mesh and their faces.
+
+    Args:
+        faces: (T, 3) int64 vertex indices.
+
+    Returns:
+        (E, 2) int64 edge vertices (sorted per edge), and (E, 2) int64 their one or two faces (−1 where
+        the edge has one).
+    """
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    face_of = np.tile(np.arange(faces.shape[0]), 3)
     key = np.sort(e, axis=1)
     order = np.lexsort((key[:, 1], key[:, 0]))
     key, face_of = key[order], face_of[order]
@@ -1521,6 +1529,12 @@ def _mesh(model: MakeHumanBody) -> _Mesh:
     starts = np.flatnonzero(first)
     counts = np.diff(np.append(starts, key.shape[0]))
     second = np.where(counts >= 2, face_of[np.minimum(starts + 1, key.shape[0] - 1)], -1)
+    return key[starts], np.stack([face_of[starts], second], axis=1)
+
+
+def _mesh(model: MakeHumanBody) -> _Mesh:
+    f = model.faces.astype(np.int64)
+    edge_vertices, edge_faces = mesh_edges(f)
     w = model.weights.tocsr()
     n_v = w.shape[0]
     joints = np.zeros((n_v, 4), dtype=np.int64)
@@ -1534,8 +1548,8 @@ def _mesh(model: MakeHumanBody) -> _Mesh:
     weights /= np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
     return _Mesh(
         faces=f,
-        edge_vertices=key[starts],
-        edge_faces=np.stack([face_of[starts], second], axis=1),
+        edge_vertices=edge_vertices,
+        edge_faces=edge_faces,
         skin_joints=joints,
         skin_weights=weights,
     )
@@ -2552,8 +2566,6 @@ def fit_target_shape(
         raise SolverInputError("give at least one TargetView")
     for i, v in enumerate(views):
         _check_view(i, v)
-    st = scaled_sigmas(views, st)
-    views, swaps = _fix_label_swaps(views, st, synchronized)
     if st.hold_pose not in HOLD_MODES:
         raise SolverInputError(f"hold_pose '{st.hold_pose}' is not one of {', '.join(HOLD_MODES)}")
     if min(st.twist_prior, st.temporal, st.temporal_translation) < 0:
@@ -2571,6 +2583,8 @@ def fit_target_shape(
             "synchronized views need T_cam_from_world on every view and the same frame count; "
             "pass synchronized=False to fit each view's poses separately"
         )
+    st = scaled_sigmas(views, st)
+    views, swaps = _fix_label_swaps(views, st, synchronized)
     beta0 = model.check_shape(shape0)
     if height_m is not None:
         beta0 = model.solve_height(float(height_m), beta0).shape
@@ -2863,8 +2877,9 @@ def _fix_label_swaps(
     Each view's labels come from :func:`resolve_label_swaps` on its own frames. With ``swap_cross_view``,
     two or more calibrated views and ``synchronized`` not False (frame k of every view is one instant),
     the cells (view, frame, body half) that :func:`solvers.multiview.resolve_label_agreement` decides in
-    the calibrated views' common frames take its labels instead. A combined labelling's ``jitter`` and
-    ``cost`` are those of the single-view path that keeps it.
+    the calibrated views' common frames take its labels instead (up to
+    :data:`solvers.multiview.MAX_AGREEMENT_VIEWS` calibrated views; more keep the single-view labels). A
+    combined labelling's ``jitter`` and ``cost`` are those of the single-view path that keeps it.
     """
     if not st.fix_label_swaps:
         return views, [None] * len(views)
@@ -2879,9 +2894,11 @@ def _fix_label_swaps(
         )
         for v in views
     ]
+    from .multiview import MAX_AGREEMENT_VIEWS
+
     calibrated = [i for i, v in enumerate(views) if v.T_cam_from_world is not None]
     n_cross = dict.fromkeys(range(len(views)), 0)
-    if st.swap_cross_view and synchronized is not False and len(calibrated) >= 2:
+    if st.swap_cross_view and synchronized is not False and 2 <= len(calibrated) <= MAX_AGREEMENT_VIEWS:
         from .multiview import CameraCalibration, resolve_label_agreement
 
         cams = []

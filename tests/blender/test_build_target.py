@@ -11,6 +11,20 @@ CLIP = (
 )
 
 
+def empty_room_clip(folder):
+    """A 6-frame 160x120 MJPG clip of a blurred noise wall: no person in it."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    clip = folder / "empty room.avi"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
+    for _ in range(6):
+        out.write(base)
+    out.release()
+    return clip
+
+
 def _models_or_skip():
     from doasido.solvers.errors import ModelFileError
     from doasido.solvers.pose_models import model_path
@@ -80,15 +94,8 @@ def test_bad_settings_are_one_line_errors(doasido, tmp_path, kwargs, message):
 
 def test_no_person_is_a_one_line_error(doasido, tmp_path):
     _models_or_skip()
-    import cv2
 
-    rng = np.random.default_rng(0)
-    clip = tmp_path / "empty room.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
-    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
-    for _ in range(6):
-        out.write(base)
-    out.release()
+    clip = empty_room_clip(tmp_path)
 
     def counts():
         return [len(c) for c in (bpy.data.objects, bpy.data.meshes, bpy.data.images, bpy.data.materials)]
@@ -279,7 +286,6 @@ def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeyp
     """The batch command's side (the real tracker finding nobody: test_no_person_is_a_one_line_error)."""
     import runpy
 
-    import cv2
     from doasido.doasido_addon import target
     from doasido.solvers.errors import TrackingError
 
@@ -288,13 +294,7 @@ def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeyp
 
     monkeypatch.setattr(target, "pose_track", nobody)
 
-    rng = np.random.default_rng(0)
-    clip = tmp_path / "empty room.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
-    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
-    for _ in range(6):
-        out.write(base)
-    out.release()
+    clip = empty_room_clip(tmp_path)
     batch = runpy.run_path(str(Path(doasido.__file__).parent / "doasido_addon" / "batch.py"))
     blend = tmp_path / "out" / "target.blend"
     blend.parent.mkdir()

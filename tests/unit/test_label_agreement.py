@@ -193,9 +193,10 @@ def test_agreement_common_frames_and_lost_frames() -> None:
     assert [u.shape for u in res.upper] == [(30,), (30,), (25,)]
     assert res.n_views.shape == (25, 2)
     assert not res.decided_upper[1][5] and not res.decided_upper[0][25:].any()
-    # frame 26 is seen by two views only past view 2's end: still decided there, frame 12 by three
+    # only the common frames (view 2 ends at 25) are decided: frame 26's swap in view 1 is left alone
     assert res.upper[1][12] and res.lower[1][12]
-    assert res.n_swapped == (0, 1 + int(res.upper[1][26]), 0)
+    assert not res.upper[1][26] and not res.decided_upper[1][25:].any()
+    assert res.n_swapped == (0, 1, 0)
 
 
 def test_agreement_bad_input() -> None:

@@ -142,6 +142,12 @@ def test_no_dominant_person_is_a_one_line_error():
     with pytest.raises(TrackingError, match=r"cam01.mp4: 2 different people .* none dominates") as err:
         tc.check_views([view], source([desc]))
     assert "\n" not in str(err.value) and "trim the video" in str(err.value)
+    # Among good views, such a view is left out with a warning and the others are used.
+    good, gdesc = make_view(seed=1)
+    good = tc.ViewInput("cam02.mp4", good.keypoints, good.visibility, good.valid, good.masks, SCALE, FPS)
+    check = tc.check_views([view, good], source([desc, gdesc]))
+    assert check.used == (1,) and not check.views[0].used and "none dominates" in check.views[0].reason
+    assert any(w.startswith("cam01.mp4: not used: 2 different people") for w in check.warnings)
 
 
 def test_tiny_person_error_and_warning():

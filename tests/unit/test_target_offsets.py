@@ -187,8 +187,9 @@ def test_a_skirt_is_recovered(makehuman, skirt_scene):
 def test_masks_of_the_plain_body_give_no_offsets(makehuman):
     view, fit = scene(makehuman, np.zeros(makehuman.rest(SHAPE).vertices.shape[0]))
     res = to.fit_offsets(makehuman, SHAPE, [view], [fit])
-    assert res.iou_after[0] >= res.iou_before[0] > 0.99
-    assert np.abs(res.normal_offsets).max() < 0.01
+    assert not res.accepted  # the raw fit (below) lowers the IoU a little: dropped
+    assert res.iou_after[0] == res.iou_before[0] > 0.99
+    assert not np.any(res.normal_offsets)
     raw = to.fit_offsets(
         makehuman, SHAPE, [view], [fit], settings=to.OffsetSettings(require_improvement=False)
     )

@@ -7,14 +7,25 @@ from . import body
 from .props import SHAPE_SLIDERS, STAGE_ICONS
 
 
-class DOASIDO_PT_main(bpy.types.Panel):
+class _Sidebar:
+    """Where every doasido panel lives: the 3D Viewport's sidebar, doasido tab."""
+
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = ids.PANEL_CATEGORY
+
+
+class _SubPanel(_Sidebar):
+    """A section under the main doasido panel."""
+
+    bl_parent_id = ids.PT_MAIN
+
+
+class DOASIDO_PT_main(_Sidebar, bpy.types.Panel):
     """Top-level doasido panel."""
 
     bl_idname = ids.PT_MAIN
     bl_label = "Do As I Do"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
 
     def draw(self, context):
         """Show what is selected."""
@@ -22,15 +33,11 @@ class DOASIDO_PT_main(bpy.types.Panel):
         self.layout.label(text=f"Body: {arm.name}" if arm else "No body selected", icon="ARMATURE_DATA")
 
 
-class DOASIDO_PT_body(bpy.types.Panel):
+class DOASIDO_PT_body(_SubPanel, bpy.types.Panel):
     """Add a body, edit its shape, pose it."""
 
     bl_idname = ids.PT_BODY
     bl_label = "Body"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
-    bl_parent_id = ids.PT_MAIN
 
     def draw(self, context):
         """New-body settings, then the active body's sliders and actions."""
@@ -61,15 +68,11 @@ class DOASIDO_PT_body(bpy.types.Panel):
             box.label(text=arm.doasido.status, icon="INFO")
 
 
-class DOASIDO_PT_source(bpy.types.Panel):
+class DOASIDO_PT_source(_SubPanel, bpy.types.Panel):
     """Import the source video; show its numbers."""
 
     bl_idname = ids.PT_SOURCE
     bl_label = "Source"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
-    bl_parent_id = ids.PT_MAIN
 
     def draw(self, context):
         """The Import button, then the imported footage's size, frames, rate and focal length."""
@@ -92,15 +95,11 @@ class DOASIDO_PT_source(bpy.types.Panel):
             layout.label(text=src.doasido.status, icon="INFO")
 
 
-class DOASIDO_PT_target(bpy.types.Panel):
+class DOASIDO_PT_target(_SubPanel, bpy.types.Panel):
     """Build the target character from videos of the person."""
 
     bl_idname = ids.PT_TARGET
     bl_label = "Target"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
-    bl_parent_id = ids.PT_MAIN
 
     def draw(self, context):
         """The Build Target button and the last build's numbers."""
@@ -139,15 +138,11 @@ class DOASIDO_UL_contacts(bpy.types.UIList):
         return flags, pos
 
 
-class DOASIDO_PT_retarget(bpy.types.Panel):
+class DOASIDO_PT_retarget(_SubPanel, bpy.types.Panel):
     """Contacts and the space-time retargeting."""
 
     bl_idname = ids.PT_RETARGET
     bl_label = "Retarget"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
-    bl_parent_id = ids.PT_MAIN
 
     def draw(self, context):
         """Bodies, contact list, settings, buttons, the last numbers."""
@@ -185,15 +180,11 @@ def _measured(value, fmt):
     return fmt.format(value) if value >= 0 else "–"
 
 
-class DOASIDO_PT_transfer(bpy.types.Panel):
+class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
     """The whole transfer: every step's status and numbers, the output settings, Run All."""
 
     bl_idname = ids.PT_TRANSFER
     bl_label = "Transfer"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = ids.PANEL_CATEGORY
-    bl_parent_id = ids.PT_MAIN
 
     def draw(self, context):
         """Stage rows (state icon, seconds, summary), settings, Run All, the last run's quality numbers."""

@@ -1179,15 +1179,9 @@ def _quantised(values, step):
 
 def _person_height_px(track):
     """Median over tracked frames of the keypoints' vertical extent, image pixels (0 if never tracked)."""
-    kp = np.asarray(track.keypoints_2d)  # (F, 33, 2) pixels
-    vis = np.asarray(track.visibility) > 0.5
-    ok = ~np.asarray(track.lost)
-    ext = []
-    for f in np.flatnonzero(ok):
-        y = kp[f, vis[f], 1]
-        if y.size >= 8:
-            ext.append(float(y.max() - y.min()))
-    return round(float(np.median(ext)), 1) if ext else 0.0
+    from ..solvers.target_checks import person_height_px
+
+    return round(person_height_px(track.keypoints_2d, track.visibility, ~np.asarray(track.lost)), 1)
 
 
 def _write_json(path, data):

@@ -122,6 +122,7 @@ from .landmarks import N_LANDMARKS, makehuman_correspondence
 from .makehuman import SHAPE_NAMES, MakeHumanBody
 from .motion_fit import D, FitWeights, LMSettings, SolveStatus, WindowProblem, fit_frames, initial_translation
 from .skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
+from .target_checks import person_height_px
 
 if TYPE_CHECKING:
     from .pose_video import PoseTrack
@@ -2495,25 +2496,17 @@ def _shift_units(units: list[_Unit], shifts: FloatArray) -> list[_Unit]:
     return [replace(u, k_matrix=_shifted_k(u.k_matrix, shifts[u.view])) for u in units]
 
 
-def person_height_px(view: TargetView, min_visibility: float = 0.5) -> float:
-    """Median vertical extent of a view's visible keypoints over its tracked frames, pixels (0: none)."""
-    kp = np.asarray(view.keypoints)
-    vis = np.asarray(view.visibility) >= min_visibility
-    ext = [np.ptp(kp[f, vis[f], 1]) for f in np.flatnonzero(view.valid) if vis[f].sum() >= 6]
-    return float(np.median(ext)) if ext else 0.0
-
-
 def scaled_sigmas(views: tuple[TargetView, ...], settings: TargetSettings) -> TargetSettings:
     """``settings`` with the keypoint and silhouette σ scaled to the person's image size.
 
     See :attr:`TargetSettings.sigma_reference_px`: factor max(1, h / reference), h the median over
-    views of :func:`person_height_px`.
+    views of :func:`solvers.target_checks.person_height_px`.
     """
     if settings.sigma_reference_px is None:
         return settings
     if settings.sigma_reference_px <= 0:
         raise SolverInputError(f"sigma_reference_px must be > 0 or None, got {settings.sigma_reference_px}")
-    heights = [h for h in (person_height_px(v) for v in views) if h > 0]
+    heights = [h for h in (person_height_px(v.keypoints, v.visibility, v.valid) for v in views) if h > 0]
     factor = max(1.0, float(np.median(heights)) / settings.sigma_reference_px) if heights else 1.0
     return replace(
         settings,

@@ -48,6 +48,35 @@ def factory_reset(doasido):
     yield
 
 
+@pytest.fixture(scope="session")
+def pose_models(doasido):
+    """Skips the test when the BlazePose models are not installed ('make models')."""
+    from doasido.solvers.errors import ModelFileError
+    from doasido.solvers.pose_models import model_path
+
+    try:
+        model_path("pose_detection")
+        model_path("pose_landmark_full")
+    except ModelFileError as err:
+        pytest.skip(str(err))
+
+
+@pytest.fixture()
+def empty_room_clip(tmp_path):
+    """A 6-frame 160x120 MJPG clip of a blurred noise wall: no person in it."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    clip = tmp_path / "empty room.avi"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
+    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
+    for _ in range(6):
+        out.write(base)
+    out.release()
+    return clip
+
+
 @pytest.fixture()
 def model(doasido):
     """The MakeHuman model the add-on uses."""

@@ -70,15 +70,7 @@ def write_bvh(path, n=8, fps=30.0):
 
 
 @pytest.mark.slow
-def test_tiny_bench_writes_a_finite_report(tmp_path, doasido):
-    from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
-
-    try:
-        model_path("pose_detection")
-        model_path("pose_landmark_full")
-    except ModelFileError as err:
-        pytest.skip(str(err))
+def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, pose_models):
     motion, out = tmp_path / "step.bvh", tmp_path / "bench out"
     write_bvh(motion)
     r = run("bench-motion", "--motion", str(motion), "--out", str(out), "--frames", "8",

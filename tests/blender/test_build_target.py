@@ -11,36 +11,10 @@ CLIP = (
 )
 
 
-def empty_room_clip(folder):
-    """A 6-frame 160x120 MJPG clip of a blurred noise wall: no person in it."""
-    import cv2
-
-    rng = np.random.default_rng(0)
-    clip = folder / "empty room.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
-    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
-    for _ in range(6):
-        out.write(base)
-    out.release()
-    return clip
-
-
-def _models_or_skip():
-    from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
-
-    try:
-        model_path("pose_landmark_full")
-        model_path("pose_detection")
-    except ModelFileError as err:
-        pytest.skip(str(err))
-
-
 @pytest.mark.slow
-def test_build_target_from_real_footage(doasido, tmp_path):
+def test_build_target_from_real_footage(doasido, pose_models, tmp_path):
     if not CLIP.is_file():
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
-    _models_or_skip()
     import cv2
 
     cap = cv2.VideoCapture(str(CLIP))
@@ -92,10 +66,8 @@ def test_bad_settings_are_one_line_errors(doasido, tmp_path, kwargs, message):
         BuildTargetJob([tmp_path / "missing.mp4"])
 
 
-def test_no_person_is_a_one_line_error(doasido, tmp_path):
-    _models_or_skip()
-
-    clip = empty_room_clip(tmp_path)
+def test_no_person_is_a_one_line_error(doasido, pose_models, empty_room_clip):
+    clip = empty_room_clip
 
     def counts():
         return [len(c) for c in (bpy.data.objects, bpy.data.meshes, bpy.data.images, bpy.data.materials)]
@@ -282,7 +254,7 @@ def test_cli_prints_the_warnings_and_the_unseen_fraction(doasido, tmp_path, monk
     assert out.is_file() and (tmp_path / "t_texture.png").is_file()
 
 
-def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeypatch, capfd):
+def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeypatch, capfd, empty_room_clip):
     """The batch command's side (the real tracker finding nobody: test_no_person_is_a_one_line_error)."""
     import runpy
 
@@ -294,7 +266,7 @@ def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeyp
 
     monkeypatch.setattr(target, "pose_track", nobody)
 
-    clip = empty_room_clip(tmp_path)
+    clip = empty_room_clip
     batch = runpy.run_path(str(Path(doasido.__file__).parent / "doasido_addon" / "batch.py"))
     blend = tmp_path / "out" / "target.blend"
     blend.parent.mkdir()

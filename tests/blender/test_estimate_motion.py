@@ -18,17 +18,9 @@ def test_estimate_needs_footage(doasido):
 
 
 @pytest.mark.slow
-def test_estimate_motion_on_real_footage(doasido, tmp_path):
+def test_estimate_motion_on_real_footage(doasido, pose_models, tmp_path):
     if not CLIP.is_file():
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
-    from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
-
-    try:
-        model_path("pose_landmark_full")
-        model_path("pose_detection")
-    except ModelFileError as err:
-        pytest.skip(str(err))
     import cv2
     from doasido.doasido_addon import bridge
     from doasido.solvers.skeleton import JOINT_NAMES
@@ -89,24 +81,8 @@ def test_a_late_pick_is_a_one_line_error(doasido, tmp_path):
     assert len(bpy.data.objects) == n_objects
 
 
-def test_no_person_in_any_frame_is_a_one_line_error(doasido, tmp_path):
-    from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
-
-    try:
-        model_path("pose_landmark_full")
-        model_path("pose_detection")
-    except ModelFileError as err:
-        pytest.skip(str(err))
-    import cv2
-
-    rng = np.random.default_rng(0)
-    clip = tmp_path / "empty room.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (160, 120))
-    base = cv2.GaussianBlur(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8), (31, 31), 0)
-    for _ in range(6):
-        out.write(base)
-    out.release()
+def test_no_person_in_any_frame_is_a_one_line_error(doasido, pose_models, empty_room_clip):
+    clip = empty_room_clip
     assert bpy.ops.doasido.import_source_video(filepath=str(clip)) == {"FINISHED"}
     n_objects = len(bpy.data.objects)
     with pytest.raises(RuntimeError, match="no person found"):

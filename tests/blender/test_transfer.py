@@ -41,17 +41,6 @@ def _bench(name):
     return sys.modules[key]
 
 
-def _models_or_skip():
-    from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
-
-    try:
-        model_path("pose_detection")
-        model_path("pose_landmark_full")
-    except ModelFileError as err:
-        pytest.skip(str(err))
-
-
 def _render_clip(out_dir, motion, n):
     """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
     from doasido.doasido_addon import body
@@ -78,9 +67,8 @@ def _render_clip(out_dir, motion, n):
 
 
 @pytest.fixture(scope="session")
-def clips(doasido, tmp_path_factory, _cache_root):
+def clips(doasido, pose_models, tmp_path_factory, _cache_root):
     """(source clip, target clip): the demo motion, and an A-pose turnaround; rendered once per session."""
-    _models_or_skip()
     from doasido.solvers import poses
 
     root = tmp_path_factory.mktemp("transfer clips")

@@ -141,9 +141,12 @@ def test_select_frames_spreads_and_takes_the_best_of_each_bin():
 # ------------------------------------------------------------------------------------ derivatives
 
 
-def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
-    """Two pose blocks: one seen by an uncalibrated camera (scaled block), one by a calibrated camera."""
-    rng = np.random.default_rng(7)
+def _two_block_problem(makehuman, settings, *, pairs=None, twist=0.0, seed=11, pose_noise=0.05):
+    """Two pose blocks (one mono: a scaled block; one calibrated), with the optional twist and temporal terms.
+
+    Returns the context, a state x near the rendered poses, and the generator that drew them.
+    """
+    rng = np.random.default_rng(seed)
     rest = makehuman.rest(TRUE_SHAPE)
     pose_mono = a_pose(rng, 0.5)[None]
     trans_mono = np.array([[0.0, -rest.joints[0, 1], -3.2]])
@@ -153,22 +156,29 @@ def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
     pose_w[0, 0] = (Rotation.from_rotvec([0, 0, 0.4]) * Rotation.from_rotvec([np.pi / 2, 0, 0])).as_rotvec()
     trans_w = np.array([[0.0, 0.0, 1.05]]) - rest.joints[0]
     calib = render_view(makehuman, rest, pose_w, trans_w, t_cam)
-    st = ts.TargetSettings(contour_points=60)
     lms = ts._landmarks(makehuman, makehuman.rest())
     units = [
-        ts._make_unit(mono, 0, 0, 0, ts._view_transform(mono), lms, st),
-        ts._make_unit(calib, 1, 0, 1, t_cam, lms, st),
+        ts._make_unit(mono, 0, 0, 0, ts._view_transform(mono), lms, settings),
+        ts._make_unit(calib, 1, 0, 1, t_cam, lms, settings),
     ]
     scaled = np.array([True, False])
     centre = np.zeros((2, 3))
-    beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])  # away from the macro rule's kinks at 0.5
+    tw_j, tw_a = ts.twist_axes(makehuman.rest(), twist)
     ctx = ts._Context(
-        units, lms, ts._mesh(makehuman), makehuman, 2, st, np.full(6, 0.5), 1.9, scaled, centre, 1.8
-    )
-    pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, 0.03, (2, N_JOINTS, 3))
-    rest_b = makehuman.rest(beta)
+        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, scaled, centre, 1.8,
+        tw_j, tw_a, pairs, None,
+    )  # fmt: skip
+    beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])
+    pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, pose_noise, (2, N_JOINTS, 3))
     trans = np.concatenate([trans_mono, trans_w]) + rng.normal(0.0, 0.02, (2, 3))
-    x = ts.pack(beta, pose, ts._block_parameters(trans, rest_b, scaled, centre, 1.8))
+    x = ts.pack(beta, pose, ts._block_parameters(trans, makehuman.rest(beta), scaled, centre, 1.8))
+    return ctx, x, rng
+
+
+def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
+    """Two pose blocks: one seen by an uncalibrated camera (scaled block), one by a calibrated camera."""
+    st = ts.TargetSettings(contour_points=60)
+    ctx, x, rng = _two_block_problem(makehuman, st, seed=7, pose_noise=0.03)
     prob = ts._build_problem(x, ctx, np.ones(6, dtype=bool), True)
     assert prob.kp_points.size > 30 and prob.a_points.size > 100 and prob.b_points.size > 100
     jac = ts.jacobian(x, prob)
@@ -477,41 +487,10 @@ def test_back_views_with_swapped_labels_fit_the_right_heading(makehuman):
 # ---------------------------------------------------------------------- held poses, twist, temporal (#5)
 
 
-def _two_block_problem(makehuman, settings, *, pairs=None, twist=0.0):
-    """Two pose blocks (one mono, one calibrated) as in the Jacobian test, with the optional new terms."""
-    rng = np.random.default_rng(11)
-    rest = makehuman.rest(TRUE_SHAPE)
-    pose_mono = a_pose(rng, 0.5)[None]
-    trans_mono = np.array([[0.0, -rest.joints[0, 1], -3.2]])
-    mono = render_view(makehuman, rest, pose_mono, trans_mono)
-    t_cam = look_at([0.0, -4.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0])
-    pose_w = a_pose(rng)[None]
-    pose_w[0, 0] = (Rotation.from_rotvec([0, 0, 0.4]) * Rotation.from_rotvec([np.pi / 2, 0, 0])).as_rotvec()
-    trans_w = np.array([[0.0, 0.0, 1.05]]) - rest.joints[0]
-    calib = render_view(makehuman, rest, pose_w, trans_w, t_cam)
-    lms = ts._landmarks(makehuman, makehuman.rest())
-    units = [
-        ts._make_unit(mono, 0, 0, 0, ts._view_transform(mono), lms, settings),
-        ts._make_unit(calib, 1, 0, 1, t_cam, lms, settings),
-    ]
-    scaled = np.array([True, False])
-    centre = np.zeros((2, 3))
-    tw_j, tw_a = ts.twist_axes(makehuman.rest(), twist)
-    ctx = ts._Context(
-        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, scaled, centre, 1.8,
-        tw_j, tw_a, pairs, None,
-    )  # fmt: skip
-    beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])
-    pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, 0.05, (2, N_JOINTS, 3))
-    trans = np.concatenate([trans_mono, trans_w]) + rng.normal(0.0, 0.02, (2, 3))
-    x = ts.pack(beta, pose, ts._block_parameters(trans, makehuman.rest(beta), scaled, centre, 1.8))
-    return ctx, x
-
-
 def test_twist_and_temporal_rows_match_finite_differences_and_sparsity(makehuman):
     st = ts.TargetSettings(contour_points=40)
     pairs = ts.temporal_pairs([np.array([0, 1])], [np.array([3, 7])], 2.0, 5.0)
-    ctx, x = _two_block_problem(makehuman, st, pairs=pairs, twist=4.0)
+    ctx, x, _ = _two_block_problem(makehuman, st, pairs=pairs, twist=4.0)
     prob = ts._build_problem(x, ctx, np.ones(6, dtype=bool), True)
     n_tw = len(ts.TWIST_JOINTS)
     assert prob.twist_joints.size == n_tw and prob.pair_a.size == 69 + 3

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from solvers import target_checks as tc
 from solvers import target_shape as ts
 from solvers.errors import SolverInputError
 
@@ -28,9 +29,9 @@ def _view(height_px, n=5, lost=()):
 
 def test_person_height_is_the_median_keypoint_extent_of_tracked_frames():
     v = _view(500.0, lost=(0,))
-    assert ts.person_height_px(v) == pytest.approx(500.0)
+    assert tc.person_height_px(v.keypoints, v.visibility, v.valid) == pytest.approx(500.0)
     hidden = ts.TargetView(**{**v.__dict__, "visibility": np.zeros((5, 33))})
-    assert ts.person_height_px(hidden) == 0.0
+    assert tc.person_height_px(hidden.keypoints, hidden.visibility, hidden.valid) == 0.0
 
 
 def test_sigmas_scale_up_with_a_tall_person_and_never_down():

@@ -81,9 +81,12 @@ def _ms(samples: list[float]) -> dict[str, float]:
 
 def _pose_track(info: video.FootageInfo, out: Path) -> Any:
     from solvers import blazepose as bp
+    from solvers.cache_key import code_digest, file_digest
+    from solvers.pose_models import model_path
     from solvers.pose_video import load_pose_track, read_video, track_video
 
-    key = f"{info.hash}|full"
+    models = "|".join(file_digest(model_path(n)) for n in ("pose_detection", "pose_landmark_full"))
+    key = f"{info.hash}|full|{code_digest('solvers/pose_video.py')}|{models}"
     path = out / "track.npz"
     tr = load_pose_track(path, key)
     if tr is not None:

@@ -41,6 +41,62 @@ class _UsageError(Exception):
     pass
 
 
+#: Exit status after Ctrl-C (128 + SIGINT), as shells report it.
+EXIT_INTERRUPTED = 130
+
+
+class Interrupted(Exception):  # noqa: N818 (what happened, not an error: the user stopped the run)
+    """The user pressed Ctrl-C; the message says what was kept and how to resume."""
+
+
+class _Interrupt:
+    """SIGINT handling for the batch commands.
+
+    The first Ctrl-C sets the Events the running command registered with :meth:`watch` (a transfer's or
+    a build's ``cancelled``): it stops at its next step (a rendered frame, a tracked frame, a stage),
+    keeps its caches, and the command exits with :data:`EXIT_INTERRUPTED`. Without a registered Event,
+    or at a second Ctrl-C, ``KeyboardInterrupt`` is raised at once. Never raising inside Cycles' own
+    Python callbacks matters: an exception there is swallowed by the render engine, which then goes on
+    rendering every remaining frame.
+    """
+
+    def __init__(self):
+        self.events = []
+        self.count = 0
+
+    def watch(self, event):
+        """Set ``event`` (a threading.Event) at the first Ctrl-C instead of raising."""
+        self.events.append(event)
+        return event
+
+    def __call__(self, signum, frame):
+        self.count += 1
+        if self.count == 1 and self.events:
+            for e in self.events:
+                e.set()
+            sys.stderr.write("doasido: stopping after the current step (Ctrl-C again to stop at once)\n")
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def installed(self):
+        """Install the handler (main thread only) for the duration; the previous one is restored."""
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = signal.signal(signal.SIGINT, self)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+INTERRUPT = _Interrupt()
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
         raise _UsageError(f"{message} (see '{self.prog} --help')")
@@ -85,6 +141,30 @@ def load_package():
     return mod
 
 
+def _path(text):
+    """The argparse type of a file or folder argument: an empty one is 'no file chosen', not '.'."""
+    if not str(text).strip():
+        raise argparse.ArgumentTypeError("no file chosen (an empty path was given)")
+    return Path(text)
+
+
+#: Frame rates ``bvh --fps`` may resample to (above this only memory grows, no motion detail).
+MAX_FPS = 480.0
+#: Cycles samples a command accepts.
+MAX_SAMPLES = 65536
+
+
+def _check_limits(pkg, args):
+    """Numbers outside what a command can use: one line with the valid range, before any work."""
+    err = sub(pkg, "solvers.errors").SolverInputError
+    samples = getattr(args, "samples", None)
+    if samples is not None and not 1 <= samples <= MAX_SAMPLES:
+        raise err(f"--samples {samples}: use 1-{MAX_SAMPLES} samples per pixel (e.g. 32)")
+    fps = getattr(args, "fps", None)
+    if fps is not None and not (1 <= fps <= MAX_FPS):  # NaN fails too
+        raise err(f"--fps {fps:g}: use 1-{MAX_FPS:g} frames per second, or leave it out for the file's rate")
+
+
 def _shape_args(p):
     p.add_argument("--gender", type=float, default=0.5, help="0 female … 1 male (default 0.5)")
     p.add_argument("--age", type=float, default=0.5, help="0 = 1 y, 0.5 = 25 y, 1 = 90 y (default 0.5)")
@@ -94,35 +174,72 @@ def _shape_args(p):
     p.add_argument("--height", type=float, default=None, help="standing height in metres (solves the macro)")
 
 
+def _pin_args(p, flag="--person", dest="person", who="the person to follow", repeat=False):
+    """``--person X,Y[@FRAME]`` and ``--person-box X0,Y0,X1,Y1[@FRAME]`` into one list, in order."""
+    each = " (repeat: one per video, in order)" if repeat else ""
+    p.add_argument(
+        flag,
+        dest=dest,
+        action="append",
+        type=lambda t: ("point", t),
+        default=None,
+        metavar="X,Y[@FRAME]",
+        help=f"{who}: a point on them, image pixels, frame from 1{each}",
+    )
+    p.add_argument(f"{flag}-box", dest=dest, action="append", type=lambda t: ("box", t),
+                   metavar="X0,Y0,X1,Y1[@FRAME]", help=f"{who}: a box around them{each}")  # fmt: skip
+
+
+def _pins(pkg, raw, n_videos, flag, *, one=False):
+    """The parsed pins of ``_pin_args`` (None when not given), checked against the videos' count.
+
+    Raises:
+        SolverInputError: a malformed pin, or not one per video.
+    """
+    if not raw:
+        return None
+    tracking = sub(pkg, "solvers.tracking")
+    max_frame = sub(pkg, "solvers.pose_video").PoseVideoOptions().max_buffer
+    pins = [tracking.parse_pin(text, box=kind == "box", max_frame=max_frame) for kind, text in raw]
+    if one and len(pins) > 1:
+        raise sub(pkg, "solvers.errors").SolverInputError(f"give {flag} (or {flag}-box) once")
+    if not one and len(pins) != n_videos:
+        raise sub(pkg, "solvers.errors").SolverInputError(
+            f"{len(pins)} {flag} pins for {n_videos} videos: give one {flag} or {flag}-box per video, "
+            "in order"
+        )
+    return pins
+
+
 def build_parser():
     """The command-line interface."""
     ap = _Parser(prog="batch.py", description="doasido batch commands")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     b = sub.add_parser("body", help="build a body in a new scene and save it")
     _shape_args(b)
-    b.add_argument("--out", required=True, type=Path, help="output .blend")
-    b.add_argument("--render", type=Path, default=None, help="also render a still PNG here (Cycles CPU)")
+    b.add_argument("--out", required=True, type=_path, help="output .blend")
+    b.add_argument("--render", type=_path, default=None, help="also render a still PNG here (Cycles CPU)")
     b.add_argument("--samples", type=int, default=32)
     b.add_argument("--resolution", default="640x480", help="WxH of the still (default 640x480)")
     b.add_argument("--overwrite", action="store_true", help="replace existing output files")
     d = sub.add_parser("demo", help="two bodies posed by the built-in motion: demo.blend + demo.png")
-    d.add_argument("--out-dir", type=Path, default=Path("out/demo"))
+    d.add_argument("--out-dir", type=_path, default=Path("out/demo"))
     d.add_argument("--frames", type=int, default=48)
     d.add_argument("--samples", type=int, default=32)
     d.add_argument("--resolution", default="800x600")
     d.add_argument("--overwrite", action="store_true", help="replace existing output files")
     m = sub.add_parser("bvh", help="retarget a BVH motion onto a new body and save it")
-    m.add_argument("--motion", required=True, type=Path, help="input .bvh (CMU, Mixamo, SMPL names…)")
+    m.add_argument("--motion", required=True, type=_path, help="input .bvh (CMU, Mixamo, SMPL names…)")
     m.add_argument("--joint-map", default=None, help='JSON file or text {"smpl_joint": "bvh_joint"}')
     m.add_argument("--fps", type=float, default=None, help="resample to this rate (default: the file's)")
     _shape_args(m)
-    m.add_argument("--out", required=True, type=Path, help="output .blend")
-    m.add_argument("--export-bvh", type=Path, default=None, help="also write the body's motion as BVH")
-    m.add_argument("--export-fbx", type=Path, default=None, help="also write the body and motion as FBX")
+    m.add_argument("--out", required=True, type=_path, help="output .blend")
+    m.add_argument("--export-bvh", type=_path, default=None, help="also write the body's motion as BVH")
+    m.add_argument("--export-fbx", type=_path, default=None, help="also write the body and motion as FBX")
     m.add_argument("--overwrite", action="store_true", help="replace existing output files")
     bm = sub.add_parser("bench-motion", help="render a BVH on a textured body, estimate it back, score it")
-    bm.add_argument("--motion", required=True, type=Path, help="input .bvh (resampled to 30 fps)")
-    bm.add_argument("--out", required=True, type=Path, help="folder for clip.avi, report.json, arrays.npz")
+    bm.add_argument("--motion", required=True, type=_path, help="input .bvh (resampled to 30 fps)")
+    bm.add_argument("--out", required=True, type=_path, help="folder for clip.avi, report.json, arrays.npz")
     bm.add_argument("--frames", type=int, default=90, help="frames to render and estimate (default 90)")
     bm.add_argument("--size", default="640x360", help="WxH of the rendered clip (default 640x360)")
     bm.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel (default 8)")
@@ -130,38 +247,42 @@ def build_parser():
     mv = sub.add_parser(
         "bench-multiview", help="score the monocular estimate against a multi-view triangulation"
     )
-    mv.add_argument("--views", required=True, type=Path, help="folder with camNN.mp4 and Calib.qca.txt")
+    mv.add_argument("--views", required=True, type=_path, help="folder with camNN.mp4 and Calib.qca.txt")
     mv.add_argument("--view", default=None, help="view to estimate from (default: the clearest one)")
-    mv.add_argument("--out", type=Path, default=Path("out/bench-multiview"), help="output folder")
+    mv.add_argument("--out", type=_path, default=Path("out/bench-multiview"), help="output folder")
     mv.add_argument("--frames", type=int, default=None, help="use only the first N frames")
+    _pin_args(mv, who="the person to follow in each view", repeat=True)
     mv.add_argument(
         "--height", type=float, default=None, help="actor height, m (default: from the triangulation)"
     )
     bc = sub.add_parser("bench-contacts", help="detect foot contacts in mocap, score against force plates")
-    bc.add_argument("--trc", required=True, type=Path, help="OpenSim .trc marker file (Y up)")
-    bc.add_argument("--grf", required=True, type=Path, help="ground reaction forces .mot (+ .xml beside it)")
-    bc.add_argument("--out", required=True, type=Path, help="output folder for report.json")
+    bc.add_argument("--trc", required=True, type=_path, help="OpenSim .trc marker file (Y up)")
+    bc.add_argument("--grf", required=True, type=_path, help="ground reaction forces .mot (+ .xml beside it)")
+    bc.add_argument("--out", required=True, type=_path, help="output folder for report.json")
     bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
     bt = sub.add_parser("build-target", help="fit a textured target body to videos of the person")
-    bt.add_argument("--video", required=True, type=Path, action="append", help="a video (repeat for views)")
+    bt.add_argument("--video", required=True, type=_path, action="append", help="a video (repeat for views)")
     bt.add_argument("--height", type=float, default=None, help="the person's standing height, m")
-    bt.add_argument("--calibration", type=Path, default=None, help="Qualisys .qca of synchronised views")
+    bt.add_argument("--calibration", type=_path, default=None, help="Qualisys .qca of synchronised views")
     bt.add_argument(
         "--focal-length", type=float, default=28.0, help="35 mm-equiv. focal of uncalibrated videos"
     )
     bt.add_argument("--texture-size", type=int, default=1024, choices=(1024, 2048))
-    bt.add_argument("--face-model", type=Path, default=None, help="your ONNX face-restoration model (README)")
+    bt.add_argument(
+        "--face-model", type=_path, default=None, help="your ONNX face-restoration model (README)"
+    )
     bt.add_argument(
         "--face-enhance", action="store_true", help="also sharpen the fused face (off: see BENCHMARKS)"
     )
     bt.add_argument(
         "--offsets", action="store_true", help="also fit free-form offsets to the silhouettes (clothing)"
     )
-    bt.add_argument("--out", required=True, type=Path, help="output .blend (the texture PNG goes beside it)")
+    _pin_args(bt, who="the target person", repeat=True)
+    bt.add_argument("--out", required=True, type=_path, help="output .blend (the texture PNG goes beside it)")
     bt.add_argument("--overwrite", action="store_true", help="replace existing output files")
     rt = sub.add_parser("retarget", help="retarget a scene's source motion onto a target body (eq. 6)")
     rt.add_argument(
-        "--scene", required=True, type=Path, help="input .blend with a Source body that has motion"
+        "--scene", required=True, type=_path, help="input .blend with a Source body that has motion"
     )
     rt.add_argument("--source-body", default=None, help="the source armature's name (default: 'Source')")
     rt.add_argument("--target-body", default=None, help="an existing body in the scene to retarget onto")
@@ -173,14 +294,16 @@ def build_parser():
     )
     rt.add_argument("--foot-lock", default="auto", choices=("auto", "always", "never", "grounding"))
     rt.add_argument("--window", type=float, default=2.0, help="window length, seconds (default 2)")
-    rt.add_argument("--out", required=True, type=Path, help="output .blend")
+    rt.add_argument("--out", required=True, type=_path, help="output .blend")
     rt.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     tr = sub.add_parser("transfer", help="the whole transfer: source + target videos -> MP4 + report.json")
-    tr.add_argument("--source", required=True, type=Path, help="the source video (motion and scene)")
-    tr.add_argument("--target", required=True, type=Path, action="append",
+    tr.add_argument("--source", required=True, type=_path, help="the source video (motion and scene)")
+    tr.add_argument("--target", required=True, type=_path, action="append",
                     help="a video of the target person (repeat for several views or clips)")  # fmt: skip
+    _pin_args(tr, who="the source person (default: the most persistent large person)")
+    _pin_args(tr, "--target-person", "target_person", who="the target person", repeat=True)
     tr.add_argument("--target-height", type=float, default=None, help="the target's standing height, m")
-    tr.add_argument("--calibration", type=Path, default=None, help="Qualisys .qca of the target views")
+    tr.add_argument("--calibration", type=_path, default=None, help="Qualisys .qca of the target views")
     tr.add_argument("--contacts", default="auto", help="auto (detected), none, or a contacts JSON file")
     tr.add_argument("--foot-lock", default="auto", choices=("auto", "always", "never", "grounding"))
     tr.add_argument(
@@ -192,15 +315,15 @@ def build_parser():
                     help="alpha over (default) or the paper's Poisson blending post-pass")  # fmt: skip
     tr.add_argument("--frames", type=int, default=None, help="render only the first N frames")
     tr.add_argument("--no-quality", action="store_true", help="skip the pose-model pass over the output")
-    tr.add_argument("--out", required=True, type=Path, help="output .mp4")
-    tr.add_argument("--png-dir", type=Path, default=None, help="also write the frames as PNGs here")
-    tr.add_argument("--report", required=True, type=Path, help="output report.json")
-    tr.add_argument("--blend", type=Path, default=None, help="also save the scene as this .blend")
+    tr.add_argument("--out", required=True, type=_path, help="output .mp4")
+    tr.add_argument("--png-dir", type=_path, default=None, help="also write the frames as PNGs here")
+    tr.add_argument("--report", required=True, type=_path, help="output report.json")
+    tr.add_argument("--blend", type=_path, default=None, help="also save the scene as this .blend")
     tr.add_argument("--overwrite", action="store_true", help="replace existing output files")
     bg = sub.add_parser(
         "bench-target", help="synthetic turnaround: build the target back, score shape/texture"
     )
-    bg.add_argument("--out", required=True, type=Path, help="folder for clip.avi and report.json")
+    bg.add_argument("--out", required=True, type=_path, help="folder for clip.avi and report.json")
     bg.add_argument(
         "--shape", default=None, help="true macros, e.g. 'gender=0.2,height=0.3' (default: a short woman)"
     )
@@ -213,12 +336,12 @@ def build_parser():
     br = sub.add_parser(
         "bench-retarget", help="retarget a BVH onto another body: our solver vs the naive copy"
     )
-    br.add_argument("--motion", required=True, type=Path, help="input .bvh (resampled to 30 fps)")
+    br.add_argument("--motion", required=True, type=_path, help="input .bvh (resampled to 30 fps)")
     br.add_argument("--target-height", required=True, type=float, help="target standing height, m")
     br.add_argument("--target-shape", default="", help="other macros, e.g. 'gender=0.2,weight=0.7'")
     br.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     br.add_argument("--compare-fd", action="store_true", help="also time one window with dense FD Jacobians")
-    br.add_argument("--out", required=True, type=Path, help="output folder for report.json")
+    br.add_argument("--out", required=True, type=_path, help="output folder for report.json")
     br.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
     return ap
 
@@ -362,6 +485,11 @@ def cmd_bvh(pkg, args):
 
     render = sub(pkg, "doasido_addon.render")
     mocap = sub(pkg, "doasido_addon.mocap")
+    joint_map = Path(args.joint_map) if args.joint_map and Path(args.joint_map).is_file() else None
+    render.check_not_inputs(
+        {"--out": args.out, "--export-bvh": args.export_bvh, "--export-fbx": args.export_fbx},
+        {"--motion": args.motion, "--joint-map": joint_map},
+    )
     render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
     for path, ext in ((args.export_bvh, ".bvh"), (args.export_fbx, ".fbx")):
         if path is not None:
@@ -450,6 +578,7 @@ def cmd_bench_multiview(pkg, args):
     if len(cams) < 2:
         raise errors.FootageError(f"{args.views} needs at least two calibrated camNN.mp4 videos")
     names = [c.name for c in cams]
+    pins = _pins(pkg, args.person, len(cams), "--person") or [None] * len(cams)
     if args.view is not None and args.view not in names:
         raise errors.SolverInputError(f"--view {args.view!r} not found; available: {', '.join(names)}")
     if args.frames is not None and args.frames < 2:
@@ -457,17 +586,21 @@ def cmd_bench_multiview(pkg, args):
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     model, tracks, pose_s = None, [], {}
-    for c in cams:
+    motion_mod = sub(pkg, "doasido_addon.motion")
+    for c, pin in zip(cams, pins, strict=True):
         video = args.views / f"{c.name}.mp4"
         st = video.stat()
-        key = f"{video.resolve()}:{st.st_size}:{st.st_mtime_ns}:full:{args.frames}"
+        key = (
+            f"{video.resolve()}:{st.st_size}:{st.st_mtime_ns}:{args.frames}:"
+            f"{motion_mod.pose_cache_key('-', 'full', pin)}"
+        )
         cache = args.out / "tracks" / f"{c.name}.npz"
         track = pv.load_pose_track(cache, key) if cache.is_file() else None
         t = time.perf_counter()
         if track is None:
             model = model or bp.BlazePose.from_models("full")
             frames = pv.read_video(video, max_frames=args.frames)
-            track = pv.track_video(frames, model, fps=_video_fps(video), cache_key=key)
+            track = pv.track_video(frames, model, fps=_video_fps(video), cache_key=key, pin=pin)
             track.save(cache)
         pose_s[c.name] = round(time.perf_counter() - t, 2)
         tracks.append(track)
@@ -615,17 +748,27 @@ def cmd_build_target(pkg, args):
 
     render = sub(pkg, "doasido_addon.render")
     target = sub(pkg, "doasido_addon.target")
-    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
     tex_path = texture_path_for(args.out)
+    render.check_not_inputs(
+        {"--out": args.out, "the .blend's texture": tex_path},
+        {"--video": list(args.video), "--calibration": args.calibration, "--face-model": args.face_model},
+    )
+    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
     render.check_output(tex_path, overwrite=args.overwrite, suffixes=(".png",))
     job = target.BuildTargetJob(
         args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
         texture_size=args.texture_size, face_model=args.face_model, face_enhance=args.face_enhance,
-        offsets=args.offsets,
+        offsets=args.offsets, pins=_pins(pkg, args.person, len(args.video), "--person"),
     )  # fmt: skip
+    INTERRUPT.watch(job.cancelled)
     for _ in job.steps():  # every input check runs here: a bad input stops before anything is written
         pass
     build = job.result
+    if build is None and job.cancelled.is_set():
+        raise Interrupted(
+            f"interrupted while {job.stage}; nothing was written (the decoded videos and tracks are "
+            "cached), run again to resume"
+        )
     for w in build.warnings:
         sys.stderr.write(f"doasido: warning: {w}\n")
     _new_scene()
@@ -646,6 +789,7 @@ def cmd_build_target(pkg, args):
         "texture": str(tex_path.resolve()),
         "height_m": round(fit.height_m, 4),
         "height_given_m": args.height,
+        "height_source": fit.height_source,
         "shape": dict(
             zip(
                 sub(pkg, "solvers.makehuman").SHAPE_NAMES,
@@ -679,6 +823,13 @@ def cmd_retarget(pkg, args):
     rt = sub(pkg, "doasido_addon.retarget")
     errors = sub(pkg, "solvers.errors")
     solver = sub(pkg, "solvers.retarget")
+    render.check_not_inputs(
+        {"--out": args.out},
+        {
+            "--scene": args.scene,
+            "--contacts": None if args.contacts in ("auto", "none", "scene") else args.contacts,
+        },
+    )
     render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
     scene_path = Path(args.scene)
     if not scene_path.is_file() or scene_path.suffix.lower() != ".blend":
@@ -715,6 +866,9 @@ def cmd_retarget(pkg, args):
         rt.contacts_from_json(ctx.scene, tgt, contacts_file)
     run = rt.retarget(ctx, src, tgt, settings=settings, grounding=args.foot_lock == "grounding")
     res = run.result
+    missed = rt.missed_contacts(run)
+    for line in missed:
+        sys.stderr.write(f"doasido: warning: {line}\n")
     render.save_blend(args.out)
     n = int(res.pose.shape[0])
     return {
@@ -749,6 +903,7 @@ def cmd_retarget(pkg, args):
         "solve_s": round(res.timings_s.total_s, 3),
         "solve_fps": round(n / max(res.timings_s.total_s, 1e-9), 1),
         "seconds": round(run.seconds, 3),
+        "warnings": missed,
     }
 
 
@@ -762,6 +917,8 @@ def cmd_transfer(pkg, args):
         contacts=args.contacts,
         foot_lock=args.foot_lock, render_height=args.render_height, denoise=not args.no_denoise,
         blend=args.blend_mode, frames=args.frames, quality=not args.no_quality,
+        source_pin=(_pins(pkg, args.person, 1, "--person", one=True) or [None])[0],
+        target_pins=_pins(pkg, args.target_person, len(args.target), "--target-person"),
     )  # fmt: skip
     if args.samples is not None:
         settings.samples = args.samples
@@ -769,6 +926,7 @@ def cmd_transfer(pkg, args):
         mp4=args.out, report=args.report, blend=args.blend, png_dir=args.png_dir, overwrite=args.overwrite
     )
     job = tf.TransferJob(args.source, args.target, settings, outputs)
+    INTERRUPT.watch(job.cancelled)
     _new_scene()
     last = [None]
 
@@ -778,6 +936,8 @@ def cmd_transfer(pkg, args):
             sys.stderr.write(f"doasido: {j.stage} ...\n")
 
     report = job.run_blocking(bpy.context, progress)
+    if report is None and job.cancelled.is_set():
+        raise Interrupted(job.interrupted_message())
     for name in tf.STAGES:
         st = job.status[name]
         sys.stderr.write(f"doasido: {tf.STAGE_LABELS[name]}: {st.state}, {st.seconds:.1f} s. {st.summary}\n")
@@ -812,9 +972,54 @@ COMMANDS = {
 }
 
 
+#: The input files of the bench commands: none may lie in the folder the bench writes (--out).
+BENCH_INPUTS = {
+    "bench-motion": ("motion",),
+    "bench-contacts": ("trc", "grf"),
+    "bench-retarget": ("motion",),
+    "bench-multiview": ("views",),
+}
+
+
+def _check_bench_inputs(pkg, args):
+    """Refuse a bench whose --out folder holds one of its inputs (it owns and rewrites that folder)."""
+    if args.command not in BENCH_INPUTS:
+        return
+    out = os.path.realpath(args.out)
+    for name in BENCH_INPUTS[args.command]:
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        inp = os.path.realpath(value)
+        if inp == out or inp.startswith(out.rstrip(os.sep) + os.sep):
+            raise sub(pkg, "solvers.errors").OutputError(
+                f"--out {args.out} holds the --{name} input {value}: choose another output folder "
+                "(--overwrite replaces earlier outputs, never an input)"
+            )
+
+
 def main(argv=None):
-    """Parse, run, report JSON on stdout; one-line error and exit 2 on expected failures."""
+    """Parse, run, report JSON on stdout; one-line error and exit 2 on expected failures.
+
+    Ctrl-C at any point (even while bpy loads) ends with one line and exit status 130; a transfer or a
+    build stops at its next step with its caches intact (see :class:`_Interrupt`).
+    """
+    global INTERRUPT
     argv = sys.argv if argv is None else argv
+    INTERRUPT = _Interrupt()
+    try:
+        with INTERRUPT.installed():
+            return _main(argv)
+    except Interrupted as done:
+        sys.stderr.write(f"doasido: {done}\n")
+    except KeyboardInterrupt:
+        sys.stderr.write(
+            "doasido: interrupted; run again to resume (an output is written whole or not at all)\n"
+        )
+    return EXIT_INTERRUPTED
+
+
+def _main(argv):
     try:
         import bpy  # noqa: F401
     except ImportError:
@@ -828,10 +1033,16 @@ def main(argv=None):
     pkg = load_package()
     try:
         with _stdout_to_stderr():  # Blender's own messages (file reads, renders) must not mix into the JSON
+            _check_limits(pkg, args)
+            _check_bench_inputs(pkg, args)
             report = COMMANDS[args.command](pkg, args)
     except sub(pkg, "solvers.errors").DoAsIDoError as err:
+        if INTERRUPT.count:  # a step that stopped early may report that as its error
+            raise Interrupted("interrupted; what finished is cached, run again to resume") from None
         sys.stderr.write(f"doasido: error: {err}\n")
         return 2
+    if INTERRUPT.count:  # Ctrl-C swallowed by Blender (a render) in a command that cannot stop early
+        raise Interrupted("interrupted; the outputs written are complete, run again for the rest")
     sys.stdout.write(json.dumps(report, indent=2) + "\n")
     return 0
 

@@ -84,7 +84,11 @@ def import_bvh(context, filepath, *, arm=None, joint_map=None, fps=None, shape=N
     from ..solvers import bvh
 
     t0 = time.perf_counter()
+    if not str(filepath).strip() or str(filepath).strip() in (".", "//"):
+        raise SolverInputError("no BVH file chosen: pick a .bvh file")
     path = Path(bpy.path.abspath(str(filepath)))
+    if path.is_dir():
+        raise SolverInputError(f"{path} is a folder, not a BVH file: pick a .bvh file")
     if not path.is_file():
         raise SolverInputError(f"BVH file {path} does not exist")
     if arm is not None:

@@ -75,6 +75,36 @@ def read_frames(frames_dir, n_frames, cancelled=None, indices=None):
         yield img
 
 
+def as_pin(pin):
+    """A ``solvers.tracking.Pin`` from a Pin, a ``(frame from 0, x, y)`` tuple, or None (unchanged)."""
+    from ..solvers.tracking import Pin
+
+    if pin is None or isinstance(pin, Pin):
+        return pin
+    return Pin(frame=int(pin[0]), point=(float(pin[1]), float(pin[2])))
+
+
+def pin_tag(pin):
+    """A file-name-safe text of a pin, whole pixels (``auto`` for None): part of the pose cache key."""
+    pin = as_pin(pin)
+    if pin is None:
+        return "auto"
+    if pin.box is not None:
+        return "box-{}-{}-{}-{}-{}".format(pin.frame, *(round(float(v)) for v in pin.box))
+    return "pin-{}-{}-{}".format(pin.frame, *(round(float(v)) for v in pin.point))
+
+
+def pose_cache_key(footage_hash, pose_model, pin=None):
+    """The pose cache's key: footage, model variant, pin, and the tracker's code and model files."""
+    from ..solvers.cache_key import code_digest, file_digest, library_versions, stable_digest
+    from ..solvers.pose_models import model_path
+
+    libraries = library_versions("onnxruntime", "opencv-contrib-python-headless")
+    models = [file_digest(model_path(n)) for n in ("pose_detection", f"pose_landmark_{pose_model}")]
+    code = stable_digest(code_digest("solvers/pose_video.py"), libraries, models)[:16]
+    return f"{footage_hash}:{pose_model}:{pin_tag(pin)}:v{POSE_CACHE_VERSION}:{code}"
+
+
 def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pin=None, progress=None,
                cancelled=None):  # fmt: skip
     """The tracked person's BlazePose results for decoded footage, from the pose cache or computed (no bpy).
@@ -85,7 +115,8 @@ def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pi
         footage_hash: the footage's content hash (the cache key).
         fps: frame rate.
         pose_model: "lite", "full" or "heavy".
-        pin: (frame index from 0, x, y) image pixels to follow the person there, or None.
+        pin: the person to follow: a ``solvers.tracking.Pin`` (a point or a box, image pixels, at a
+            frame from 0), a ``(frame from 0, x, y)`` tuple, or None (the most persistent large person).
         progress: callable(fraction in [0, 1]) or None.
         cancelled: threading.Event or None; when set, returns None.
 
@@ -95,17 +126,15 @@ def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pi
     from ..solvers.assets import cache_dir
     from ..solvers.blazepose import BlazePose
     from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
-    from ..solvers.tracking import Pin
 
-    pin_tag = "auto" if pin is None else "pin-{}-{:.0f}-{:.0f}".format(*pin)
-    key = f"{footage_hash}:{pose_model}:{pin_tag}:v{POSE_CACHE_VERSION}"
-    name = f"{footage_hash[:32]}-{pose_model}-{pin_tag}-v{POSE_CACHE_VERSION}.npz"
+    pinned = as_pin(pin)
+    key = pose_cache_key(footage_hash, pose_model, pinned)
+    name = f"{footage_hash[:32]}-{pose_model}-{pin_tag(pinned)}-v{POSE_CACHE_VERSION}.npz"
     path = cache_dir() / "pose" / name
     track = load_pose_track(path, key) if path.is_file() else None
     if track is not None:
         return track
     model = BlazePose.from_models(pose_model)
-    pinned = None if pin is None else Pin(frame=int(pin[0]), point=(pin[1], pin[2]))
     frames = prefetch(read_frames(frames_dir, n_frames, cancelled))
     job = PoseVideoJob(frames, model, fps=fps, cache_key=key, pin=pinned)
     for step in job.steps():

@@ -121,6 +121,44 @@ def check_output(path, *, overwrite, suffixes):
     return p
 
 
+def _same_file(a, b):
+    """True when two paths name one file: the same path after resolving links, or the same inode."""
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_not_inputs(outputs, inputs):
+    """Refuse an output that is one of the command's inputs (``--overwrite`` never replaces an input).
+
+    Args:
+        outputs: ``{label: path or None}``, e.g. ``{"--out": Path("result.mp4")}``.
+        inputs: ``{label: path or None}``, e.g. ``{"--source": Path("clip.mp4")}``; a label may map to
+            a list of paths (``--target`` given several times).
+
+    Raises:
+        OutputError: naming both, with the fix.
+    """
+    flat = []
+    for label, value in inputs.items():
+        for p in value if isinstance(value, list | tuple) else [value]:
+            if p is not None and str(p):
+                flat.append((label, Path(p)))
+    for out_label, out in outputs.items():
+        if out is None or not str(out):
+            continue
+        for in_label, inp in flat:
+            if _same_file(out, inp):
+                raise OutputError(
+                    f"{out_label} {out} is the {in_label} input: write the output to another file "
+                    "(--overwrite replaces earlier outputs, never an input)"
+                )
+
+
 def write_atomically(path, write):
     """Call ``write(tmp_path)``, then move the temporary file (same folder) onto ``path``.
 
@@ -159,8 +197,17 @@ def render_still(scene, path):
     return write_atomically(path, write)
 
 
-def save_blend(path):
-    """Save the open file as ``path``, atomically."""
+def save_blend(path, *, relative_remap=True):
+    """Save the open file as ``path``, atomically.
+
+    Args:
+        path: the .blend.
+        relative_remap: Blender's remapping of file paths on save (they become relative to the new
+            file); False keeps every path exactly as set (absolute stays absolute, ``//`` relative).
+    """
     return write_atomically(
-        path, lambda tmp: bpy.ops.wm.save_as_mainfile(filepath=str(tmp), check_existing=False, compress=True)
+        path,
+        lambda tmp: bpy.ops.wm.save_as_mainfile(
+            filepath=str(tmp), check_existing=False, compress=True, relative_remap=relative_remap
+        ),
     )

@@ -205,6 +205,30 @@ class RetargetRun:
     seconds: float
 
 
+#: A contact whose joint stays farther than this from its empty (metres, worst frame) is reported as
+#: not met: out of the target's reach, or fighting another contact (the demo's worst met one: 41 mm).
+CONTACT_MISSED_M = 0.10
+
+
+def missed_contacts(run, tolerance_m=CONTACT_MISSED_M):
+    """One line per contact of a :class:`RetargetRun` that the solve could not meet.
+
+    Returns:
+        Messages naming the empty, its joint and frames, and the miss in mm, with the fix; empty when
+        every contact is within ``tolerance_m``.
+    """
+    out = []
+    for ob, r in zip(run.contacts, run.result.constraint_residuals, strict=True):
+        if r.max_m > tolerance_m:
+            c = ob.doasido.contact
+            out.append(
+                f"contact '{ob.name}' ({c.joint}, frames {c.frame_start}-{c.frame_end}) is missed by up to "
+                f"{1000 * r.max_m:.0f} mm: out of the target's reach, or pulled away by another contact; "
+                "move the empty or delete it"
+            )
+    return out
+
+
 def retarget(context, source, target, *, settings=None, grounding=False):
     """Solve eq. 6 for the target from the source's motion and the target's contacts; key the result.
 
@@ -389,10 +413,15 @@ def contacts_from_json(scene, target, path):
         except (KeyError, TypeError, ValueError) as err:
             raise SolverInputError(f"{where}: missing or bad field ({err})") from None
         want = (end - start + 1, 3) if kind == "MOVING" else (3,)
-        if end < start or pos.shape != want or not np.all(np.isfinite(pos)) or not weight > 0:
-            raise SolverInputError(
-                f"{where}: needs start <= end, weight > 0 and finite {key} of shape {want}, got {pos.shape}"
-            )
+        if end < start:
+            raise SolverInputError(f"{where}: start {start} is after end {end}; give start <= end")
+        if not (weight > 0 and np.isfinite(weight)):
+            raise SolverInputError(f"{where}: weight {weight} must be a finite number > 0 (e.g. 100)")
+        if pos.shape != want:
+            form = "one [x, y, z] per frame start..end" if kind == "MOVING" else "[x, y, z]"
+            raise SolverInputError(f"{where}: {key} must be {form} (shape {want}), got shape {pos.shape}")
+        if not np.all(np.isfinite(pos)):
+            raise SolverInputError(f"{where}: {key} is not finite (NaN or infinity): give metres, world Z up")
         parsed.append((joint, start, end, kind, weight, pos))
     made = []
     for joint, start, end, kind, weight, pos in parsed:

@@ -16,11 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..solvers.errors import DoAsIDoError, TrackingError
+from ..solvers.errors import Cancelled, DoAsIDoError, TrackingError
 from . import body
 from .motion import pose_track, read_frames, run_steps_in_thread
 
 TARGET_NAME = "Target"
+#: The status line's note on where an estimated height came from (``TargetFit.height_source``).
+HEIGHT_NOTES = {
+    "world_landmarks": " (BlazePose's estimate from one camera: enter the height if you know it)",
+    "unmeasured": " (a guess: enter the height)",
+}
 
 
 @dataclass
@@ -74,10 +79,14 @@ class BuildTargetJob:
         offsets: also fit free-form vertex offsets along the normals to the silhouettes (loose clothing,
             hair; ``TargetSettings.offsets``, ``solvers.target_offsets``). Off by default; the texture is
             then baked on, and the body built with, the offset mesh.
+        pins: the person to follow in each video (``solvers.tracking.Pin``: a point or a box, image
+            pixels, at a frame from 0; None in a video follows the most persistent large person), one
+            per video, or None for all.
     """
 
     def __init__(self, videos, *, height_m=None, focal_mm=28.0, calibration=None, pose_model="full",
-                 texture_size=1024, face_model=None, face_enhance=False, offsets=False):  # fmt: skip
+                 texture_size=1024, face_model=None, face_enhance=False, offsets=False,
+                 pins=None):  # fmt: skip
         from ..solvers.errors import SolverInputError
         from ..solvers.video import validate_video_path
 
@@ -102,6 +111,21 @@ class BuildTargetJob:
             raise SolverInputError(
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
             )
+        if self.face_model is not None:  # a broken model fails now, not after the fit and the bake
+            from ..solvers.texture import check_face_model
+
+            check_face_model(self.face_model)
+        self.pins = [None] * len(self.videos) if pins is None else list(pins)
+        if len(self.pins) != len(self.videos):
+            raise SolverInputError(
+                f"{len(self.pins)} person pins for {len(self.videos)} videos: give one per video, in order"
+            )
+        from ..solvers.tracking import check_pin
+        from ..solvers.video import probe_video
+
+        for video, pin in zip(self.videos, self.pins, strict=True):  # a pin outside its video: now
+            if pin is not None:
+                check_pin(pin, *probe_video(video))
         self.progress = 0.0
         self.stage = "starting"
         self.cancelled = threading.Event()
@@ -127,6 +151,11 @@ class BuildTargetJob:
 
     def _track(self, infos, start, share):
         """Per view the person's track, or None for a view with nobody in it (all None: an error)."""
+        from ..solvers.tracking import check_pin
+
+        for pin, info in zip(self.pins, infos, strict=True):  # every pin before any tracking
+            if pin is not None:
+                check_pin(pin, info.width, info.height, info.n_frames)
         tracks = []
         for i, info in enumerate(infos):
             self.stage = f"tracking the person in {info.path.name}"
@@ -134,11 +163,12 @@ class BuildTargetJob:
             def progress(frac, i=i):
                 self.progress = start + share * (i + frac) / len(infos)
 
+            pin = self.pins[i]
             try:
                 track = pose_track(info.frames_dir, info.n_frames, info.hash, info.fps, self.pose_model,
-                                   progress=progress, cancelled=self.cancelled)  # fmt: skip
+                                   pin=pin, progress=progress, cancelled=self.cancelled)  # fmt: skip
             except TrackingError as err:  # nobody plausible in the clip (its pin advice does not apply here)
-                if "no person found" not in str(err):
+                if pin is not None or "no person found" not in str(err):  # nobody at a pin: an error
                     raise
                 track = False
             if track is None:
@@ -235,7 +265,10 @@ class BuildTargetJob:
             return
         t["check"] = time.perf_counter()
         self.stage = "fitting the body shape"
-        fit, views = self._fit(infos, tracks)
+        try:
+            fit, views = self._fit(infos, tracks)
+        except Cancelled:  # Esc / Ctrl-C during the fit: stop now, nothing half-built
+            return
         self.progress = 0.8
         yield self.progress
         if self.cancelled.is_set():
@@ -251,7 +284,8 @@ class BuildTargetJob:
             "fit_s": t["fit"] - t["check"],
             "texture_s": t["bake"] - t["fit"],
         }
-        self.result = TargetBuild(fit, texture, face, infos, tracks, check_warnings + warnings, timings,
+        self.result = TargetBuild(fit, texture, face, infos, tracks,
+                                  check_warnings + list(fit.warnings) + warnings, timings,
                                   self.face_enhance, checks)  # fmt: skip
         self.progress = 1.0
         yield self.progress
@@ -307,7 +341,8 @@ class BuildTargetJob:
                 view = replace(view, keypoints=undistort_pixels(cam, view.keypoints))
             views.append(view)
         settings = TargetSettings(offsets=True) if self.offsets else None
-        fit = fit_target_shape(body.get_model(), views, height_m=self.height_m, settings=settings)
+        fit = fit_target_shape(body.get_model(), views, height_m=self.height_m, settings=settings,
+                               should_stop=self.cancelled.is_set)  # fmt: skip
         return fit, views
 
     def _bake(self, infos, tracks, fit, views):
@@ -384,8 +419,9 @@ def apply_target(context, job, texture_path=None):
         raise SceneError("Build Target has no result to apply (it was cancelled or failed)")
     rgb = texture_image(build)
     fit = build.fit
+    source = HEIGHT_NOTES.get(fit.height_source, "")
     summary = (
-        f"Target: height {fit.height_m:.3f} m, silhouette IoU {fit.silhouette_iou:.3f}, "
+        f"Target: height {fit.height_m:.3f} m{source}, silhouette IoU {fit.silhouette_iou:.3f}, "
         f"keypoints {fit.keypoint_rms_px:.1f} px, texture {rgb.shape[0]}² "
         f"({100 * (1 - build.texture.unseen_fraction):.0f}% seen), "
         f"{len(build.footage)} video(s), {sum(len(v.frames) for v in fit.views)} frames fitted"

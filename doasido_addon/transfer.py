@@ -32,7 +32,6 @@ Caches live under ``solvers.assets.cache_dir()/transfer`` (the plates under ``..
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -40,7 +39,7 @@ import shutil
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import bpy
@@ -68,7 +67,17 @@ STAGE_LABELS = {
 CONTACT_MODES = ("auto", "none", "scene")
 BLEND_MODES = ("over", "poisson")
 LPIPS_UNAVAILABLE = "unavailable: LPIPS needs learned network weights that no package ships"
-SOURCE_CODE = ("solvers/motion_estimation.py", "solvers/motion_fit.py", "solvers/shape_estimation.py")
+#: The code each cached stage's result depends on: these modules and, through ``solvers.cache_key``,
+#: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
+#: stale estimate). The render also hashes this file alone (its stage code lives here).
+STAGE_CODE = {
+    "estimate": ("doasido_addon/motion.py",),
+    "target": ("doasido_addon/target.py",),
+    "render": ("doasido_addon/composite.py", "doasido_addon/render.py", "doasido_addon/body.py"),
+}
+#: Libraries whose version changes a stage's numbers (decoding, the pose model, the solvers, Cycles).
+KEY_LIBRARIES = ("numpy", "scipy", "opencv-contrib-python-headless", "onnxruntime")
+_CODE_DIGESTS: dict = {}
 #: Quantisation of a frame's target pose (radians) and root (metres) in its render key: changes below
 #: these are invisible (0.006°, 0.1 mm), and a re-solve after moving one empty moves the other windows'
 #: frames by less, so they keep their cached renders.
@@ -101,6 +110,9 @@ class TransferSettings:
         source_focal_mm: 35 mm-equivalent focal length of the source camera, or None (the import default).
         frames: render only the first N scene frames (None: all).
         quality: compute the quality report's image measures (pose model on every output frame).
+        source_pin: the person to follow in the source video (``solvers.tracking.Pin``, image pixels,
+            frame from 0), or None for the most persistent large person.
+        target_pins: one Pin (or None) per target video, or None to follow the largest person in each.
     """
 
     target_height_m: float | None = None
@@ -116,6 +128,8 @@ class TransferSettings:
     source_focal_mm: float | None = None
     frames: int | None = None
     quality: bool = True
+    source_pin: object = None
+    target_pins: tuple | None = None
 
     def check(self):
         """Raise SolverInputError with the fix for a bad setting."""
@@ -182,23 +196,91 @@ def transfer_cache_dir():
     return cache_dir() / "transfer"
 
 
-def _sha256_file(path):
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _digest(*parts):
-    h = hashlib.sha256()
-    for p in parts:
-        if isinstance(p, np.ndarray):
-            h.update(np.ascontiguousarray(p).tobytes())
-        else:
-            h.update(repr(p).encode())
-        h.update(b"|")
-    return h.hexdigest()
+    """The canonical, machine-independent digest of a cache key's parts (``solvers.cache_key``)."""
+    from ..solvers.cache_key import stable_digest
+
+    return stable_digest(*parts)
+
+
+def stage_code_digest(stage):
+    """Digest of the code (and library versions) a cached stage's result depends on."""
+    from ..solvers.cache_key import code_digest, library_versions
+
+    key = ("stage", stage)
+    if key not in _CODE_DIGESTS:
+        shallow = ("doasido_addon/transfer.py",) if stage == "render" else ()
+        _CODE_DIGESTS[key] = _digest(
+            code_digest(*STAGE_CODE[stage], shallow=shallow), library_versions(*KEY_LIBRARIES)
+        )[:24]
+    return _CODE_DIGESTS[key]
+
+
+def model_files_digest(pose_model):
+    """Digest of the data files the pose pass and the body depend on (ONNX models, body asset)."""
+    from ..solvers.assets import default_asset_path
+    from ..solvers.cache_key import file_digest
+    from ..solvers.pose_models import model_path
+
+    names = ("pose_detection", f"pose_landmark_{pose_model}")
+    return _digest([file_digest(model_path(n)) for n in names], file_digest(default_asset_path()))[:24]
+
+
+def levels_key(levels):
+    """The support levels as key parts: heights to 0.1 mm, footprints to 1 mm, frames as bits.
+
+    Integers, never ``repr`` of a float: a level at -0.00001 m and one at 0.0 m are the same picture.
+    """
+    from ..solvers.cache_key import quantised
+
+    return [
+        (int(quantised(lv.height, 1e-4)), quantised(lv.lo, 1e-3), quantised(lv.hi, 1e-3),
+         np.packbits(np.asarray(lv.frames, bool)).tobytes())
+        for lv in levels
+    ]  # fmt: skip
+
+
+#: Object types that show in a render (the scene's own objects are part of the render key).
+RENDERED_TYPES = ("MESH", "CURVE", "CURVES", "SURFACE", "META", "FONT", "LIGHT", "VOLUME", "POINTCLOUD")
+
+
+def scene_objects_key(scene):
+    """Key parts of the objects the artist put in the scene that render (not doasido's own).
+
+    Per object: name, type, data name, placement (0.001 mm), its Action's name, and for a mesh its
+    vertex count and coordinates; doasido bodies, contact empties and the compositor's floor, sun and
+    support catchers are keyed elsewhere or hidden.
+    """
+    from ..solvers.cache_key import quantised
+    from .composite import OWNER_KEY
+
+    parts = []
+    for ob in sorted(scene.objects, key=lambda o: o.name):
+        if ob.type not in RENDERED_TYPES or ob.hide_render or body.body_of(ob) is not None:
+            continue
+        if ob.get(OWNER_KEY) or ob.get(SUPPORT_KEY):
+            continue
+        item = [ob.name, ob.type, getattr(ob.data, "name", ""), quantised(np.array(ob.matrix_world), 1e-6)]
+        ad = ob.animation_data
+        item.append(ad.action.name if ad is not None and ad.action is not None else "")
+        if ob.type == "MESH":
+            co = np.empty(len(ob.data.vertices) * 3, np.float32)
+            ob.data.vertices.foreach_get("co", co)
+            item.append(quantised(co, 1e-6))
+        parts.append(item)
+    return parts
+
+
+def lighting_key(est):
+    """A :class:`~.composite.LightingEstimate` as integer key parts (1e-6 steps), or None."""
+    from ..solvers.cache_key import quantised
+
+    if est is None:
+        return None
+    values = np.concatenate(
+        [np.ravel(np.asarray(getattr(est, f.name), dtype=np.float64)) for f in fields(est)]
+    )
+    return quantised(values, 1e-6)
 
 
 def _atomic(path, write):
@@ -228,20 +310,166 @@ def _load_npz(path):
         return None
 
 
-def check_outputs(outputs: TransferOutputs):
-    """Validate every output before any work: suffix, writable folder, no silent overwrite.
+def texture_path_beside(blend):
+    """Where the transfer writes the Target's texture next to a saved .blend: ``<name>_texture.png``."""
+    blend = Path(blend)
+    return blend.with_name(f"{blend.stem}_texture.png")
+
+
+def plate_dir_beside(blend):
+    """Where the saved .blend's background plate frames go: ``<name>_plate/`` beside it."""
+    blend = Path(blend)
+    return blend.with_name(f"{blend.stem}_plate")
+
+
+def footage_dir_beside(blend):
+    """Where a rotated or variable-rate source's decoded frames go: ``<name>_footage/`` beside it."""
+    blend = Path(blend)
+    return blend.with_name(f"{blend.stem}_footage")
+
+
+def _copy_sequence(first_frame, dest, *, overwrite):
+    """Copy the image sequence that starts at ``first_frame`` into the folder ``dest``, atomically.
+
+    Returns:
+        The first frame's path in ``dest``.
+
+    Raises:
+        OutputError: ``dest`` exists without ``overwrite``, or cannot be written.
+    """
+    first = Path(first_frame)
+    dest = Path(dest)
+    if dest.exists() and not overwrite:
+        raise OutputError(f"{dest} exists: pass --overwrite to replace it")
+    stem = first.stem.rstrip("0123456789")
+    frames = sorted(p for p in first.parent.glob(f"{stem}*{first.suffix}") if p.stem[len(stem) :].isdigit())
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
+    try:
+        for f in frames:
+            _link_or_copy(f, tmp / f.name)
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.replace(tmp, dest)
+    except OSError as err:
+        raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return dest / first.name
+
+
+def _swap_image(old, new_path, *, source):
+    """Load ``new_path`` as an image of ``source`` ("MOVIE"/"SEQUENCE") and give it old's users."""
+    new = bpy.data.images.load(str(new_path), check_existing=False)
+    new.source = source
+    new.colorspace_settings.name = old.colorspace_settings.name
+    name = old.name
+    old.user_remap(new)
+    bpy.data.images.remove(old)
+    new.name = name
+    return new
+
+
+def save_self_contained(scene, blend, footage, *, overwrite=False):
+    """Save the scene as ``blend`` so that it opens anywhere, without the transfer's caches.
+
+    The source footage is referenced by the source video's absolute path (a rotated or variable-rate
+    video by its decoded frames, copied to ``<name>_footage/``: Blender would show it unrotated or out of
+    step); the background plate is copied to ``<name>_plate/`` and the Target's texture is
+    ``<name>_texture.png``, both referenced relative to the .blend, so the three move together.
+
+    Args:
+        scene: the transfer's scene.
+        blend: the .blend path.
+        footage: the source's ``solvers.video.FootageInfo``.
+        overwrite: replace earlier ``<name>_plate`` / ``<name>_footage`` folders.
+
+    Raises:
+        OutputError: a folder beside it exists without ``overwrite``, or a file cannot be written.
+    """
+    from .render import save_blend
+
+    blend = Path(blend).resolve()
+    blend.parent.mkdir(parents=True, exist_ok=True)
+    tree = scene.compositing_node_group
+    plate_node = None if tree is None else tree.nodes.get("Plate")
+    if plate_node is not None and plate_node.image is not None:
+        src = Path(bpy.path.abspath(plate_node.image.filepath))
+        first = _copy_sequence(src, plate_dir_beside(blend), overwrite=overwrite)
+        plate_node.image = _swap_image(plate_node.image, first, source="SEQUENCE")
+        plate_node.image.filepath = f"//{first.parent.name}/{first.name}"
+    cam = scene.doasido.source_camera
+    if footage is not None and cam is not None:
+        if footage.rotation or footage.vfr:
+            ref = _copy_sequence(footage.first_frame, footage_dir_beside(blend), overwrite=overwrite)
+            path, source, rel = ref, "SEQUENCE", f"//{ref.parent.name}/{ref.name}"
+        else:
+            path, source, rel = Path(footage.path).resolve(), "MOVIE", None
+        for bg in cam.data.background_images:
+            if (
+                bg.image is not None
+                and Path(bpy.path.abspath(bg.image.filepath)).parent == footage.frames_dir
+            ):
+                bg.image = _swap_image(bg.image, path, source=source)
+                if rel is not None:
+                    bg.image.filepath = rel
+        clip = scene.active_clip
+        if clip is not None and Path(bpy.path.abspath(clip.filepath)).parent == footage.frames_dir:
+            new = bpy.data.movieclips.load(str(path), check_existing=False)
+            name = clip.name
+            clip.user_remap(new)
+            bpy.data.movieclips.remove(clip)
+            new.name, new.frame_start, new.frame_offset = name, 1, 0
+            scene.active_clip = new
+            if rel is not None:
+                new.filepath = rel
+    tex = texture_path_beside(blend)
+    for img in bpy.data.images:
+        if img.source == "FILE" and img.filepath and Path(bpy.path.abspath(img.filepath)) == tex:
+            img.filepath = f"//{tex.name}"
+    save_blend(blend, relative_remap=False)
+
+
+def check_outputs(outputs: TransferOutputs, inputs=None):
+    """Validate every output before any work: suffix, writable folder, no silent overwrite, no input.
+
+    Args:
+        outputs: the outputs.
+        inputs: ``{label: path or [paths]}`` of the files the transfer reads; an output that is one of
+            them is refused even with ``overwrite`` (it would destroy the input).
 
     Raises:
         OutputError: with the fix.
     """
-    from .render import check_output
+    from .render import check_not_inputs, check_output
 
+    files = {"--out": outputs.mp4, "--report": outputs.report, "--blend": outputs.blend}
+    if outputs.blend is not None:
+        files["the .blend's texture"] = texture_path_beside(outputs.blend)
+    if inputs:
+        check_not_inputs(files, inputs)
+        if outputs.png_dir is not None:
+            pngs = Path(outputs.png_dir)
+            for label, value in inputs.items():
+                for p in value if isinstance(value, list | tuple) else [value]:
+                    if p is not None and Path(p).name.startswith("frame_") and Path(p).suffix == ".png":
+                        if os.path.realpath(Path(p).parent) == os.path.realpath(pngs):
+                            raise OutputError(
+                                f"--png-dir {pngs} holds the {label} input {Path(p).name}: choose another "
+                                "folder for the PNG frames"
+                            )
     if outputs.mp4 is not None:
         check_output(outputs.mp4, overwrite=outputs.overwrite, suffixes=(".mp4",))
     if outputs.report is not None:
         check_output(outputs.report, overwrite=outputs.overwrite, suffixes=(".json",))
     if outputs.blend is not None:
         check_output(outputs.blend, overwrite=outputs.overwrite, suffixes=(".blend",))
+        check_output(texture_path_beside(outputs.blend), overwrite=outputs.overwrite, suffixes=(".png",))
+        for folder in (plate_dir_beside(outputs.blend), footage_dir_beside(outputs.blend)):
+            if folder.exists() and not outputs.overwrite:
+                raise OutputError(f"{folder} exists: pass --overwrite to replace it")
+            if folder.exists() and not folder.is_dir():
+                raise OutputError(f"{folder} is not a folder: move it away (the .blend's frames go there)")
     if outputs.png_dir is not None:
         p = Path(outputs.png_dir)
         if p.exists() and not p.is_dir():
@@ -261,6 +489,21 @@ def check_outputs(outputs: TransferOutputs):
             parent = parent.parent
         if not os.access(parent, os.W_OK):
             raise OutputError(f"cannot write into {parent}: choose another output folder")
+
+
+def _check_pins_in_videos(*pairs):
+    """Every ``(video, pin)`` pin (None: no pin) inside its video, before any work (the size is probed).
+
+    Raises:
+        SolverInputError: a pin outside its video, naming both.
+    """
+    from ..solvers.tracking import check_pin
+    from ..solvers.video import probe_video
+
+    for video, pin in (p for group in pairs for p in group):
+        if pin is not None:
+            w, h, n = probe_video(video)
+            check_pin(pin, w, h, n)
 
 
 def render_size(width, height, render_height):
@@ -304,7 +547,22 @@ class TransferJob:
                 raise SolverInputError(
                     f"{t.name} is both the source and a target video: give a video of another person"
                 )
-        check_outputs(self.outputs)
+        pins = self.settings.target_pins
+        if pins is not None and len(pins) != len(self.targets):
+            raise SolverInputError(
+                f"{len(pins)} target person pins for {len(self.targets)} target videos: give one per video"
+            )
+        target_pins = pins if pins is not None else [None] * len(self.targets)
+        _check_pins_in_videos(
+            [(self.source, self.settings.source_pin)], zip(self.targets, target_pins, strict=True)
+        )
+        s = self.settings
+        contacts_file = None if s.contacts in CONTACT_MODES else Path(s.contacts)
+        check_outputs(
+            self.outputs,
+            {"--source": self.source, "--target": self.targets, "--calibration": s.calibration,
+             "--contacts": contacts_file},
+        )  # fmt: skip
         self.reuse_scene = bool(reuse_scene)
         self.status = {name: StageStatus(name) for name in STAGES}
         self.stage = "starting"
@@ -313,6 +571,7 @@ class TransferJob:
         self.warnings: list[str] = []
         self.report: dict | None = None
         self.error: Exception | None = None
+        self.stopped_at: str | None = None  # the stage a cancel stopped
         self._t0 = time.perf_counter()
         # set by the stages
         self.footage = None
@@ -326,6 +585,7 @@ class TransferJob:
         self.levels: tuple = ()
         self.ground_shift_m = 0.0
         self._render_numbers: dict = {}
+        self._hidden_for_render: list = []
 
     # ----------------------------------------------------------------------------------- driving
     def steps(self, context):
@@ -351,6 +611,7 @@ class TransferJob:
             except CancelledError:
                 st.state = "pending"
                 st.seconds += time.perf_counter() - t0
+                self.stopped_at = name
                 return
             except GeneratorExit:  # the UI closed the generator (Esc): not a failure
                 st.state = "pending"
@@ -366,14 +627,26 @@ class TransferJob:
             self.progress = (i + 1) / len(stages)
             yield self.progress
             if self.cancelled.is_set():
+                self.stopped_at = stages[i + 1][0] if i + 1 < len(stages) else None
                 return
         self.report = self._make_report()
         if self.outputs.report is not None:
             _write_json(self.outputs.report, self.report)
         if self.outputs.blend is not None:
-            from .render import save_blend
+            save_self_contained(
+                context.scene, self.outputs.blend, self.footage, overwrite=self.outputs.overwrite
+            )
 
-            save_blend(self.outputs.blend)
+    def interrupted_message(self):
+        """One line after a cancelled run: where it stopped, what is cached, how to resume."""
+        if self.stopped_at == "render":
+            return f"interrupted; {len(self.frame_pngs)} frames cached, run again to resume"
+        if self.stopped_at is None:
+            return "interrupted after the last stage; run again to write the report"
+        return (
+            f"interrupted at '{STAGE_LABELS[self.stopped_at]}'; the finished stages are cached, run again "
+            "to resume"
+        )
 
     def run_blocking(self, context, progress=None):
         """Drain :meth:`steps` (batch); ``progress(job)`` after each step. Returns :attr:`report`."""
@@ -444,9 +717,13 @@ class TransferJob:
         )
 
     def _source_key(self, ref):
+        from ..solvers.cache_key import quantised
+        from .motion import pin_tag
+
         return _digest(
-            "estimate", CACHE_VERSION, ref.hash, round(float(ref.focal_mm), 4), self.settings.pose_model,
-            _code_digest(*SOURCE_CODE),
+            "estimate", CACHE_VERSION, ref.hash, int(quantised(ref.focal_mm, 1e-4)), self.settings.pose_model,
+            pin_tag(self.settings.source_pin), stage_code_digest("estimate"),
+            model_files_digest(self.settings.pose_model),
         )  # fmt: skip
 
     def _estimate(self, context, st):
@@ -454,6 +731,10 @@ class TransferJob:
 
         scene = context.scene
         ref = motion.FootageRef.from_scene(scene)
+        if self.settings.source_pin is not None:  # before any tracking: a pin outside the video
+            from ..solvers.tracking import check_pin
+
+            check_pin(self.settings.source_pin, ref.width, ref.height, ref.n_frames)
         key = self._source_key(ref)
         path = transfer_cache_dir() / "estimate" / f"{key[:40]}.npz"
         existing = bpy.data.objects.get("Source")
@@ -476,7 +757,8 @@ class TransferJob:
         rec = _load_npz(path)
         if rec is None:
             job = motion.SourceMotionJob(ref, body.get_model(context).shape_default, self.settings.pose_model,
-                                         fit_shape=True)  # fmt: skip
+                                         pin=self.settings.source_pin, fit_shape=True)  # fmt: skip
+            job.cancelled = self.cancelled  # a cancel reaches the tracking loop, not only between steps
             yield from self._wait(
                 lambda: _drain(job, self.cancelled), lambda: self._share("estimate", job.progress)
             )
@@ -553,11 +835,19 @@ class TransferJob:
         self.ground_shift_m = dz
 
     def _source_numbers(self, ref, rec):
+        from ..solvers.tracking import describe_pin
+
         n = int(self.track.lost.shape[0])
+        who = self.track.person_box()
+        pin = self.settings.source_pin
         out = {
             "frames": n,
             "tracked_frames": int(np.sum(~self.track.lost)),
             "coverage": float(np.mean(~self.track.lost)),
+            # who was followed: the box of the visible keypoints at the first tracked frame (from 1)
+            "person_box": None if who is None else [round(v, 1) for v in who[1]],
+            "person_box_frame": None if who is None else who[0] + 1,
+            "person_pin": None if pin is None else describe_pin(pin),
         }
         if rec is not None:
             out.update(
@@ -572,7 +862,7 @@ class TransferJob:
         from .motion import pose_track
 
         return pose_track(ref.frames_dir, ref.n_frames, ref.hash, ref.fps, self.settings.pose_model,
-                          cancelled=self.cancelled)  # fmt: skip
+                          pin=self.settings.source_pin, cancelled=self.cancelled)  # fmt: skip
 
     def _share(self, name, frac):
         i = STAGES.index(name)
@@ -580,15 +870,14 @@ class TransferJob:
 
     def _target_key(self):
         s = self.settings
-        calib = None if s.calibration is None else _sha256_file(s.calibration)
+        from ..solvers.cache_key import file_digest
+        from .motion import pin_tag
+
+        calib = None if s.calibration is None else file_digest(s.calibration)
+        pins = [pin_tag(p) for p in (s.target_pins or [None] * len(self.targets))]
         return _digest(
-            "target", CACHE_VERSION, [_sha256_file(v) for v in self.targets], s.target_height_m, calib,
-            s.texture_size, s.pose_model,
-            _code_digest(
-                "solvers/target_shape.py", "solvers/texture.py", "solvers/target_checks.py",
-                "solvers/target_offsets.py", "solvers/multiview.py", "doasido_addon/target.py",
-                "doasido_addon/body.py",
-            ),
+            "target", CACHE_VERSION, [file_digest(v) for v in self.targets], s.target_height_m, calib,
+            s.texture_size, s.pose_model, pins, stage_code_digest("target"), model_files_digest(s.pose_model),
         )  # fmt: skip
 
     def _target(self, context, st):
@@ -620,8 +909,9 @@ class TransferJob:
             s = self.settings
             job = target_mod.BuildTargetJob(
                 self.targets, height_m=s.target_height_m, calibration=s.calibration,
-                pose_model=s.pose_model, texture_size=s.texture_size,
+                pose_model=s.pose_model, texture_size=s.texture_size, pins=s.target_pins,
             )  # fmt: skip
+            job.cancelled = self.cancelled  # a cancel reaches the decoding and tracking loops
             yield from self._wait(
                 lambda: _drain(job, self.cancelled), lambda: self._share("target", job.progress)
             )
@@ -632,6 +922,7 @@ class TransferJob:
                 "shape": [float(v) for v in fit.shape],
                 "height_m": round(float(fit.height_m), 4),
                 "height_given_m": s.target_height_m,
+                "height_source": fit.height_source,
                 "silhouette_iou": [round(float(v.silhouette_iou), 4) for v in fit.views],
                 "keypoint_rms_px": [round(float(v.keypoint_rms_px), 3) for v in fit.views],
                 "frames_fitted": [len(v.frames) for v in fit.views],
@@ -661,7 +952,7 @@ class TransferJob:
         )
         tex_out = None
         if self.outputs.blend is not None:
-            tex_out = Path(self.outputs.blend).with_name(f"{Path(self.outputs.blend).stem}_texture.png")
+            tex_out = texture_path_beside(self.outputs.blend)
         arm = target_mod.apply_target_body(context, np.asarray(rec["shape"]), rgb, tex_out, summary)
         arm["doasido_target_key"] = key
         self.target_arm = arm
@@ -720,8 +1011,12 @@ class TransferJob:
             "scale": round(float(res.scale), 4),
         }
         worst = max((1000 * r.max_m for r in res.constraint_residuals), default=0.0)
+        missed = rt.missed_contacts(run)
+        self.warnings += missed
+        st.numbers["contacts_missed"] = len(missed)
         st.summary = (
             f"{n} frames in {res.timings_s.total_s:.1f} s, {len(run.contacts)} contacts, worst {worst:.1f} mm"
+            + (f", {len(missed)} NOT MET" if missed else "")
         )
         yield self.progress
 
@@ -729,10 +1024,13 @@ class TransferJob:
         from ..solvers.plate import PlateOptions, PlateSequenceJob, actor_masks
 
         info = self.footage
-        masks = actor_masks(
-            self.track.masks, (info.width, info.height), extra=self._source_silhouettes(context)
-        )
-        job = PlateSequenceJob(info, masks, options=PlateOptions(keep_footage=True))
+        # The plate at the render's size (the compositor then shows it pixel for pixel): a 4K clip
+        # rendered at 240p builds a 240p plate, from frames and masks made at that size.
+        size = render_size(info.width, info.height, self.settings.render_height)
+        full = (info.width, info.height)
+        silhouettes = self._source_silhouettes(context)
+        masks = actor_masks(self.track.masks, size, extra=silhouettes, footage_size=full)
+        job = PlateSequenceJob(info, masks, options=PlateOptions(keep_footage=True), size=size)
 
         def build():
             for step in job.steps():
@@ -749,6 +1047,7 @@ class TransferJob:
         st.numbers = {
             "seen_fraction": round(seq.seen_fraction, 5),
             "inpainted_fraction": round(seq.inpainted_fraction, 5),
+            "size": list(size),
             "camera": seq.camera,
             "cache": str(seq.frames_dir),
         }
@@ -759,7 +1058,11 @@ class TransferJob:
         )
 
     def _source_silhouettes(self, context):
-        """(F, H, W) lazy masks of the Source body projected into the footage (OpenCV camera)."""
+        """(F, H, W) lazy masks of the Source body projected into the plate (OpenCV camera).
+
+        (W, H) is the plate's size, the render's (:func:`render_size`); the silhouettes are rendered at
+        a quarter of the footage's size, or at the plate's when that is smaller.
+        """
         from ..solvers.plate import BodySilhouettes
         from ..solvers.video import K_from_focal
         from .mocap import animated_range
@@ -775,9 +1078,14 @@ class TransferJob:
         t_world_from_cam = np.array(cam.matrix_world) @ np.diag([1.0, -1.0, -1.0, 1.0])
         t_cam_from_fit = np.linalg.inv(t_world_from_cam) @ np.array(arm.matrix_world)
         k = K_from_focal(info.width, info.height, context.scene.doasido.source_focal_mm)
+        w, h = render_size(info.width, info.height, self.settings.render_height)
+        scale = 0.25
+        if (w, h) != (info.width, info.height):
+            k = np.diag([w / info.width, h / info.height, 1.0]) @ k  # the footage stretched to (w, h)
+            scale = min(1.0, 0.25 * max(info.width, info.height) / max(w, h))
         frames = np.clip(np.arange(info.n_frames) + 1 - lo, 0, pose.shape[0] - 1)
         return BodySilhouettes(
-            model, rest, pose[frames], trans[frames], t_cam_from_fit, k, (info.width, info.height)
+            model, rest, pose[frames], trans[frames], t_cam_from_fit, k, (w, h), scale=scale
         )
 
     # ----------------------------------------------------------------------------------- render
@@ -814,10 +1122,37 @@ class TransferJob:
         for ob in scene.objects:
             if ob.type == "EMPTY" and ob.doasido.role == "CONTACT":
                 ob.hide_render = True
+        self._hidden_for_render = self._hide_other_bodies(scene)
         return w, h
+
+    def _hide_other_bodies(self, scene):
+        """Hide every doasido body but the Target (and the Source) for the render, with a warning.
+
+        Returns:
+            [(object, its hide_render before)], to restore after the render. The scene's own objects,
+            which the artist placed on purpose, keep rendering.
+        """
+        keep = {self.target_arm, self.target_arm.doasido.mesh, self.source_arm, self.source_arm.doasido.mesh}
+        hidden, names = [], []
+        for ob in scene.objects:
+            arm = body.body_of(ob)
+            if arm is None or ob in keep or arm in keep or ob.hide_render:
+                continue
+            hidden.append((ob, ob.hide_render))
+            ob.hide_render = True
+            if arm.name not in names:
+                names.append(arm.name)
+        for name in names:
+            self.warnings.append(
+                f"the body '{name}' was hidden for the render: only the Target renders (delete it, or "
+                "make it the Target, if it should be in the shot)"
+            )
+        return hidden
 
     def _frame_keys(self, context, frames):
         """Per scene frame: a digest of everything that changes its picture."""
+        from ..solvers.cache_key import quantised
+
         scene = context.scene
         tgt = self.target_arm
         mesh = tgt.doasido.mesh
@@ -831,28 +1166,24 @@ class TransferJob:
         if img is not None:
             px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
             img.pixels.foreach_get(px)
-            tex = _digest(px[::97])
+            tex = _digest(px)
         cam = scene.camera
         est = self.lighting
         levels = self.levels
         glob = _digest(
-            "render", CACHE_VERSION, self.settings.tag(), self.plate.key, tex, tuple(body.shape_of(tgt)),
-            np.array(tgt.matrix_world), np.array(cam.matrix_world), cam.data.lens, cam.data.sensor_width,
-            cam.data.sensor_fit, cam.data.shift_x, cam.data.shift_y, None if est is None else repr(est),
-            scene.render.resolution_x, scene.render.resolution_y,
-            [
-                (round(lv.height, 4), tuple(np.round(lv.lo, 3)), tuple(np.round(lv.hi, 3)),
-                 np.packbits(lv.frames).tobytes().hex())
-                for lv in levels
-            ],
-            _code_digest("doasido_addon/composite.py", "doasido_addon/transfer.py"),
+            "render", CACHE_VERSION, self.settings.tag(), self.plate.key, tex,
+            quantised(body.shape_of(tgt), 1e-6),
+            quantised(np.array(tgt.matrix_world), 1e-6), quantised(np.array(cam.matrix_world), 1e-6),
+            quantised([cam.data.lens, cam.data.sensor_width, cam.data.shift_x, cam.data.shift_y], 1e-6),
+            cam.data.sensor_fit, lighting_key(est), scene.render.resolution_x, scene.render.resolution_y,
+            levels_key(levels), scene_objects_key(scene), stage_code_digest("render"), bpy.app.version_string,
         )  # fmt: skip
         res = self.run.result
         lo = self.run_lo
         keys = {}
         for f in frames:
             i = min(max(f - lo, 0), res.pose.shape[0] - 1)
-            keys[f] = _digest(glob, _quantised(res.pose[i], KEY_RAD), _quantised(res.trans[i], KEY_M))[:24]
+            keys[f] = _digest(glob, quantised(res.pose[i], KEY_RAD), quantised(res.trans[i], KEY_M))[:24]
         return glob[:24], keys
 
     def _render(self, context, st):
@@ -905,6 +1236,8 @@ class TransferJob:
                 self.progress = self._share("render", len(self.frame_pngs) / n)
                 yield self.progress
         finally:
+            for ob, was in self._hidden_for_render:  # the artist's other bodies as they were
+                ob.hide_render = was
             if fg_node is not None:
                 fg_node.id_data.nodes.remove(fg_node)
             scene.render.filepath = saved[0]
@@ -1158,23 +1491,6 @@ def _drain(job, cancelled):
     if job.result is None and not cancelled.is_set():
         raise SceneError(f"{type(job).__name__} stopped without a result")
     return job.result
-
-
-_CODE_DIGESTS: dict = {}
-
-
-def _code_digest(*relpaths):
-    """SHA-256 of source files of this package (cache keys change when the code does)."""
-    root = Path(__file__).resolve().parent.parent
-    key = tuple(relpaths)
-    if key not in _CODE_DIGESTS:
-        _CODE_DIGESTS[key] = _digest(*[_sha256_file(root / p) for p in relpaths])[:16]
-    return _CODE_DIGESTS[key]
-
-
-def _quantised(values, step):
-    """``values`` as integers of ``step`` (so nearly equal poses share a render key)."""
-    return np.round(np.asarray(values, dtype=np.float64) / step).astype(np.int64)
 
 
 def _person_height_px(track):

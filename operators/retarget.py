@@ -48,8 +48,13 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
             f"{len(run.contacts)} contacts, worst {1000 * worst:.1f} mm"
             + (f", {failed} windows FAILED" if failed else "")
         )
+        missed = retarget.missed_contacts(run)
+        if missed:
+            msg += f", {len(missed)} contact{'s' if len(missed) > 1 else ''} NOT MET"
         d.retarget_status = msg
-        self.report({"WARNING"} if failed else {"INFO"}, msg)
+        self.report({"WARNING"} if failed or missed else {"INFO"}, msg)
+        for line in missed:
+            self.report({"WARNING"}, line)
         return {"FINISHED"}
 
 

@@ -39,6 +39,8 @@ IntArray = npt.NDArray[np.int64]
 
 #: CMU units to metres (2.54 / 45, the CMU FAQ: the thigh of subject 131 is 7.29 units = 0.41 m).
 CMU_UNIT_M = 2.54 / 45.0
+#: Highest rate a motion may be resampled to: beyond it only memory grows (480 fps: 4x mocap at 120).
+MAX_RESAMPLE_FPS = 480.0
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
@@ -975,8 +977,10 @@ def resample(motion: Motion, fps: float) -> Motion:
     Returns:
         Motion at ``fps``.
     """
-    if not (fps > 0.0 and math.isfinite(fps)):
-        raise SolverInputError(f"target fps must be positive, got {fps}")
+    if not (0.0 < fps <= MAX_RESAMPLE_FPS):  # NaN fails too
+        raise SolverInputError(
+            f"target rate {fps:g} fps: use a rate above 0 and at most {MAX_RESAMPLE_FPS:g} fps (e.g. 30)"
+        )
     n = motion.n_frames
     if n < 2 or abs(fps - motion.fps) < 1e-9:
         return Motion(pose=motion.pose.copy(), trans=motion.trans.copy(), fps=float(fps))

@@ -32,3 +32,10 @@ class SceneError(DoAsIDoError):
 
 class OutputError(DoAsIDoError):
     """An output path cannot be written (exists, read-only, bad extension)."""
+
+
+class Cancelled(Exception):  # noqa: N818 (a request, not an error)
+    """The caller asked a long solve to stop (``should_stop`` returned True); nothing is wrong.
+
+    Deliberately not a :class:`DoAsIDoError`: it is never shown as an error message.
+    """

@@ -28,9 +28,9 @@ frame (decode 10 ms, actor mask 3 ms, camera step 11 ms, median 32 ms), in one p
        similarity transform against a reference frame with RANSAC; a moving camera smears the median
        plate, so the result carries a one-line warning for the caller.
     5. :func:`write_plate_sequence`: the per-frame plates as an image sequence in the cache,
-       ``cache_dir()/plates/<footage hash>-<key>/``, content-addressed by the masks and settings, built in
-       a temporary folder and renamed into place. A global plate is encoded once and hard-linked per
-       frame (one file's worth of disk).
+       ``cache_dir()/plates/<footage hash>-<key>/``, content-addressed by the masks, size and settings,
+       built in a temporary folder and renamed into place. A global plate is encoded once and
+       hard-linked per frame (one file's worth of disk).
 
 How the masked median is exact and fast: in each pixel, the k-th masked sample (k = 1, 2, … in time)
 is replaced by 255 when k is odd and by 0 when k is even. Within any run of frames the substitutes are
@@ -42,6 +42,7 @@ releases the GIL, so blocks run on ``PlateOptions.threads`` threads.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -83,6 +84,9 @@ DEFAULT_MARGIN_FRACTION = 0.01
 DEFAULT_DRIFT_FRACTION = 0.0025
 #: Camera-motion analysis runs on frames halved until the long side is at most this, pixels.
 MOTION_MAX_SIDE = 640
+#: :class:`FootageFrames` decodes a JPEG at a reduced scale only while it stays this many times the
+#: asked size on both axes (the final ``cv2.INTER_AREA`` step then still averages 4x4 pixels or more).
+REDUCED_DECODE_MARGIN = 4
 _STALE_PART_S = 3600.0
 _BLOCK_BYTES = 16 << 20
 
@@ -113,11 +117,44 @@ class MaskSequence(Protocol):
 class FootageFrames:
     """The frames of imported footage, read lazily from its cache folder (``frame_000001.jpg`` …).
 
-    ``frames[t]`` is footage frame ``t + 1`` as (H, W, 3) uint8 BGR.
+    ``frames[t]`` is footage frame ``t + 1`` as (H, W, 3) uint8 BGR, where (W, H) is ``size``: the
+    footage's own size (the default: the file as decoded), or a smaller one (the render's, so a plate
+    for a small output costs what its pixels cost), reached by ``cv2.INTER_AREA``. A JPEG is then
+    decoded at 1/2, 1/4 or 1/8 scale first (libjpeg's scaled IDCT, itself a block average), as far as
+    that stays at least :data:`REDUCED_DECODE_MARGIN` times ``size``: a 3840x2160 frame for 426x240
+    decodes at 1920x1080 in a third of the time, and (on a frame upscaled from the Sports2D clip)
+    the 426x240 result differs from the full decode's by 0.16 grey levels on average, at most 3.
     """
 
-    def __init__(self, footage: FootageInfo) -> None:
+    def __init__(self, footage: FootageInfo, size: tuple[int, int] | None = None) -> None:
+        """Describe the frames; nothing is read yet.
+
+        Args:
+            footage: the imported footage.
+            size: (width, height) of the frames returned, pixels, at most the footage's; None for the
+                footage's own size.
+
+        Raises:
+            SolverInputError: ``size`` is not positive or is larger than the footage.
+        """
         self.footage = footage
+        full = (int(footage.width), int(footage.height))
+        self.size: tuple[int, int] = full if size is None else _check_size(size)
+        if self.size[0] > full[0] or self.size[1] > full[1]:
+            raise SolverInputError(
+                f"frames of {self.size[0]}x{self.size[1]} asked of {full[0]}x{full[1]} footage: the plate "
+                "is built at the footage's size or smaller"
+            )
+        self._flag = cv2.IMREAD_COLOR
+        if self.size != full and footage.frame_path(1).suffix.lower() in (".jpg", ".jpeg"):
+            for k, flag in (
+                (8, cv2.IMREAD_REDUCED_COLOR_8),
+                (4, cv2.IMREAD_REDUCED_COLOR_4),
+                (2, cv2.IMREAD_REDUCED_COLOR_2),
+            ):
+                if min(full[0] // k / self.size[0], full[1] // k / self.size[1]) >= REDUCED_DECODE_MARGIN:
+                    self._flag = flag
+                    break
 
     def __len__(self) -> int:
         return self.footage.n_frames
@@ -133,9 +170,11 @@ class FootageFrames:
                 f"footage frame {path.name} is missing from the cache ({err.strerror or err}): "
                 "import the footage again"
             ) from err
-        img = cv2.imdecode(data, cv2.IMREAD_COLOR)
+        img = cv2.imdecode(data, self._flag)
         if img is None:
             raise FootageError(f"footage frame {path} is unreadable: import the footage again")
+        if (img.shape[1], img.shape[0]) != self.size:
+            img = cv2.resize(img, self.size, interpolation=cv2.INTER_AREA)
         return np.asarray(img, dtype=np.uint8)
 
 
@@ -149,7 +188,8 @@ class MaskOptions:
             least this likely.
         low: probability in (0, ``high``] a pixel needs to join a seeded blob.
         margin_px: dilation radius, image pixels (Euclidean); None for :data:`DEFAULT_MARGIN_FRACTION`
-            of the image's long side.
+            of the image's long side. Masks made at a smaller size than the footage (a plate at the
+            render's size) scale it with the long side (:func:`mask_margin_px`).
     """
 
     high: float = 0.5
@@ -172,7 +212,29 @@ class MaskOptions:
 
     def tag(self) -> str:
         """The options as a short string (part of the plate cache key)."""
-        return f"h{self.high:g}-l{self.low:g}-m{self.margin_px if self.margin_px is not None else 'auto'}"
+        from .cache_key import fmt_float as g
+
+        margin = "auto" if self.margin_px is None else g(self.margin_px)
+        return f"h{g(self.high)}-l{g(self.low)}-m{margin}"
+
+
+def mask_margin_px(
+    options: MaskOptions, image_size: tuple[int, int], footage_size: tuple[int, int] | None = None
+) -> float:
+    """The dilation margin of masks made at ``image_size`` for footage of ``footage_size``, pixels.
+
+    ``options.margin_px`` (or its default) is in footage pixels; masks at another size (the plate at
+    the render's size) get it scaled by the ratio of the long sides, so they cover what the
+    footage-size masks cover.
+
+    Args:
+        options: the mask options.
+        image_size: (width, height) of the masks, pixels.
+        footage_size: (width, height) of the footage, pixels; None for ``image_size``.
+    """
+    if footage_size is None or tuple(footage_size) == tuple(image_size):
+        return options.margin_for(image_size)
+    return options.margin_for(footage_size) * max(image_size) / max(footage_size)
 
 
 def actor_mask(
@@ -181,21 +243,28 @@ def actor_mask(
     *,
     extra: npt.ArrayLike | None = None,
     options: MaskOptions | None = None,
+    footage_size: tuple[int, int] | None = None,
 ) -> BoolArray:
     """The actor mask of one frame.
 
     Args:
         person_prob: (h, w) uint8 person probability x 255 at the pose pass's ``mask_scale`` (any
-            size with the image's aspect ratio; upsampled bilinearly to the image).
-        image_size: (width, height) of the image, pixels.
+            size with the image's aspect ratio; upsampled bilinearly to the image, area-averaged
+            where it is larger).
+        image_size: (width, height) of the mask, pixels.
         extra: (H, W) bool, more pixels to mask (the projected source-body silhouette), or None.
         options: thresholds and margin; None for the defaults.
+        footage_size: (width, height) of the footage when the mask is made at a smaller size (the
+            margin is scaled, :func:`mask_margin_px`); None when ``image_size`` is the footage's.
 
     Returns:
         (H, W) bool, True on the actor (and its margin).
     """
     opts = options or MaskOptions()
     width, height = _check_size(image_size)
+    margin = mask_margin_px(
+        opts, (width, height), None if footage_size is None else _check_size(footage_size)
+    )
     prob = np.asarray(person_prob)
     if prob.ndim != 2 or prob.dtype != np.uint8:
         raise SolverInputError(
@@ -210,11 +279,16 @@ def actor_mask(
             raise SolverInputError(
                 f"extra mask is {extra_arr.shape}, expected (H, W) = ({height}, {width}) like the image"
             )
-    return _mask_one(prob, width, height, extra_arr, opts)
+    return _mask_one(prob, width, height, extra_arr, opts, margin)
 
 
 def _mask_one(
-    prob: UInt8Array, width: int, height: int, extra: npt.NDArray[Any] | None, opts: MaskOptions
+    prob: UInt8Array,
+    width: int,
+    height: int,
+    extra: npt.NDArray[Any] | None,
+    opts: MaskOptions,
+    margin: float,
 ) -> BoolArray:
     lo = math.ceil(opts.low * 255.0)
     hi = math.ceil(opts.high * 255.0)
@@ -225,13 +299,14 @@ def _mask_one(
         keep[np.unique(labels[prob >= hi])] = True
         keep[0] = False
         kept = np.where(keep[labels], prob, 0).astype(np.uint8)
-        up = cv2.resize(kept, (width, height), interpolation=cv2.INTER_LINEAR)
+        # Upsampled bilinearly; area-averaged where a small plate's mask is smaller than the probabilities.
+        shrink = kept.shape[1] > width or kept.shape[0] > height
+        up = cv2.resize(kept, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
         mask: BoolArray = np.asarray(up >= lo)
     else:
         mask = np.zeros((height, width), dtype=bool)
     if extra is not None:
         mask |= extra.astype(bool)
-    margin = opts.margin_for((width, height))
     if margin > 0 and mask.any():
         # Euclidean dilation inside the mask's bounding box grown by the margin (the actor is small).
         ys, xs = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
@@ -249,6 +324,8 @@ class ActorMasks:
 
     ``masks[t]`` is (H, W) bool for frame ``t`` (0-based); :meth:`array` gives all of them,
     (F, H, W) bool (about 276 MB for 300 frames of 720p, so :func:`build_plate` reads them one by one).
+    (W, H) is :attr:`image_size`; :attr:`footage_size` is the footage's, larger when the masks are
+    made for a plate at the render's size.
     """
 
     def __init__(
@@ -258,10 +335,19 @@ class ActorMasks:
         *,
         extra: MaskSequence | npt.ArrayLike | None = None,
         options: MaskOptions | None = None,
+        footage_size: tuple[int, int] | None = None,
     ) -> None:
         """Validate the inputs (see :func:`actor_masks`); nothing is computed yet."""
         self.options = options or MaskOptions()
         self.image_size = _check_size(image_size)
+        self.footage_size = self.image_size if footage_size is None else _check_size(footage_size)
+        if self.image_size[0] > self.footage_size[0] or self.image_size[1] > self.footage_size[1]:
+            raise SolverInputError(
+                f"masks of {self.image_size[0]}x{self.image_size[1]} asked for "
+                f"{self.footage_size[0]}x{self.footage_size[1]} footage: make them at its size or smaller"
+            )
+        #: The dilation margin at :attr:`image_size`, pixels.
+        self.margin_px = mask_margin_px(self.options, self.image_size, self.footage_size)
         probs = np.asarray(person_probs)
         if probs.ndim != 3 or probs.dtype != np.uint8:
             raise SolverInputError(
@@ -301,7 +387,7 @@ class ActorMasks:
             extra = np.asarray(self.extra[t])
             if extra.shape != (h, w):
                 raise SolverInputError(f"extra mask {t} is {extra.shape}, expected ({h}, {w})")
-        return _mask_one(self.person_probs[t], w, h, extra, self.options)
+        return _mask_one(self.person_probs[t], w, h, extra, self.options, self.margin_px)
 
     def array(self) -> BoolArray:
         """All masks, (F, H, W) bool."""
@@ -310,7 +396,8 @@ class ActorMasks:
     def digest(self) -> str:
         """SHA-256 of the inputs and options (cheap: the low-resolution pose masks, packed extras)."""
         h = hashlib.sha256()
-        h.update(f"actor|{self.image_size}|{self.options.tag()}|{self.person_probs.shape}".encode())
+        (w, ht), (fw, fh) = self.image_size, self.footage_size
+        h.update(f"actor|{w}x{ht}|of{fw}x{fh}|{self.options.tag()}|{self.person_probs.shape}".encode())
         h.update(np.ascontiguousarray(self.person_probs).tobytes())
         if self.extra is not None:
             for t in range(len(self)):
@@ -324,6 +411,7 @@ def actor_masks(
     *,
     extra: MaskSequence | npt.ArrayLike | None = None,
     options: MaskOptions | None = None,
+    footage_size: tuple[int, int] | None = None,
 ) -> ActorMasks:
     """Per-frame actor masks: hysteresis-thresholded person segmentation ∪ ``extra``, dilated.
 
@@ -331,10 +419,13 @@ def actor_masks(
         person_probs: (F, h, w) uint8 person probability x 255 at ``mask_scale`` of the image
             (:attr:`solvers.pose_video.PoseTrack.masks`); zeros in frames where the pose was lost (the
             actor is then not masked there unless ``extra`` covers it; the median tolerates a few).
-        image_size: (width, height) of the footage, pixels (:attr:`PoseTrack.image_size`).
+        image_size: (width, height) of the masks, pixels: the footage's (:attr:`PoseTrack.image_size`),
+            or a smaller size with its aspect ratio (a plate at the render's size).
         extra: (F, H, W) bool (an array or a :class:`MaskSequence`), more pixels to mask in each frame
-            (the projected source body silhouette, rendered by the caller), or None.
-        options: thresholds and margin; None for the defaults.
+            (the projected source body silhouette, rendered by the caller) at ``image_size``, or None.
+        options: thresholds and margin (in footage pixels); None for the defaults.
+        footage_size: (width, height) of the footage when ``image_size`` is smaller (the margin is
+            scaled to it, :func:`mask_margin_px`); None when ``image_size`` is the footage's.
 
     Returns:
         :class:`ActorMasks`, a lazy sequence of (H, W) bool masks, True on the actor.
@@ -342,7 +433,7 @@ def actor_masks(
     Raises:
         SolverInputError: wrong dtype, shape, frame count or aspect ratio.
     """
-    return ActorMasks(person_probs, image_size, extra=extra, options=options)
+    return ActorMasks(person_probs, image_size, extra=extra, options=options, footage_size=footage_size)
 
 
 class BodySilhouettes:
@@ -762,8 +853,9 @@ class CameraMotion:
     Attributes:
         moving: True when ``drift_px`` exceeds ``threshold_px``: a median plate would smear.
         drift_px: largest displacement of an image corner from its place in the first frame over the
-            clip, full-resolution pixels (each frame's similarity transform against a reference frame,
-            the reference re-anchored along a pan).
+            clip, pixels of the frames given (not of the downscaled analysis; in a plate build, the
+            plate's), from each frame's similarity transform against a reference frame, the reference
+            re-anchored along a pan.
         median_px_per_frame: median over frame pairs of the mean corner displacement, pixels/frame.
         threshold_px: the drift above which ``moving`` is set, pixels.
         per_frame_px: (F - 1,) float64 mean corner displacement from frame t to t + 1, pixels; NaN
@@ -1009,7 +1101,8 @@ class PlateOptions:
         keep_footage: write each frame as the footage with only the actor replaced by the plate (the
             mask feathered over ``feather_px``), so the rest of the scene stays alive (leaves, passers-by,
             light changes); False writes the plate itself (a static plate is then one hard-linked file).
-        feather_px: width of the soft edge between footage and plate, pixels (``keep_footage`` only).
+        feather_px: width of the soft edge between footage and plate, footage pixels (scaled with a
+            plate built smaller than the footage; ``keep_footage`` only).
         memory_mb: budget for the band of samples held at once, MiB: the frames are read
             ``ceil(F * H * W * 3 / budget)`` times (10 s of 720p, 830 MB of samples, in one pass;
             each extra pass decodes every frame again).
@@ -1057,12 +1150,14 @@ class PlateOptions:
 
     def tag(self) -> str:
         """The result-changing options as a short string (part of the cache key)."""
-        win = "global" if self.window_s is None else f"w{self.window_s:g}k{self.keyframe_s:g}"
+        from .cache_key import fmt_float as g
+
+        win = "global" if self.window_s is None else f"w{g(self.window_s)}k{g(self.keyframe_s)}"
         fmt = f"jpg{self.jpeg_quality}" if self.image_format == "jpg" else "png"
         return (
             f"{win}-s{self.min_seen}-{InpaintMethod(self.inpaint).value}-p{self.patch_size}"
             f"-r{self.search_radius if self.search_radius is not None else 'auto'}-{fmt}"
-            + (f"-keep{self.feather_px:g}" if self.keep_footage else "")
+            + (f"-keep{g(self.feather_px)}" if self.keep_footage else "")
         )
 
 
@@ -1466,11 +1561,39 @@ def masks_digest(masks: MaskSequence) -> str:
     return h.hexdigest()
 
 
-def plate_cache_key(masks: MaskSequence, options: PlateOptions | None = None) -> str:
-    """20 hex digits naming the plate of these masks and options (the footage hash is separate)."""
+def plate_cache_key(
+    masks: MaskSequence, options: PlateOptions | None = None, size: tuple[int, int] | None = None
+) -> str:
+    """20 hex digits naming the plate of these masks and options (the footage hash is separate).
+
+    Args:
+        masks: the actor masks.
+        options: settings; None for the defaults.
+        size: (width, height) of the plate, pixels; None for the masks' size. Part of the key, so
+            plates of one footage at different sizes never share a folder.
+    """
     opts = options or PlateOptions()
-    text = f"plate-v{PLATE_FORMAT_VERSION}|{opts.tag()}|{masks_digest(masks)}"
+    if size is None:
+        if isinstance(masks, ActorMasks):
+            size = masks.image_size
+        else:
+            first = np.asarray(masks[0])
+            size = (int(first.shape[1]), int(first.shape[0]))
+    w, h = _check_size(size)
+    text = f"plate-v{PLATE_FORMAT_VERSION}|{w}x{h}|{opts.tag()}|{masks_digest(masks)}|{_plate_code_digest()}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+@functools.cache
+def _plate_code_digest() -> str:
+    """Digest of this module's code (and what it imports) and the numpy/OpenCV versions.
+
+    Part of the plate key, so a changed plate builder never reuses the old one's plates (issue #12).
+    """
+    from .cache_key import code_digest, library_versions, stable_digest
+
+    versions = library_versions("numpy", "opencv-contrib-python-headless")
+    return stable_digest(code_digest("solvers/plate.py"), versions)[:16]
 
 
 def plate_frame_name(i: int, image_format: str = "jpg") -> str:
@@ -1514,6 +1637,13 @@ class PlateSequenceJob:
         seq = job.result
 
     Cancelling, or an error, removes the temporary folder: the cache holds only complete sequences.
+
+    The plate is built at :attr:`size`: the footage's own, or the render's when that is smaller (a 4K
+    clip rendered at 240p then costs a 240p plate). The frames are then read downscaled
+    (:class:`FootageFrames`), the masks must be made at that size (:func:`actor_masks` with
+    ``footage_size``), ``options.feather_px`` (footage pixels) is scaled by the ratio of the long
+    sides, and camera motion is measured on the plate's pixels; the exemplar patch and search sizes
+    stay in plate pixels (texture synthesis works on the pixels it fills).
     """
 
     def __init__(
@@ -1524,20 +1654,35 @@ class PlateSequenceJob:
         options: PlateOptions | None = None,
         cache_root: str | os.PathLike[str] | None = None,
         frames: FrameSequence | None = None,
+        size: tuple[int, int] | None = None,
     ) -> None:
         """Check the masks against the footage; compute the cache key (hashes the mask inputs).
 
         Args:
             footage: the imported footage (:func:`solvers.video.import_footage`).
-            masks: one actor mask per footage frame, (H, W) bool each.
+            masks: one actor mask per footage frame, (H, W) bool each, at ``size``.
             options: settings; None for the defaults.
             cache_root: None for ``cache_dir()/plates``.
-            frames: the footage frames if already in memory; None reads the footage cache.
+            frames: the footage frames if already in memory, at ``size``; None reads the footage cache.
+            size: (width, height) of the plate, pixels, at most the footage's (the render's size);
+                None for the footage's.
+
+        Raises:
+            SolverInputError: masks or frames not matching the footage or ``size``.
         """
         self.footage = footage
         self.masks = masks
         self.options = options or PlateOptions()
-        self.frames: FrameSequence = frames if frames is not None else FootageFrames(footage)
+        full = (int(footage.width), int(footage.height))
+        self.size: tuple[int, int] = full if size is None else _check_size(size)
+        if self.size[0] > full[0] or self.size[1] > full[1]:
+            raise SolverInputError(
+                f"a {self.size[0]}x{self.size[1]} plate asked of {full[0]}x{full[1]} footage: the plate "
+                "is built at the footage's size or smaller"
+            )
+        #: Plate pixels per footage pixel (ratio of the long sides), 1.0 at the footage's size.
+        self.scale = 1.0 if self.size == full else max(self.size) / max(full)
+        self.frames: FrameSequence = frames if frames is not None else FootageFrames(footage, self.size)
         if len(masks) != footage.n_frames:
             raise SolverInputError(
                 f"{len(masks)} actor masks for {footage.n_frames} footage frames: run the pose pass on the "
@@ -1545,14 +1690,19 @@ class PlateSequenceJob:
             )
         if len(self.frames) != footage.n_frames:
             raise SolverInputError(f"{len(self.frames)} frames given for {footage.n_frames}-frame footage")
-        size = (footage.width, footage.height)
+        size = self.size
         if isinstance(masks, ActorMasks) and masks.image_size != size:
             raise SolverInputError(
-                f"actor masks are for {masks.image_size[0]}x{masks.image_size[1]} footage, "
-                f"this footage is {size[0]}x{size[1]}"
+                f"actor masks are {masks.image_size[0]}x{masks.image_size[1]}, the plate is "
+                f"{size[0]}x{size[1]}: make the masks at the plate's size"
+            )
+        if isinstance(masks, ActorMasks) and masks.footage_size != full:
+            raise SolverInputError(
+                f"actor masks are for {masks.footage_size[0]}x{masks.footage_size[1]} footage, this "
+                f"footage is {full[0]}x{full[1]}: pass footage_size={full} to actor_masks"
             )
         self.root = plate_cache_root(cache_root)
-        self.key = plate_cache_key(masks, self.options)
+        self.key = plate_cache_key(masks, self.options, size)
         self.folder = plate_cache_dir(footage.hash, self.key, cache_root=self.root)
         self._result: PlateSequence | None = None
         self.plate: BackgroundPlate | None = None
@@ -1602,6 +1752,7 @@ class PlateSequenceJob:
         opts = self.options
         n = self.footage.n_frames
         ext = opts.image_format
+        feather = opts.feather_px * self.scale
         params = (
             [cv2.IMWRITE_JPEG_QUALITY, opts.jpeg_quality]
             if ext == "jpg"
@@ -1618,9 +1769,7 @@ class PlateSequenceJob:
                 else:
                     img = plate.frame(i - 1)
                     if opts.keep_footage:
-                        img = keep_footage_outside(
-                            self.frames[i - 1], img, self.masks[i - 1], opts.feather_px
-                        )
+                        img = keep_footage_outside(self.frames[i - 1], img, self.masks[i - 1], feather)
                     ok, buf = cv2.imencode(f".{ext}", img, params)
                     if not ok:
                         raise FootageError(f"cannot encode plate frame {i} as {ext.upper()}")
@@ -1632,8 +1781,9 @@ class PlateSequenceJob:
                 "footage_hash": self.footage.hash,
                 "key": self.key,
                 "n_frames": n,
-                "width": self.footage.width,
-                "height": self.footage.height,
+                "width": self.size[0],
+                "height": self.size[1],
+                "footage_size": [int(self.footage.width), int(self.footage.height)],
                 "image_format": ext,
                 "seen_fraction": plate.seen_fraction,
                 "inpainted_fraction": plate.inpainted_fraction,
@@ -1716,15 +1866,19 @@ def write_plate_sequence(
     options: PlateOptions | None = None,
     cache_root: str | os.PathLike[str] | None = None,
     frames: FrameSequence | None = None,
+    size: tuple[int, int] | None = None,
 ) -> PlateSequence:
     """Write the per-frame background plates of the footage into the cache (or reuse them).
 
     Args:
         footage: the imported footage (its hash keys the cache; its frames are read unless given).
-        masks: F actor masks, (H, W) bool each, True on the actor (:func:`actor_masks`).
+        masks: F actor masks, (H, W) bool each at ``size``, True on the actor (:func:`actor_masks`).
         options: settings (part of the cache key); None for the defaults.
         cache_root: None for ``cache_dir()/plates``.
-        frames: the footage's frames if already in memory; None reads them from the footage cache.
+        frames: the footage's frames if already in memory (at ``size``); None reads them from the
+            footage cache.
+        size: (width, height) of the plate, pixels, at most the footage's; None for the footage's
+            (see :class:`PlateSequenceJob`).
 
     Returns:
         :class:`PlateSequence`; ``cached`` is True when nothing was built or written.
@@ -1733,4 +1887,6 @@ def write_plate_sequence(
         SolverInputError: masks not matching the footage. FootageError: no visible background, an
             unreadable footage frame, or an unwritable cache.
     """
-    return PlateSequenceJob(footage, masks, options=options, cache_root=cache_root, frames=frames).run()
+    return PlateSequenceJob(
+        footage, masks, options=options, cache_root=cache_root, frames=frames, size=size
+    ).run()

@@ -209,6 +209,26 @@ class PoseTrack:
         """(F, 2) float64 midpoint of the hips (landmarks 23/24), image pixels."""
         return np.asarray(0.5 * (self.keypoints_2d[:, 23] + self.keypoints_2d[:, 24]))
 
+    def person_box(self, min_visibility: float = 0.5) -> tuple[int, tuple[float, float, float, float]] | None:
+        """Who was followed: the first observed frame (from 0) and the box of its visible keypoints.
+
+        Args:
+            min_visibility: keypoints below this visibility are left out (all are used if none passes).
+
+        Returns:
+            (frame, (xmin, ymin, xmax, ymax) image pixels), or None when the person was never observed.
+        """
+        observed = np.flatnonzero(~self.lost & ~self.interpolated)
+        if observed.size == 0:
+            return None
+        f = int(observed[0])
+        kp, vis = self.keypoints_2d[f], self.visibility[f]
+        sel = vis >= min_visibility
+        pts = kp[sel] if np.any(sel) else kp
+        x0, y0 = (float(v) for v in pts.min(axis=0))
+        x1, y1 = (float(v) for v in pts.max(axis=0))
+        return f, (x0, y0, x1, y1)
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the track as a compressed .npz without pickles (atomically: temp file, then rename).
 

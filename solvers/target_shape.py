@@ -42,7 +42,10 @@ Energy (residual rows, all unitless):
     5. shape prior, (6,): ``sqrt(λ_shape) (β − β_0)``; and when the height H is given, (1,):
        ``(height(β) − H) / σ_h`` (σ_h = 1 mm). At the end the height macro is re-solved exactly
        (:meth:`MakeHumanBody.solve_height`, the other macros kept) so the body has height H to 0.1 mm;
-       the poses are not refitted after that sub-millimetre change.
+       the poses are not refitted after that sub-millimetre change. Without H, when no pose group is
+       seen by two or more calibrated views (the images cannot measure the size), the same row holds
+       the height of the views' BlazePose world landmarks instead (σ_h = 3 mm, not re-solved;
+       :attr:`TargetSettings.world_height`).
     6. temporal smoothness, (M,): ``sqrt(λ / g) (x_a − x_b)`` between the same parameter (ω_1 … ω_23, and
        the root translation τ) of consecutive fitted frames of a pose group, g frames apart
        (:func:`temporal_pairs`; off by default: the held pose below did far better).
@@ -77,9 +80,12 @@ test settings ``contour_points=150``, 8/4/10 iterations, ≈ 6-8 s a fit):
     * turnaround, one uncalibrated camera, 12 frames, height given: height exact, rest-vertex error
       0.5-3.4 mm after rigid alignment (the default macros with that height: 8.5 mm), IoU 0.97;
     * the same without the height: the shape up to scale is found (0.8-2.3 mm after a similarity
-      alignment) but not the size: height −2.5 to −7.4 cm. One camera sees a body and a larger one
-      farther away alike, and MakeHuman's height macro is close to a pure scale (the 2.05 m body and
-      a 1.96 m one differ by 3.4 mm after scaling): give the height, or use calibrated views;
+      alignment) but not the size from the images: height −2.5 to −7.4 cm, and the same turnaround at
+      150 and 1080 px wide 1 to 10 cm apart. One camera sees a body and a larger one farther away
+      alike, and MakeHuman's height macro is close to a pure scale (the 2.05 m body and a 1.96 m one
+      differ by 3.4 mm after scaling). So the size comes from the world landmarks: within 1.6 cm of
+      the truth and 0.6 cm between the two sizes (``tests/unit/test_target_height.py``, whose world
+      landmarks are the truth's; BlazePose's are a guess): give the height, or use calibrated views;
     * two calibrated views, 6 frames, height not given: height within 0.4 cm, vertex error 0.9-1.7 mm.
 
 Free-form offsets (``TargetSettings.offsets``, off by default): after the shape stage, a scalar offset
@@ -96,6 +102,7 @@ from __future__ import annotations
 import logging
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -109,7 +116,7 @@ from scipy.spatial.transform import Rotation
 
 from .body_model import RestBody
 from .camera import MIN_DEPTH_M, R_CAM_FROM_BODY, project
-from .errors import SolverInputError, TrackingError
+from .errors import Cancelled, SolverInputError, TrackingError
 from .kinematic_jacobian import (
     AttachedPoints,
     ancestors,
@@ -160,6 +167,9 @@ class TargetView:
         mask_scale: mask pixels per image pixel (h ≈ H · mask_scale).
         image_size: (W, H) image pixels.
         valid: (F,) bool, the person was tracked in that frame.
+        world: (F, 33, 3) float64 BlazePose world landmarks, metres, hip-centred (BlazePose's frame), or
+            None. The network's metric guess of the person's size, whatever their size in the image: the
+            height evidence of views that cannot measure it (:attr:`TargetSettings.world_height`).
     """
 
     k_matrix: FloatArray
@@ -170,6 +180,7 @@ class TargetView:
     mask_scale: float
     image_size: tuple[int, int]
     valid: BoolArray
+    world: FloatArray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -186,7 +197,7 @@ class TargetView:
         """A view from a BlazePose track (its lost frames are not valid).
 
         Args:
-            track: the person's pose track (keypoints, visibility, masks).
+            track: the person's pose track (keypoints, visibility, masks, world landmarks).
             k_matrix: (3, 3) intrinsics, image pixels.
             T_cam_from_world: (4, 4) world (metres) -> camera, or None for an uncalibrated view.
         """
@@ -199,6 +210,7 @@ class TargetView:
             mask_scale=float(track.mask_scale),
             image_size=(int(track.image_size[0]), int(track.image_size[1])),
             valid=~np.asarray(track.lost, dtype=bool),
+            world=np.asarray(track.world, dtype=np.float64),
         )
 
 
@@ -250,6 +262,22 @@ class TargetSettings:
         pose_prior: pull of the joint rotations towards zero, per radian².
         shape_prior: pull of the macros towards the start shape, per macro unit².
         height_sigma_m: σ of the given-height penalty, metres.
+        world_height: without a given height, when no pose group is seen by two or more calibrated
+            views (one camera sees a body and a larger one farther away alike, so the images cannot
+            measure the size), take the height from the views' BlazePose world landmarks: height,
+            gender and proportions fitted to their median limb lengths
+            (:func:`solvers.shape_estimation.estimate_shape`, as Estimate Motion sizes its actor). The
+            start shape and the shape prior's centre get that height and a height row holds it; the
+            images fit the rest of the shape. The network reads the metric size from its fixed-size
+            crop of the person, so the evidence does not depend on the person's pixel count (on
+            Pose2Sim cam01, 30 frames, 104 to 723 px tall: 1.656-1.667 m). It is the network's guess,
+            not a measurement (the same person measures 1.77 m from the 4 calibrated views). Off, or
+            without world landmarks, the height is left to the images' faint cues (the height macro is
+            not quite a scale; that gave 1.47-1.86 m on the same clip at 240-1080 px wide) and
+            :attr:`TargetFit.warnings` says it is a guess.
+        world_height_sigma_m: σ of that height row, metres. The images' pull on the size is spurious
+            and changes with the image size, so the row must hold: 0.01 left the fit up to 1.1 cm off
+            the evidence on that clip, 0.003 within 0.1 cm.
         min_visibility: keypoints below this visibility are not used.
         joint_limits: keep the joints within :func:`solvers.skeleton.pose_bounds`.
         fit_macros: names of the macros fitted (the others keep the start shape's values).
@@ -334,6 +362,8 @@ class TargetSettings:
     pose_prior: float = 0.01
     shape_prior: float = 1.0
     height_sigma_m: float = 0.001
+    world_height: bool = True
+    world_height_sigma_m: float = 0.003
     min_visibility: float = 0.3
     joint_limits: bool = True
     fit_macros: tuple[str, ...] = SHAPE_NAMES
@@ -422,6 +452,10 @@ class TargetFit:
     Attributes:
         shape: (6,) float64 β, MakeHuman macros in [0, 1] (order of ``SHAPE_NAMES``).
         height_m: standing height of that body, metres.
+        height_source: where the size came from: "given" (``height_m`` was given), "views" (two or more
+            calibrated views of one pose group measured it), "world_landmarks" (BlazePose's metric world
+            landmarks, :attr:`TargetSettings.world_height`) or "unmeasured" (none of these: the height is a
+            guess, see ``warnings``).
         views: per input view, its fitted poses and quality.
         offsets: (V, 3) float64 metres, rest body space: free-form vertex offsets to add to
             ``model.rest(shape).vertices``, or None (not asked for, or dropped because they lowered the
@@ -432,16 +466,19 @@ class TargetFit:
         cost: robust objective at the end of the last stage (unitless).
         timings_s: seconds per stage: "select", "init", "keypoints", "pose", "shape", "metrics",
             ("offsets" when fitted), "total".
+        warnings: one-line messages for the user (an unmeasured height).
     """
 
     shape: FloatArray
     height_m: float
+    height_source: str
     views: tuple[ViewFit, ...]
     offsets: FloatArray | None
     status: SolveStatus
     iterations: int
     cost: float
     timings_s: dict[str, float]
+    warnings: tuple[str, ...] = ()
 
     @property
     def silhouette_iou(self) -> float:
@@ -976,7 +1013,7 @@ class ShapeProblem:
         pose_prior: sqrt(λ_prior).
         shape_center: (6,) β_0.
         shape_prior: sqrt(λ_shape).
-        height_m: the given height, or None.
+        height_m: the height the height row holds (given, or the world landmarks' evidence), or None.
         height_sigma_m: σ_h.
         free_shape: (6,) bool, macros being fitted.
         pose_bounds: (24, 3, 2) joint limits, or None.
@@ -1603,6 +1640,7 @@ class _Context:
     st: TargetSettings
     shape_center: FloatArray
     height_m: float | None
+    height_sigma_m: float
     scaled_blocks: BoolArray
     scale_centre: FloatArray
     height_ref_m: float
@@ -1610,6 +1648,7 @@ class _Context:
     twist_axes: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     pairs: tuple[IntArray, IntArray, FloatArray] | None = None
     tie: IntArray | None = None  # (6 + 75 B,) parameter -> reduced parameter, or None
+    should_stop: Callable[[], bool] | None = None  # asked at every linearisation; True raises Cancelled
 
 
 def _build_problem(x: FloatArray, ctx: _Context, free_shape: BoolArray, use_silhouette: bool) -> ShapeProblem:
@@ -1691,7 +1730,7 @@ def _build_problem(x: FloatArray, ctx: _Context, free_shape: BoolArray, use_silh
         shape_center=ctx.shape_center,
         shape_prior=float(np.sqrt(st.shape_prior)),
         height_m=ctx.height_m,
-        height_sigma_m=st.height_sigma_m,
+        height_sigma_m=ctx.height_sigma_m,
         free_shape=free_shape,
         pose_bounds=pose_bounds() if st.joint_limits else None,
         scaled_blocks=scaled_blocks,
@@ -1869,6 +1908,8 @@ def _lm(
         return c + 0.5 * float(np.sum(temporal_residuals(xx, prob) ** 2))
 
     for it in range(1, iterations + 1):
+        if ctx.should_stop is not None and ctx.should_stop():
+            raise Cancelled("the target shape fit was stopped")
         prob = _build_problem(x, ctx, free, use_silhouette)
         ev = _evaluate(x, prob, jac=True)
         cost, w = _robust(ev)
@@ -1955,6 +1996,8 @@ def _check_view(i: int, v: TargetView) -> None:
         "visibility": (np.shape(v.visibility), (f, N_LANDMARKS)),
         "valid": (np.shape(v.valid), (f,)),
     }
+    if v.world is not None:
+        expect["world"] = (np.shape(v.world), (f, N_LANDMARKS, 3))
     for arr, (got, want) in expect.items():
         if got != want:
             raise SolverInputError(f"{name}: {arr} has shape {got}, expected {want} (F = {f} frames)")
@@ -2523,6 +2566,7 @@ def fit_target_shape(
     shape0: npt.ArrayLike | None = None,
     synchronized: bool | None = None,
     settings: TargetSettings | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> TargetFit:
     """Fit the target person's MakeHuman shape (and a pose per selected frame) to keypoints and masks.
 
@@ -2542,6 +2586,8 @@ def fit_target_shape(
             needs every view calibrated and the same frame count. None: True when that holds and there
             are several views.
         settings: solver settings.
+        should_stop: called before every linearisation; when it returns True the fit stops by raising
+            :class:`~solvers.errors.Cancelled` (Esc in the UI, Ctrl-C on the command line).
 
     Returns:
         TargetFit.
@@ -2577,10 +2623,27 @@ def fit_target_shape(
             "pass synchronized=False to fit each view's poses separately"
         )
     st = scaled_sigmas(views, st)
-    views, swaps = _fix_label_swaps(views, st, synchronized)
     beta0 = model.check_shape(shape0)
+    fit_warnings: list[str] = []
+    # the size: given, measured by several calibrated views of one pose group, or BlazePose's metric guess
+    height_prior, height_sigma = (None if height_m is None else float(height_m)), st.height_sigma_m
+    unmeasured = ""
+    if height_prior is not None:
+        height_source = "given"
+    elif synchronized and len(views) >= 2:
+        height_source = "views"
+    else:
+        height_prior, unmeasured = _world_height(model, views, beta0, st)
+        height_source = "unmeasured" if height_prior is None else "world_landmarks"
+        height_sigma = st.world_height_sigma_m
+    views, swaps = _fix_label_swaps(views, st, synchronized)
     if height_m is not None:
         beta0 = model.solve_height(float(height_m), beta0).shape
+    elif height_prior is not None:
+        try:
+            beta0 = model.solve_height(height_prior, beta0).shape
+        except SolverInputError as err:  # the start's other macros cannot reach it: the height row pulls
+            log.info("target shape: start shape not at the world landmarks' height (%s)", err)
     rest0 = model.rest(beta0)
     lms = _landmarks(model, rest0)
     mesh = _mesh(model)
@@ -2693,8 +2756,9 @@ def fit_target_shape(
             ps.append(c)
         tie = _tie_map(n_blocks, group_blocks, held_groups) if any(held_groups) else None
         return _Context(
-            units, lms, mesh, model, n_blocks, st, beta0, height_m, scaled, centre, h_ref,
+            units, lms, mesh, model, n_blocks, st, beta0, height_prior, height_sigma, scaled, centre, h_ref,
             tw_joints, tw_axes, (np.concatenate(pa), np.concatenate(pb), np.concatenate(ps)), tie,
+            should_stop=should_stop,
         )  # fmt: skip
 
     t0 = time.perf_counter()
@@ -2850,16 +2914,61 @@ def fit_target_shape(
             ]
         timings["offsets"] = off.timings_s["total"]
     timings["total"] = time.perf_counter() - t_start
+    if height_source == "unmeasured":
+        fit_warnings.append(
+            f"the height {rest.standing_height:.2f} m is a guess: one uncalibrated camera sees a person and "
+            f"a larger one farther away alike, and {unmeasured}; enter the person's height (or film them "
+            "with two or more calibrated cameras)"
+        )
+        log.warning("target shape: %s", fit_warnings[-1])
     return TargetFit(
         shape=beta,
         height_m=float(rest.standing_height),
+        height_source=height_source,
         views=tuple(view_fits),  # groups hold the views in order
         offsets=offsets,
         status=status,
         iterations=n_kp + n_pose + n_shape,
         cost=float(cost),
         timings_s=timings,
+        warnings=tuple(fit_warnings),
     )
+
+
+def _world_height(
+    model: MakeHumanBody, views: tuple[TargetView, ...], shape0: FloatArray, st: TargetSettings
+) -> tuple[float | None, str]:
+    """The height BlazePose's world landmarks give, pooled over the views' tracked frames.
+
+    :func:`solvers.shape_estimation.estimate_shape` (height, gender and proportions fitted to the
+    median limb lengths) from ``shape0``. Returns (metres, "") or (None, why it is not available).
+    """
+    if not st.world_height:
+        return None, "the world-landmark height evidence is off (TargetSettings.world_height)"
+    seen = [v for v in views if v.world is not None]
+    if not seen:
+        return None, "the views carry no BlazePose world landmarks"
+    from .shape_estimation import estimate_shape, measure_segments
+
+    world = np.concatenate([np.asarray(v.world, dtype=np.float64) for v in seen])
+    vis = np.concatenate([np.asarray(v.visibility, dtype=np.float64) for v in seen])
+    vis = np.where(np.isfinite(world).all(axis=-1), vis, 0.0)
+    world = np.nan_to_num(world)
+    valid = np.concatenate([np.asarray(v.valid, dtype=bool) for v in seen])
+    measured, _ = measure_segments(world, vis, valid)
+    if len(measured) < 2:
+        return None, (
+            f"BlazePose's world landmarks measured only {len(measured)} limb segment(s) (need 2 seen "
+            "clearly in 5+ frames)"
+        )
+    est = estimate_shape(model, world, vis, valid, shape0=shape0)
+    log.info(
+        "target shape: height %.3f m from the world landmarks' limb lengths (%d frames; %s)",
+        est.height_m,
+        est.frames_used,
+        ", ".join(f"{k} {100 * v:.1f} cm" for k, v in sorted(est.measured_m.items())),
+    )
+    return est.height_m, ""
 
 
 def _fix_label_swaps(

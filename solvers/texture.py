@@ -1254,6 +1254,22 @@ def restore_face_onnx(patch: npt.ArrayLike, model_path: str | Path) -> UInt8Arra
     return res
 
 
+def check_face_model(model_path: str | Path) -> None:
+    """Load a face restoration model and run it once on a grey patch: its contract, before any work.
+
+    Args:
+        model_path: the .onnx file (see :func:`restore_face_onnx` for the contract).
+
+    Raises:
+        ModelFileError: one line saying what is wrong (missing, not ONNX, wrong inputs or outputs).
+    """
+    try:
+        restore_face_onnx(np.full((64, 64, 3), 128, np.uint8), model_path)
+    except ModelFileError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else "it does not load"
+        raise ModelFileError(f"{first} (see the README's face restoration hook)") from None
+
+
 def _register(
     template: Float32Array, moving: Float32Array, mask: npt.NDArray[np.uint8], st: FaceSettings
 ) -> tuple[FloatArray, float]:

@@ -499,6 +499,74 @@ class Pin:
             raise SolverInputError("a Pin needs exactly one of point=(x, y) or box=(xmin, ymin, xmax, ymax)")
 
 
+def describe_pin(pin: Pin) -> str:
+    """``point 640,360 in frame 1`` / ``box 10,20,300,700 in frame 5`` (whole pixels, frames from 1)."""
+    what = "point" if pin.point is not None else "box"
+    values = pin.point if pin.point is not None else pin.box
+    return f"{what} {','.join(str(round(float(v))) for v in values or ())} in frame {pin.frame + 1}"
+
+
+def parse_pin(text: str, *, box: bool = False, max_frame: int | None = None) -> Pin:
+    """Read a pin as the command line writes it: ``X,Y[@FRAME]`` or, with ``box``, ``X0,Y0,X1,Y1[@FRAME]``.
+
+    Args:
+        text: image pixels (x right, y down, of the video as it plays, rotation applied), FRAME from 1
+            (default 1), the first frame where the person is seen whole.
+        box: a box instead of a point.
+        max_frame: the last frame a pin may name (the tracker's start-up buffer), or None.
+
+    Returns:
+        The Pin, its frame from 0.
+
+    Raises:
+        SolverInputError: malformed, negative, an empty box, or a frame out of range; says the format.
+    """
+    form = "X0,Y0,X1,Y1[@FRAME]" if box else "X,Y[@FRAME]"
+    head, _, tail = str(text).strip().partition("@")
+    try:
+        values = [float(v) for v in head.split(",")]
+        frame = int(tail) if tail.strip() else 1
+    except ValueError:
+        raise SolverInputError(f"person {text!r}: write {form} in image pixels (frame from 1)") from None
+    if len(values) != (4 if box else 2) or not all(math.isfinite(v) for v in values):
+        raise SolverInputError(f"person {text!r}: write {form} in image pixels (frame from 1)")
+    if min(values) < 0:
+        raise SolverInputError(f"person {text!r}: pixels start at 0 (x right, y down from the top left)")
+    if frame < 1 or (max_frame is not None and frame > max_frame):
+        top = f"-{max_frame}" if max_frame is not None else " or later"
+        raise SolverInputError(
+            f"person {text!r}: frame {frame} out of range; pin the person in frame 1{top} (from 1)"
+        )
+    if box:
+        x0, y0, x1, y1 = values
+        if not (x1 > x0 and y1 > y0):
+            raise SolverInputError(f"person box {text!r}: need X0 < X1 and Y0 < Y1 (top left, bottom right)")
+        return Pin(frame=frame - 1, box=(x0, y0, x1, y1))
+    return Pin(frame=frame - 1, point=(values[0], values[1]))
+
+
+def check_pin(pin: Pin, width: int, height: int, n_frames: int) -> None:
+    """Raise SolverInputError when a pin lies outside a ``width`` x ``height`` video of ``n_frames``.
+
+    Args:
+        pin: the pin (frame from 0, image pixels).
+        width: the video's width, pixels (rotation applied).
+        height: its height, pixels.
+        n_frames: its frames.
+    """
+    if pin.frame >= n_frames:
+        raise SolverInputError(
+            f"the pinned {describe_pin(pin)} is past the video's {n_frames} frames: pin an earlier frame"
+        )
+    xs = [pin.point[0]] if pin.point is not None else [pin.box[0], pin.box[2]] if pin.box else []
+    ys = [pin.point[1]] if pin.point is not None else [pin.box[1], pin.box[3]] if pin.box else []
+    if min(xs) >= width or min(ys) >= height or (pin.point is not None and (xs[0] > width or ys[0] > height)):
+        raise SolverInputError(
+            f"the pinned {describe_pin(pin)} lies outside the {width}x{height} video: give image pixels "
+            f"(x 0-{width}, y 0-{height})"
+        )
+
+
 @dataclass(frozen=True)
 class TargetChoice:
     """The person chosen to follow.
@@ -616,9 +684,8 @@ def select_target(
                     if m > 0.0 and (best is None or m > best[0]):
                         best = (m, k, c)
         if best is None:
-            what = f"point {pin.point}" if pin.point is not None else f"box {pin.box}"
             raise TrackingError(
-                f"no person found at the pinned {what} in frame {pin.frame}; pin a point on the person's "
+                f"no person found at the pinned {describe_pin(pin)}; pin a point on the person's "
                 f"body (e.g. the hips) or a box around them in a frame where they are fully visible"
             )
         return TargetChoice(pin.frame, best[2], len(chains[best[1]]) / n, 1.0, len(chains))

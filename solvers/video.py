@@ -22,6 +22,7 @@ convention of Blender's ``sensor_fit`` AUTO/HORIZONTAL/VERTICAL with ``sensor_wi
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -66,6 +67,15 @@ _HASH_CHUNK = 8 << 20
 _STALE_PART_S = 3600.0
 
 
+@functools.cache
+def _decoder_digest() -> str:
+    from .cache_key import code_digest, library_versions, stable_digest
+
+    return stable_digest(code_digest("solvers/video.py"), library_versions("opencv-contrib-python-headless"))[
+        :8
+    ]
+
+
 @dataclass(frozen=True)
 class DecodeOptions:
     """How frames are written into the cache (part of the cache key).
@@ -77,8 +87,12 @@ class DecodeOptions:
     jpeg_quality: int = 95
 
     def tag(self) -> str:
-        """The options as a short, file-name-safe string, e.g. ``v1-jpg95``."""
-        return f"v{CACHE_FORMAT_VERSION}-jpg{self.jpeg_quality}"
+        """The options and the decoder as a short, file-name-safe string, e.g. ``v1-jpg95-3f2a9c1b``.
+
+        The last part digests this module's code (and what it imports) and the OpenCV version, so a
+        change of the decoder never reuses frames decoded by the old one.
+        """
+        return f"v{CACHE_FORMAT_VERSION}-jpg{self.jpeg_quality}-{_decoder_digest()}"
 
 
 @dataclass(frozen=True)
@@ -379,6 +393,35 @@ def _open_capture(path: Path, link_dir: Path) -> Any:
         except OSError:
             shutil.copyfile(path, link)
     return cv2.VideoCapture(str(link), cv2.CAP_FFMPEG)
+
+
+def probe_video(path: str | os.PathLike[str]) -> tuple[int, int, int]:
+    """(width, height, frames) of a video as it plays, before any decoding (pins are checked on it).
+
+    Width and height are the first frame's, rotation metadata applied (as the import stores them);
+    frames is the container's count (an estimate for some formats; the import counts exactly).
+
+    Raises:
+        FootageError: the file cannot be read as a video.
+    """
+    import cv2
+
+    src = validate_video_path(path)
+    with tempfile.TemporaryDirectory(prefix="doasido-probe-") as tmp:
+        cap = _open_capture(src, Path(tmp))
+        try:
+            cap.set(cv2.CAP_PROP_ORIENTATION_AUTO, 0)  # as the import: the rotation is applied below
+            ok, frame = cap.read() if cap.isOpened() else (False, None)
+            if not ok or frame is None:
+                raise FootageError(
+                    f"cannot read '{src.name}' as a video (unknown format or damaged file): "
+                    "convert it to MP4 (H.264)"
+                )
+            rotation = rotation_from_meta(float(cap.get(cv2.CAP_PROP_ORIENTATION_META)))
+            w, h = rotated_size(int(frame.shape[1]), int(frame.shape[0]), rotation)
+            return w, h, max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 1)
+        finally:
+            cap.release()
 
 
 def _read_manifest(folder: Path, path: Path) -> FootageInfo | None:

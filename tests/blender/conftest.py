@@ -1,11 +1,14 @@
 """Tier (b): the bpy module. The checkout is loaded once as package ``doasido`` and registered."""
 
+import importlib.util
 import runpy
+import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = ROOT = Path(__file__).resolve().parents[2]
 
 bpy = pytest.importorskip("bpy")
 
@@ -83,3 +86,61 @@ def model(doasido):
     from doasido.doasido_addon import body
 
     return body.get_model()
+
+
+# ---------------------------------------------------------------------- session footage for the transfer
+#: The session clips: (width, height), source and target frame counts.
+CLIP_SIZE = (320, 240)
+SOURCE_FRAMES, TARGET_FRAMES = 24, 12
+
+
+def bench_module(name):
+    """bench/<name>.py as a module (bench/ is not a package)."""
+    key = f"doasido_test_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[key] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[key]
+
+
+def _render_clip(out_dir, motion, n):
+    """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
+    from doasido.doasido_addon import body
+    from doasido.solvers import video
+    from doasido.solvers.skeleton import JOINT_NAMES
+
+    bm = bench_module("bench_motion")
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    scene = bpy.context.scene
+    model = body.get_model()
+    objs = body.add_body(bpy.context, model.shape_default.copy(), name="Actor")
+    body.apply_motion(objs.armature, motion, frame_start=1)
+    bm.dress(objs.mesh, model.weights, JOINT_NAMES)  # skin, shirt, shorts, shoes
+    height = float(model.rest(None).standing_height)
+    box = np.array([[x, y, z] for x in (-0.9, 0.9) for y in (-0.4, 0.4) for z in (0.0, height + 0.25)])
+    t_world_from_cam = bm.place_camera(box, CLIP_SIZE, 35.0, np.array([0.0, 1.0, 0.0]), height_m=1.0)
+    bm._floor(scene, box.mean(axis=0), 8.0)
+    bm._camera(scene, t_world_from_cam, CLIP_SIZE, 35.0, video.blender_camera_settings)
+    bm._lights(scene)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    clip, _seconds, written = bm.render_clip(scene, out_dir, n, CLIP_SIZE, 4)
+    assert written == n
+    return clip
+
+
+@pytest.fixture(scope="session")
+def clips(doasido, pose_models, tmp_path_factory, _cache_root):
+    """(source clip, target clip): the demo motion, and an A-pose turnaround; rendered once per session."""
+    from doasido.solvers import poses
+
+    root = tmp_path_factory.mktemp("transfer clips")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_CACHE_HOME", str(_cache_root))
+        source = _render_clip(root / "source", poses.demo_motion(SOURCE_FRAMES, fps=30.0), SOURCE_FRAMES)
+        pose, trans = bench_module("bench_target").turnaround_pose(TARGET_FRAMES)
+        turn = poses.Motion(pose, trans, 30.0)
+        target = _render_clip(root / "target", turn, TARGET_FRAMES)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return source, target

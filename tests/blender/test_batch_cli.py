@@ -93,7 +93,7 @@ def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, d
     unknown = tmp_path / "unknown.json"
     unknown.write_text('[{"joint": "left_paw", "start": 1, "end": 2, "position": [0, 0, 0]}]')
     for args, message in (
-        (["--contacts", str(bad), "--out", str(tmp_path / "x.blend")], "needs start <= end"),
+        (["--contacts", str(bad), "--out", str(tmp_path / "x.blend")], "start 5 is after end 2"),
         (
             ["--contacts", str(unknown), "--out", str(tmp_path / "x.blend")],
             "contact 0: unknown joint 'left_paw'",

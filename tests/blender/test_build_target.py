@@ -141,7 +141,7 @@ def _synthetic_job(tmp_path, monkeypatch, views, calibration=None):
     def fit(infos_, tracks_):
         seen["fit"] = (infos_, tracks_, job._cameras(infos_))
         views_fit = [SimpleNamespace(frames=np.flatnonzero(~t.lost)) for t in tracks_]
-        return SimpleNamespace(views=views_fit), None
+        return SimpleNamespace(views=views_fit, warnings=()), None
 
     def bake(infos_, tracks_, fit_, views_):
         seen["bake"] = (infos_, tracks_)
@@ -207,11 +207,13 @@ def _fake_build_job(warnings, unseen=0.55):
     class FakeJob:
         def __init__(self, videos, **kwargs):
             self.videos = videos
+            self.cancelled, self.stage = __import__("threading").Event(), "starting"
 
         def steps(self):
             views = [SimpleNamespace(frames=[0, 1, 2], silhouette_iou=0.9, keypoint_rms_px=2.0)]
             fit = SimpleNamespace(shape=np.full(6, 0.5), height_m=1.7, silhouette_iou=0.9,
-                                  keypoint_rms_px=2.0, views=views, offsets=None, timings_s={})  # fmt: skip
+                                  keypoint_rms_px=2.0, views=views, offsets=None, timings_s={},
+                                  height_source="given", warnings=())  # fmt: skip
             tex = SimpleNamespace(image=np.full((64, 64, 3), 128, np.uint8), unseen_fraction=unseen)
             self.result = target.TargetBuild(fit, tex, None, [object()], [], list(warnings), {"fit_s": 1.0})
             yield 1.0

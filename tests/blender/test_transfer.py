@@ -6,7 +6,6 @@ clip renderer, tiny and once per session. Caches go to the session's temporary X
 (conftest.py), never the user's.
 """
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,12 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CLIP_SIZE as SIZE  # the session clips (conftest.py's ``clips`` fixture)
+from conftest import SOURCE_FRAMES
 
 bpy = pytest.importorskip("bpy")
 ROOT = Path(__file__).resolve().parents[2]
 BATCH = ROOT / "doasido_addon" / "batch.py"
-SIZE = (320, 240)
-SOURCE_FRAMES, TARGET_FRAMES, OUT_FRAMES, OUT_HEIGHT = 24, 12, 6, 120
+
+OUT_FRAMES, OUT_HEIGHT = 6, 120
 #: report.json keys every transfer writes (the contract of issue #6 §3).
 REPORT_KEYS = (
     "command", "source", "targets", "out", "report", "frames", "fps", "resolution", "settings", "timings_s",
@@ -28,58 +29,6 @@ REPORT_KEYS = (
     "lpips", "constraint_residuals", "contact_residual_mean_mm", "foot_skate_mm_per_frame", "coverage",
     "source_motion", "target", "retarget", "plate", "render", "warnings",
 )  # fmt: skip
-
-
-def _bench(name):
-    """bench/<name>.py as a module (bench/ is not a package)."""
-    key = f"doasido_test_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "bench" / f"{name}.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[key] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[key]
-
-
-def _render_clip(out_dir, motion, n):
-    """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
-    from doasido.doasido_addon import body
-    from doasido.solvers import video
-    from doasido.solvers.skeleton import JOINT_NAMES
-
-    bm = _bench("bench_motion")
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-    scene = bpy.context.scene
-    model = body.get_model()
-    objs = body.add_body(bpy.context, model.shape_default.copy(), name="Actor")
-    body.apply_motion(objs.armature, motion, frame_start=1)
-    bm.dress(objs.mesh, model.weights, JOINT_NAMES)  # skin, shirt, shorts, shoes
-    height = float(model.rest(None).standing_height)
-    box = np.array([[x, y, z] for x in (-0.9, 0.9) for y in (-0.4, 0.4) for z in (0.0, height + 0.25)])
-    t_world_from_cam = bm.place_camera(box, SIZE, 35.0, np.array([0.0, 1.0, 0.0]), height_m=1.0)
-    bm._floor(scene, box.mean(axis=0), 8.0)
-    bm._camera(scene, t_world_from_cam, SIZE, 35.0, video.blender_camera_settings)
-    bm._lights(scene)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    clip, _seconds, written = bm.render_clip(scene, out_dir, n, SIZE, 4)
-    assert written == n
-    return clip
-
-
-@pytest.fixture(scope="session")
-def clips(doasido, pose_models, tmp_path_factory, _cache_root):
-    """(source clip, target clip): the demo motion, and an A-pose turnaround; rendered once per session."""
-    from doasido.solvers import poses
-
-    root = tmp_path_factory.mktemp("transfer clips")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("XDG_CACHE_HOME", str(_cache_root))
-        source = _render_clip(root / "source", poses.demo_motion(SOURCE_FRAMES, fps=30.0), SOURCE_FRAMES)
-        pose, trans = _bench("bench_target").turnaround_pose(TARGET_FRAMES)
-        turn = poses.Motion(pose, trans, 30.0)
-        target = _render_clip(root / "target", turn, TARGET_FRAMES)
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    return source, target
 
 
 def _settings(tf, **kw):
@@ -136,6 +85,9 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert {s["state"] for s in on_disk["stages"].values()} <= {"done", "cached"}
     assert on_disk["render"]["frames_rendered"] == OUT_FRAMES
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+    box, first = on_disk["source_motion"]["person_box"], on_disk["source_motion"]["person_box_frame"]
+    assert first >= 1 and 0 <= box[0] < box[2] <= SIZE[0] and 0 <= box[1] < box[3] <= SIZE[1]  # who (#12.9)
+    _check_self_contained(out / "x.blend", source, tmp_path / "moved")
     stamp = (out / "x.mp4").stat().st_mtime_ns
 
     # Again, on a fresh scene: everything expensive comes from the caches, the outputs are replaced.
@@ -152,6 +104,73 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert len(_decode(out / "x.mp4")) == OUT_FRAMES
     rows = tf.stage_rows(again)
     assert [r[0] for r in rows] == [tf.STAGE_LABELS[n] for n in tf.STAGES]
+
+
+@pytest.mark.slow
+def test_a_smaller_render_builds_the_plate_at_its_size(doasido, clips, tmp_path):
+    """Regression for #12 point 10: the 320x240 source rendered 120 rows high gets a 160x120 plate.
+
+    Frames, masks and files at the render's size (not the footage's), and the compositor shows the
+    plate pixel for pixel: away from the body and its shadow, the output frame is the plate frame.
+    """
+    import cv2
+    from doasido.doasido_addon import transfer as tf
+
+    source, target = clips
+    png = tmp_path / "png"
+    job = tf.TransferJob(source, [target], _settings(tf), tf.TransferOutputs(png_dir=png))
+    report = job.run_blocking(bpy.context)
+    assert report["resolution"] == [160, OUT_HEIGHT]
+    folder = Path(report["plate"]["cache"])
+    files = sorted(folder.glob("frame_*.jpg"))
+    assert len(files) == SOURCE_FRAMES
+    assert {cv2.imread(str(p)).shape for p in files} == {(OUT_HEIGHT, 160, 3)}
+    manifest = json.loads((folder / "plate.json").read_text())
+    assert (manifest["width"], manifest["height"], manifest["footage_size"]) == (160, OUT_HEIGHT, list(SIZE))
+    assert report["plate"]["size"] == [160, OUT_HEIGHT]
+    plate_node = bpy.context.scene.compositing_node_group.nodes["Plate"]
+    assert tuple(plate_node.image.size) == (160, OUT_HEIGHT)
+    for f in (1, OUT_FRAMES):
+        out = cv2.imread(str(png / f"frame_{f:04d}.png")).astype(int)
+        diff = np.abs(out - cv2.imread(str(files[f - 1]))).max(axis=2)
+        assert np.median(diff) <= 1 and (diff <= 3).mean() > 0.6, (f, np.median(diff), (diff <= 3).mean())
+
+
+_LIST_FILES = """
+import bpy, json, sys
+bpy.ops.wm.open_mainfile(filepath=sys.argv[-1])
+files = [(i.name, i.source, bpy.path.abspath(i.filepath)) for i in bpy.data.images if i.filepath]
+files += [(c.name, "CLIP", bpy.path.abspath(c.filepath)) for c in bpy.data.movieclips]
+print("FILES" + json.dumps(files))
+"""
+
+
+def _check_self_contained(blend, source, moved):
+    """Regression for #12.8: the .blend pointed into the cache.
+
+    Moved, with the cache gone, it still opens with its footage (the source video, by absolute path),
+    its plate frames and its texture (beside it).
+    """
+    import shutil
+
+    moved.mkdir()
+    for p in blend.parent.iterdir():
+        if p.name.startswith(blend.stem):
+            (shutil.copytree if p.is_dir() else shutil.copy2)(p, moved / p.name)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["XDG_CACHE_HOME"] = str(moved / "no cache")
+    r = subprocess.run([sys.executable, "-c", _LIST_FILES, str(moved / blend.name)], capture_output=True,
+                       text=True, timeout=300, env=env)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    files = json.loads(r.stdout[r.stdout.index("FILES") + 5 :].splitlines()[0])
+    by_kind = {}
+    for name, kind, path in files:
+        assert Path(path).is_file(), (name, path)
+        by_kind.setdefault(kind, []).append(Path(path))
+    assert Path(source).resolve() in by_kind["MOVIE"] and Path(source).resolve() in by_kind["CLIP"]
+    (plate,) = by_kind["SEQUENCE"]
+    assert plate.parent == moved / f"{blend.stem}_plate" and len(list(plate.parent.iterdir())) >= 6
+    assert moved / f"{blend.stem}_texture.png" in by_kind["FILE"]
 
 
 # ----------------------------------------------------------------------------------------- bad input
@@ -333,10 +352,16 @@ def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
     )
     assert res.summary.startswith(f"Transfer: {OUT_FRAMES} frames") and "wrote" in res.summary
 
-    # Run All again: the artist re-renders; the video is replaced from the render cache.
+    # Run All again, with a body left over from the Body panel at the origin: only the Target renders
+    # (#12.5), so the picture is the same and the video is replaced from the render cache (#12.1).
+    leftover = body.add_body(bpy.context, name="Body")
     assert bpy.ops.doasido.run_all() == {"FINISHED"}
     assert d.transfer_stages["render"].state == "cached"
     assert "replaced" in d.transfer_result.summary
+    warnings = json.loads(report.read_text())["warnings"]
+    assert any("'Body' was hidden for the render" in w for w in warnings), warnings
+    assert not leftover.mesh.hide_render  # the artist's scene as it was
+    body.remove_body(leftover.armature)
     _draw_transfer_panel(doasido)
 
     # No Target body, but the videos Build Target was given: Run All builds the Target from them.
@@ -552,6 +577,7 @@ def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
     monkeypatch.setattr(plate, "actor_masks", lambda *a, **k: None)
     job = tf.TransferJob.__new__(tf.TransferJob)
     job.footage = SimpleNamespace(width=64, height=48)
+    job.settings = tf.TransferSettings()  # the plate is built at the render's size
     job.track = SimpleNamespace(masks=np.zeros((2, 12, 16), np.uint8))
     job.cancelled, job.progress, job.warnings = tf.threading.Event(), 0.0, []
     job._source_silhouettes = lambda context: None

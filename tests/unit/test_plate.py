@@ -3,6 +3,7 @@
 All inputs are synthetic (no footage, no models): known-answer tests in the house style.
 """
 
+import json
 import math
 import os
 from pathlib import Path
@@ -458,3 +459,114 @@ def test_keep_footage_outside_replaces_only_the_actor():
 
 def test_keep_footage_changes_the_cache_key():
     assert pl.PlateOptions(keep_footage=True).tag() != pl.PlateOptions().tag()
+
+
+# ------------------------------------------------------------------------------------------ output size
+def big_clip(n=8, h=256, w=384):
+    """A textured background and a 56x150 block sweeping across it, with its pose-pass probabilities.
+
+    Returns (frames (n, h, w, 3) uint8, probs (n, h/4, w/4) uint8 at mask_scale 0.25, background).
+    """
+    bg = textured(h, w, seed=5)
+    frames = np.repeat(bg[None], n, axis=0)
+    probs = np.zeros((n, h // 4, w // 4), np.uint8)
+    for t in range(n):
+        x0 = round(t * (w - 56) / (n - 1))
+        frames[t, 60:210, x0 : x0 + 56] = (20, 200, 40)
+        probs[t, 15:53, x0 // 4 : (x0 + 56) // 4] = 255
+    return frames, probs, bg
+
+
+def test_actor_masks_at_a_smaller_size_scale_the_margin():
+    """Masks made at an eighth of the footage cover what the footage-size masks cover (#12 point 10)."""
+    _, probs, _ = big_clip()
+    full = pl.actor_masks(probs, (384, 256), options=pl.MaskOptions(margin_px=16))
+    small = pl.actor_masks(probs, (48, 32), options=pl.MaskOptions(margin_px=16), footage_size=(384, 256))
+    assert small.margin_px == pytest.approx(2.0) and full.margin_px == 16.0
+    assert small[0].shape == (32, 48)
+    down = cv2.resize(full[3].astype(np.float32), (48, 32), interpolation=cv2.INTER_AREA) > 0.5
+    inter, union = (down & small[3]).sum(), (down | small[3]).sum()
+    assert inter / union > 0.85, inter / union
+    auto = pl.actor_masks(probs, (48, 32), footage_size=(384, 256))
+    assert auto.margin_px == pytest.approx(pl.MaskOptions().margin_for((384, 256)) / 8)
+    assert pl.plate_cache_key(auto) != pl.plate_cache_key(pl.actor_masks(probs, (48, 32)))
+    with pytest.raises(SolverInputError, match="its size or smaller"):
+        pl.actor_masks(probs, (768, 512), footage_size=(384, 256))
+
+
+def test_plate_cache_key_names_the_size():
+    _, masks, _ = occluded_clip(n=4)
+    keys = {pl.plate_cache_key(masks, size=s) for s in ((80, 48), (40, 24), (40, 23))}
+    assert len(keys) == 3
+    assert pl.plate_cache_key(masks) == pl.plate_cache_key(masks, size=(80, 48))  # the masks' own size
+
+
+def test_plate_sequence_at_the_output_size(tmp_path, monkeypatch):
+    """A plate asked at the render's size is built there: frames, masks, files (#12 point 10).
+
+    The footage is decoded at a reduced JPEG scale (a quarter of the pixels here) and downscaled with
+    INTER_AREA; the plate matches the footage-size plate downscaled, the actor is gone from it with
+    ``keep_footage`` (its feather scaled: an unscaled 6 px feather erodes 12 px, more than the whole
+    13 px wide mask, and leaves the block in), and it sits in its own cache folder.
+    """
+    frames, probs, bg = big_clip()
+    info = fake_footage(tmp_path, frames)
+    root = tmp_path / "plates"
+    opts = pl.PlateOptions(keep_footage=True, image_format="png")  # JPEG's 4:2:0 chroma aside
+    decoded = []
+    imdecode = cv2.imdecode
+
+    def counting(data, flags):
+        img = imdecode(data, flags)
+        decoded.append(img.shape[0] * img.shape[1])
+        return img
+
+    monkeypatch.setattr(cv2, "imdecode", counting)
+    mo = pl.MaskOptions(margin_px=24)  # 3 px at 48x32, past the scaled feather's 2 px erosion
+    small_masks = pl.actor_masks(probs, (48, 32), options=mo, footage_size=(384, 256))
+    job = pl.PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32))
+    assert job.frames[0].shape == (32, 48, 3) and job.scale == 0.125
+    decoded.clear()
+    small = job.run()
+    small_px = sum(decoded)
+    decoded.clear()
+    full_masks = pl.actor_masks(probs, (384, 256), options=mo)
+    full = pl.write_plate_sequence(info, full_masks, options=opts, cache_root=root)
+    full_px = sum(decoded)
+    assert small_px <= full_px / 4  # 1/2-scale JPEG decodes: a quarter of the pixels
+    assert small.frames_dir != full.frames_dir and small.key != full.key
+    assert small.frames_dir.parent == full.frames_dir.parent == root
+    manifest = json.loads((small.frames_dir / pl.PLATE_MANIFEST_NAME).read_text())
+    assert (manifest["width"], manifest["height"], manifest["footage_size"]) == (48, 32, [384, 256])
+    files = sorted(small.frames_dir.glob("frame_*.png"))
+    assert len(files) == 8
+    bg_small = cv2.resize(bg, (48, 32), interpolation=cv2.INTER_AREA).astype(float)
+    for i in range(1, 9):
+        img = cv2.imread(str(small.frames_dir / pl.plate_frame_name(i, "png")))
+        ref = cv2.imread(str(full.frames_dir / pl.plate_frame_name(i, "png")))
+        assert img.shape == (32, 48, 3) and ref.shape == (256, 384, 3)
+        ref = cv2.resize(ref, (48, 32), interpolation=cv2.INTER_AREA)
+        assert np.abs(img.astype(float) - ref).mean() < 3.0
+        err = np.abs(img.astype(float) - bg_small).max(axis=2)
+        assert err.max() < 40.0, (i, err.max())  # no trace of the block (150 levels off the background)
+    assert small.seen_fraction == pytest.approx(full.seen_fraction, abs=0.02)
+    again = pl.PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32)).run()
+    assert again.cached and again.frames_dir == small.frames_dir
+    with pytest.raises(SolverInputError, match="make the masks at the plate's size"):
+        pl.PlateSequenceJob(info, pl.actor_masks(probs, (384, 256)), cache_root=root, size=(48, 32))
+    with pytest.raises(SolverInputError, match="footage's size or smaller"):
+        pl.PlateSequenceJob(info, pl.actor_masks(probs, (384, 256)), cache_root=root, size=(768, 512))
+    with pytest.raises(SolverInputError, match=r"pass footage_size=\(384, 256\)"):
+        pl.PlateSequenceJob(info, pl.actor_masks(probs, (48, 32)), cache_root=root, size=(48, 32))
+
+
+def test_footage_frames_at_the_footage_size_are_the_decoded_files(tmp_path):
+    """At the footage's own size nothing is resampled: the plate is what it was before the option."""
+    frames, _, _ = big_clip(n=2)
+    info = fake_footage(tmp_path, frames)
+    raw = cv2.imread(str(info.frame_path(2)), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(pl.FootageFrames(info, (384, 256))[1], raw)
+    np.testing.assert_array_equal(pl.FootageFrames(info)[1], raw)
+    small = pl.FootageFrames(info, (48, 32))[1]  # 1/2-scale decode (192x128), then INTER_AREA
+    diff = np.abs(small.astype(int) - cv2.resize(raw, (48, 32), interpolation=cv2.INTER_AREA))
+    assert diff.mean() < 2.0 and diff.max() <= 12  # per-channel pixel noise: the hardest case

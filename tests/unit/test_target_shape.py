@@ -165,8 +165,8 @@ def _two_block_problem(makehuman, settings, *, pairs=None, twist=0.0, seed=11, p
     centre = np.zeros((2, 3))
     tw_j, tw_a = ts.twist_axes(makehuman.rest(), twist)
     ctx = ts._Context(
-        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, scaled, centre, 1.8,
-        tw_j, tw_a, pairs, None,
+        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, 0.001, scaled, centre,
+        1.8, tw_j, tw_a, pairs, None,
     )  # fmt: skip
     beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])
     pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, pose_noise, (2, N_JOINTS, 3))
@@ -260,6 +260,8 @@ def test_turnaround_without_the_height_recovers_the_shape_up_to_scale(makehuman)
     assert fit.silhouette_iou >= 0.9
     assert err < 6.0
     assert abs(fit.height_m - rest.standing_height) < 0.2
+    # no world landmarks in this view: the size is the images' guess, and the fit says so
+    assert fit.height_source == "unmeasured" and "is a guess" in fit.warnings[0]
 
 
 def test_two_calibrated_views_without_the_height(makehuman):
@@ -284,6 +286,7 @@ def test_two_calibrated_views_without_the_height(makehuman):
         err,
     )
     assert abs(fit.height_m - rest.standing_height) <= 0.03
+    assert fit.height_source == "views" and fit.warnings == ()
     assert err < 5.0
     assert all(v.silhouette_iou >= 0.9 for v in fit.views)
     # synchronised: one pose per frame, in the world, shared by both views
@@ -339,10 +342,11 @@ def test_too_few_visible_landmarks_is_a_tracking_error(makehuman, small_view):
 
 
 def test_view_from_a_pose_track(small_view):
-    """Lost frames of a track are not valid; keypoints, visibility and masks carry over."""
+    """Lost frames of a track are not valid; keypoints, visibility, masks and world landmarks carry over."""
     from types import SimpleNamespace
 
     lost = np.array([False, True, False])
+    world = np.random.default_rng(0).normal(0.0, 0.3, (3, 33, 3))
     track = SimpleNamespace(
         keypoints_2d=small_view.keypoints,
         visibility=small_view.visibility,
@@ -350,11 +354,13 @@ def test_view_from_a_pose_track(small_view):
         mask_scale=MASK_SCALE,
         image_size=SIZE,
         lost=lost,
+        world=world,
     )
     v = ts.TargetView.from_track(track, small_view.k_matrix)
     assert v.T_cam_from_world is None and v.n_frames == 3
     np.testing.assert_array_equal(v.valid, ~lost)
     np.testing.assert_array_equal(v.masks, small_view.masks)
+    np.testing.assert_array_equal(v.world, world)
 
 
 # ------------------------------------------------------------------------------------ left/right label swaps

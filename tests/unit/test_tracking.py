@@ -226,3 +226,48 @@ def test_tracker_is_deterministic():
             ]
         )
     assert results[0] == results[1]
+
+
+# ----------------------------------------------------------------------- pins from the command line (#12)
+def test_parse_pin_reads_points_and_boxes_with_frames_from_one():
+    from solvers.tracking import describe_pin, parse_pin
+
+    p = parse_pin("640,360")
+    assert p == Pin(0, point=(640.0, 360.0)) and describe_pin(p) == "point 640,360 in frame 1"
+    b = parse_pin(" 10,20,300.5,700@5 ", box=True)
+    assert b == Pin(4, box=(10.0, 20.0, 300.5, 700.0)) and describe_pin(b) == "box 10,20,300,700 in frame 5"
+
+
+@pytest.mark.parametrize(
+    ("text", "box", "message"),
+    [
+        ("640", False, r"write X,Y\[@FRAME\]"),
+        ("1,2,3,4", False, r"write X,Y\[@FRAME\]"),
+        ("a,b", False, r"write X,Y\[@FRAME\]"),
+        ("1,2", True, r"write X0,Y0,X1,Y1\[@FRAME\]"),
+        ("-5,10", False, "pixels start at 0"),
+        ("5,10@0", False, "frame 0 out of range"),
+        ("5,10@49", False, "frame 49 out of range; pin the person in frame 1-48"),
+        ("5,10@x", False, r"write X,Y\[@FRAME\]"),
+        ("50,10,40,90", True, "X0 < X1 and Y0 < Y1"),
+        ("nan,10", False, r"write X,Y\[@FRAME\]"),
+    ],
+)
+def test_parse_pin_refuses_bad_text_with_the_format(text, box, message):
+    from solvers.tracking import parse_pin
+
+    with pytest.raises(SolverInputError, match=message):
+        parse_pin(text, box=box, max_frame=48)
+
+
+def test_check_pin_refuses_a_pin_outside_the_video():
+    from solvers.tracking import check_pin
+
+    check_pin(Pin(0, point=(319.0, 239.0)), 320, 240, 24)
+    check_pin(Pin(3, box=(300.0, 200.0, 400.0, 300.0)), 320, 240, 24)  # a box may run past the edge
+    with pytest.raises(SolverInputError, match="outside the 320x240 video"):
+        check_pin(Pin(0, point=(640.0, 100.0)), 320, 240, 24)
+    with pytest.raises(SolverInputError, match="outside the 320x240 video"):
+        check_pin(Pin(0, box=(330.0, 10.0, 400.0, 100.0)), 320, 240, 24)
+    with pytest.raises(SolverInputError, match="past the video's 24 frames"):
+        check_pin(Pin(30, point=(10.0, 10.0)), 320, 240, 24)

@@ -114,6 +114,21 @@ class MaskSequence(Protocol):
     def __getitem__(self, t: int, /) -> Any: ...
 
 
+def _plate_size(size: tuple[int, int] | None, full: tuple[int, int]) -> tuple[int, int]:
+    """The plate's (width, height): ``size``, or the footage's ``full`` size when None.
+
+    Raises:
+        SolverInputError: ``size`` is not positive or is larger than the footage.
+    """
+    got = full if size is None else _check_size(size)
+    if got[0] > full[0] or got[1] > full[1]:
+        raise SolverInputError(
+            f"a {got[0]}x{got[1]} plate asked of {full[0]}x{full[1]} footage: the plate is built at the "
+            "footage's size or smaller"
+        )
+    return got
+
+
 class FootageFrames:
     """The frames of imported footage, read lazily from its cache folder (``frame_000001.jpg`` …).
 
@@ -139,12 +154,7 @@ class FootageFrames:
         """
         self.footage = footage
         full = (int(footage.width), int(footage.height))
-        self.size: tuple[int, int] = full if size is None else _check_size(size)
-        if self.size[0] > full[0] or self.size[1] > full[1]:
-            raise SolverInputError(
-                f"frames of {self.size[0]}x{self.size[1]} asked of {full[0]}x{full[1]} footage: the plate "
-                "is built at the footage's size or smaller"
-            )
+        self.size: tuple[int, int] = _plate_size(size, full)
         self._flag = cv2.IMREAD_COLOR
         if self.size != full and footage.frame_path(1).suffix.lower() in (".jpg", ".jpeg"):
             for k, flag in (
@@ -1674,12 +1684,7 @@ class PlateSequenceJob:
         self.masks = masks
         self.options = options or PlateOptions()
         full = (int(footage.width), int(footage.height))
-        self.size: tuple[int, int] = full if size is None else _check_size(size)
-        if self.size[0] > full[0] or self.size[1] > full[1]:
-            raise SolverInputError(
-                f"a {self.size[0]}x{self.size[1]} plate asked of {full[0]}x{full[1]} footage: the plate "
-                "is built at the footage's size or smaller"
-            )
+        self.size: tuple[int, int] = _plate_size(size, full)
         #: Plate pixels per footage pixel (ratio of the long sides), 1.0 at the footage's size.
         self.scale = 1.0 if self.size == full else max(self.size) / max(full)
         self.frames: FrameSequence = frames if frames is not None else FootageFrames(footage, self.size)

@@ -370,6 +370,11 @@ def _swap_image(old, new_path, *, source):
     return new
 
 
+def _in_folder(blender_path, folder):
+    """True when a datablock's file path (``//`` relative or absolute) lies directly in ``folder``."""
+    return Path(bpy.path.abspath(blender_path)).resolve().parent == Path(folder).resolve()
+
+
 def save_self_contained(scene, blend, footage, *, overwrite=False):
     """Save the scene as ``blend`` so that it opens anywhere, without the transfer's caches.
 
@@ -406,15 +411,12 @@ def save_self_contained(scene, blend, footage, *, overwrite=False):
         else:
             path, source, rel = Path(footage.path).resolve(), "MOVIE", None
         for bg in cam.data.background_images:
-            if (
-                bg.image is not None
-                and Path(bpy.path.abspath(bg.image.filepath)).parent == footage.frames_dir
-            ):
+            if bg.image is not None and _in_folder(bg.image.filepath, footage.frames_dir):
                 bg.image = _swap_image(bg.image, path, source=source)
                 if rel is not None:
                     bg.image.filepath = rel
         clip = scene.active_clip
-        if clip is not None and Path(bpy.path.abspath(clip.filepath)).parent == footage.frames_dir:
+        if clip is not None and _in_folder(clip.filepath, footage.frames_dir):
             new = bpy.data.movieclips.load(str(path), check_existing=False)
             name = clip.name
             clip.user_remap(new)

@@ -75,29 +75,17 @@ def read_frames(frames_dir, n_frames, cancelled=None, indices=None):
         yield img
 
 
-def as_pin(pin):
-    """A ``solvers.tracking.Pin`` from a Pin, a ``(frame from 0, x, y)`` tuple, or None (unchanged)."""
-    from ..solvers.tracking import Pin
-
-    if pin is None or isinstance(pin, Pin):
-        return pin
-    return Pin(frame=int(pin[0]), point=(float(pin[1]), float(pin[2])))
-
-
-def pin_tag(pin):
-    """A file-name-safe text of a pin, whole pixels (``auto`` for None): part of the pose cache key."""
-    pin = as_pin(pin)
-    if pin is None:
-        return "auto"
-    if pin.box is not None:
-        return "box-{}-{}-{}-{}-{}".format(pin.frame, *(round(float(v)) for v in pin.box))
-    return "pin-{}-{}-{}".format(pin.frame, *(round(float(v)) for v in pin.point))
-
-
 def pose_cache_key(footage_hash, pose_model, pin=None):
-    """The pose cache's key: footage, model variant, pin, and the tracker's code and model files."""
+    """The pose cache's key: footage, model variant, pin, and the tracker's code and model files.
+
+    Args:
+        footage_hash: what identifies the frames (the footage's content hash, or a bench's file stamp).
+        pose_model: "lite", "full" or "heavy".
+        pin: the pin (see :func:`pose_track`), or None.
+    """
     from ..solvers.cache_key import code_digest, file_digest, library_versions, stable_digest
     from ..solvers.pose_models import model_path
+    from ..solvers.tracking import pin_tag
 
     libraries = library_versions("onnxruntime", "opencv-contrib-python-headless")
     models = [file_digest(model_path(n)) for n in ("pose_detection", f"pose_landmark_{pose_model}")]
@@ -126,6 +114,7 @@ def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pi
     from ..solvers.assets import cache_dir
     from ..solvers.blazepose import BlazePose
     from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
+    from ..solvers.tracking import as_pin, pin_tag
 
     pinned = as_pin(pin)
     key = pose_cache_key(footage_hash, pose_model, pinned)

@@ -151,11 +151,6 @@ class BuildTargetJob:
 
     def _track(self, infos, start, share):
         """Per view the person's track, or None for a view with nobody in it (all None: an error)."""
-        from ..solvers.tracking import check_pin
-
-        for pin, info in zip(self.pins, infos, strict=True):  # every pin before any tracking
-            if pin is not None:
-                check_pin(pin, info.width, info.height, info.n_frames)
         tracks = []
         for i, info in enumerate(infos):
             self.stage = f"tracking the person in {info.path.name}"

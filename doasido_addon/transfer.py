@@ -39,7 +39,7 @@ import shutil
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import bpy
@@ -47,6 +47,22 @@ import numpy as np
 
 from ..solvers.errors import DoAsIDoError, FootageError, OutputError, SceneError, SolverInputError
 from . import body
+from .transfer_blend import (
+    footage_dir_beside,
+    link_or_copy,
+    plate_dir_beside,
+    save_self_contained,
+    texture_path_beside,
+)
+from .transfer_keys import (
+    SUPPORT_KEY,
+    key_digest,
+    levels_key,
+    lighting_key,
+    model_files_digest,
+    scene_objects_key,
+    stage_code_digest,
+)
 
 log = logging.getLogger(__name__)
 
@@ -67,17 +83,6 @@ STAGE_LABELS = {
 CONTACT_MODES = ("auto", "none", "scene")
 BLEND_MODES = ("over", "poisson")
 LPIPS_UNAVAILABLE = "unavailable: LPIPS needs learned network weights that no package ships"
-#: The code each cached stage's result depends on: these modules and, through ``solvers.cache_key``,
-#: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
-#: stale estimate). The render also hashes this file alone (its stage code lives here).
-STAGE_CODE = {
-    "estimate": ("doasido_addon/motion.py",),
-    "target": ("doasido_addon/target.py",),
-    "render": ("doasido_addon/composite.py", "doasido_addon/render.py", "doasido_addon/body.py"),
-}
-#: Libraries whose version changes a stage's numbers (decoding, the pose model, the solvers, Cycles).
-KEY_LIBRARIES = ("numpy", "scipy", "opencv-contrib-python-headless", "onnxruntime")
-_CODE_DIGESTS: dict = {}
 #: Quantisation of a frame's target pose (radians) and root (metres) in its render key: changes below
 #: these are invisible (0.006°, 0.1 mm), and a re-solve after moving one empty moves the other windows'
 #: frames by less, so they keep their cached renders.
@@ -87,7 +92,6 @@ KEY_M = 1e-4
 CONTACT_SMOOTH_FRAMES = 2.0
 #: Margin around the footprint of a raised surface's shadow catcher, metres.
 SUPPORT_MARGIN_M = 0.5
-SUPPORT_KEY = "doasido_transfer_support"
 #: Output frames per target-video pixel below which the texture will look soft (warned about).
 SOFT_TEXTURE_RATIO = 1.5
 
@@ -196,93 +200,6 @@ def transfer_cache_dir():
     return cache_dir() / "transfer"
 
 
-def _digest(*parts):
-    """The canonical, machine-independent digest of a cache key's parts (``solvers.cache_key``)."""
-    from ..solvers.cache_key import stable_digest
-
-    return stable_digest(*parts)
-
-
-def stage_code_digest(stage):
-    """Digest of the code (and library versions) a cached stage's result depends on."""
-    from ..solvers.cache_key import code_digest, library_versions
-
-    key = ("stage", stage)
-    if key not in _CODE_DIGESTS:
-        shallow = ("doasido_addon/transfer.py",) if stage == "render" else ()
-        _CODE_DIGESTS[key] = _digest(
-            code_digest(*STAGE_CODE[stage], shallow=shallow), library_versions(*KEY_LIBRARIES)
-        )[:24]
-    return _CODE_DIGESTS[key]
-
-
-def model_files_digest(pose_model):
-    """Digest of the data files the pose pass and the body depend on (ONNX models, body asset)."""
-    from ..solvers.assets import default_asset_path
-    from ..solvers.cache_key import file_digest
-    from ..solvers.pose_models import model_path
-
-    names = ("pose_detection", f"pose_landmark_{pose_model}")
-    return _digest([file_digest(model_path(n)) for n in names], file_digest(default_asset_path()))[:24]
-
-
-def levels_key(levels):
-    """The support levels as key parts: heights to 0.1 mm, footprints to 1 mm, frames as bits.
-
-    Integers, never ``repr`` of a float: a level at -0.00001 m and one at 0.0 m are the same picture.
-    """
-    from ..solvers.cache_key import quantised
-
-    return [
-        (int(quantised(lv.height, 1e-4)), quantised(lv.lo, 1e-3), quantised(lv.hi, 1e-3),
-         np.packbits(np.asarray(lv.frames, bool)).tobytes())
-        for lv in levels
-    ]  # fmt: skip
-
-
-#: Object types that show in a render (the scene's own objects are part of the render key).
-RENDERED_TYPES = ("MESH", "CURVE", "CURVES", "SURFACE", "META", "FONT", "LIGHT", "VOLUME", "POINTCLOUD")
-
-
-def scene_objects_key(scene):
-    """Key parts of the objects the artist put in the scene that render (not doasido's own).
-
-    Per object: name, type, data name, placement (0.001 mm), its Action's name, and for a mesh its
-    vertex count and coordinates; doasido bodies, contact empties and the compositor's floor, sun and
-    support catchers are keyed elsewhere or hidden.
-    """
-    from ..solvers.cache_key import quantised
-    from .composite import OWNER_KEY
-
-    parts = []
-    for ob in sorted(scene.objects, key=lambda o: o.name):
-        if ob.type not in RENDERED_TYPES or ob.hide_render or body.body_of(ob) is not None:
-            continue
-        if ob.get(OWNER_KEY) or ob.get(SUPPORT_KEY):
-            continue
-        item = [ob.name, ob.type, getattr(ob.data, "name", ""), quantised(np.array(ob.matrix_world), 1e-6)]
-        ad = ob.animation_data
-        item.append(ad.action.name if ad is not None and ad.action is not None else "")
-        if ob.type == "MESH":
-            co = np.empty(len(ob.data.vertices) * 3, np.float32)
-            ob.data.vertices.foreach_get("co", co)
-            item.append(quantised(co, 1e-6))
-        parts.append(item)
-    return parts
-
-
-def lighting_key(est):
-    """A :class:`~.composite.LightingEstimate` as integer key parts (1e-6 steps), or None."""
-    from ..solvers.cache_key import quantised
-
-    if est is None:
-        return None
-    values = np.concatenate(
-        [np.ravel(np.asarray(getattr(est, f.name), dtype=np.float64)) for f in fields(est)]
-    )
-    return quantised(values, 1e-6)
-
-
 def _atomic(path, write):
     """Call ``write(tmp)`` on a temporary file beside ``path``, then move it onto ``path`` (0644)."""
     path = Path(path)
@@ -308,128 +225,6 @@ def _load_npz(path):
             return {k: z[k] for k in z.files}
     except (OSError, ValueError, KeyError):
         return None
-
-
-def texture_path_beside(blend):
-    """Where the transfer writes the Target's texture next to a saved .blend: ``<name>_texture.png``."""
-    blend = Path(blend)
-    return blend.with_name(f"{blend.stem}_texture.png")
-
-
-def plate_dir_beside(blend):
-    """Where the saved .blend's background plate frames go: ``<name>_plate/`` beside it."""
-    blend = Path(blend)
-    return blend.with_name(f"{blend.stem}_plate")
-
-
-def footage_dir_beside(blend):
-    """Where a rotated or variable-rate source's decoded frames go: ``<name>_footage/`` beside it."""
-    blend = Path(blend)
-    return blend.with_name(f"{blend.stem}_footage")
-
-
-def _copy_sequence(first_frame, dest, *, overwrite):
-    """Copy the image sequence that starts at ``first_frame`` into the folder ``dest``, atomically.
-
-    Returns:
-        The first frame's path in ``dest``.
-
-    Raises:
-        OutputError: ``dest`` exists without ``overwrite``, or cannot be written.
-    """
-    first = Path(first_frame)
-    dest = Path(dest)
-    if dest.exists() and not overwrite:
-        raise OutputError(f"{dest} exists: pass --overwrite to replace it")
-    stem = first.stem.rstrip("0123456789")
-    frames = sorted(p for p in first.parent.glob(f"{stem}*{first.suffix}") if p.stem[len(stem) :].isdigit())
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
-    try:
-        for f in frames:
-            _link_or_copy(f, tmp / f.name)
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.replace(tmp, dest)
-    except OSError as err:
-        raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return dest / first.name
-
-
-def _swap_image(old, new_path, *, source):
-    """Load ``new_path`` as an image of ``source`` ("MOVIE"/"SEQUENCE") and give it old's users."""
-    new = bpy.data.images.load(str(new_path), check_existing=False)
-    new.source = source
-    new.colorspace_settings.name = old.colorspace_settings.name
-    name = old.name
-    old.user_remap(new)
-    bpy.data.images.remove(old)
-    new.name = name
-    return new
-
-
-def _in_folder(blender_path, folder):
-    """True when a datablock's file path (``//`` relative or absolute) lies directly in ``folder``."""
-    return Path(bpy.path.abspath(blender_path)).resolve().parent == Path(folder).resolve()
-
-
-def save_self_contained(scene, blend, footage, *, overwrite=False):
-    """Save the scene as ``blend`` so that it opens anywhere, without the transfer's caches.
-
-    The source footage is referenced by the source video's absolute path (a rotated or variable-rate
-    video by its decoded frames, copied to ``<name>_footage/``: Blender would show it unrotated or out of
-    step); the background plate is copied to ``<name>_plate/`` and the Target's texture is
-    ``<name>_texture.png``, both referenced relative to the .blend, so the three move together.
-
-    Args:
-        scene: the transfer's scene.
-        blend: the .blend path.
-        footage: the source's ``solvers.video.FootageInfo``.
-        overwrite: replace earlier ``<name>_plate`` / ``<name>_footage`` folders.
-
-    Raises:
-        OutputError: a folder beside it exists without ``overwrite``, or a file cannot be written.
-    """
-    from .render import save_blend
-
-    blend = Path(blend).resolve()
-    blend.parent.mkdir(parents=True, exist_ok=True)
-    tree = scene.compositing_node_group
-    plate_node = None if tree is None else tree.nodes.get("Plate")
-    if plate_node is not None and plate_node.image is not None:
-        src = Path(bpy.path.abspath(plate_node.image.filepath))
-        first = _copy_sequence(src, plate_dir_beside(blend), overwrite=overwrite)
-        plate_node.image = _swap_image(plate_node.image, first, source="SEQUENCE")
-        plate_node.image.filepath = f"//{first.parent.name}/{first.name}"
-    cam = scene.doasido.source_camera
-    if footage is not None and cam is not None:
-        if footage.rotation or footage.vfr:
-            ref = _copy_sequence(footage.first_frame, footage_dir_beside(blend), overwrite=overwrite)
-            path, source, rel = ref, "SEQUENCE", f"//{ref.parent.name}/{ref.name}"
-        else:
-            path, source, rel = Path(footage.path).resolve(), "MOVIE", None
-        for bg in cam.data.background_images:
-            if bg.image is not None and _in_folder(bg.image.filepath, footage.frames_dir):
-                bg.image = _swap_image(bg.image, path, source=source)
-                if rel is not None:
-                    bg.image.filepath = rel
-        clip = scene.active_clip
-        if clip is not None and _in_folder(clip.filepath, footage.frames_dir):
-            new = bpy.data.movieclips.load(str(path), check_existing=False)
-            name = clip.name
-            clip.user_remap(new)
-            bpy.data.movieclips.remove(clip)
-            new.name, new.frame_start, new.frame_offset = name, 1, 0
-            scene.active_clip = new
-            if rel is not None:
-                new.filepath = rel
-    tex = texture_path_beside(blend)
-    for img in bpy.data.images:
-        if img.source == "FILE" and img.filepath and Path(bpy.path.abspath(img.filepath)) == tex:
-            img.filepath = f"//{tex.name}"
-    save_blend(blend, relative_remap=False)
 
 
 def check_outputs(outputs: TransferOutputs, inputs=None):
@@ -493,7 +288,7 @@ def check_outputs(outputs: TransferOutputs, inputs=None):
             raise OutputError(f"cannot write into {parent}: choose another output folder")
 
 
-def _check_pins_in_videos(*pairs):
+def _check_pins_in_videos(pairs):
     """Every ``(video, pin)`` pin (None: no pin) inside its video, before any work (the size is probed).
 
     Raises:
@@ -502,10 +297,9 @@ def _check_pins_in_videos(*pairs):
     from ..solvers.tracking import check_pin
     from ..solvers.video import probe_video
 
-    for video, pin in (p for group in pairs for p in group):
+    for video, pin in pairs:
         if pin is not None:
-            w, h, n = probe_video(video)
-            check_pin(pin, w, h, n)
+            check_pin(pin, *probe_video(video))
 
 
 def render_size(width, height, render_height):
@@ -556,7 +350,7 @@ class TransferJob:
             )
         target_pins = pins if pins is not None else [None] * len(self.targets)
         _check_pins_in_videos(
-            [(self.source, self.settings.source_pin)], zip(self.targets, target_pins, strict=True)
+            [(self.source, self.settings.source_pin), *zip(self.targets, target_pins, strict=True)]
         )
         s = self.settings
         contacts_file = None if s.contacts in CONTACT_MODES else Path(s.contacts)
@@ -720,9 +514,9 @@ class TransferJob:
 
     def _source_key(self, ref):
         from ..solvers.cache_key import quantised
-        from .motion import pin_tag
+        from ..solvers.tracking import pin_tag
 
-        return _digest(
+        return key_digest(
             "estimate", CACHE_VERSION, ref.hash, int(quantised(ref.focal_mm, 1e-4)), self.settings.pose_model,
             pin_tag(self.settings.source_pin), stage_code_digest("estimate"),
             model_files_digest(self.settings.pose_model),
@@ -733,10 +527,6 @@ class TransferJob:
 
         scene = context.scene
         ref = motion.FootageRef.from_scene(scene)
-        if self.settings.source_pin is not None:  # before any tracking: a pin outside the video
-            from ..solvers.tracking import check_pin
-
-            check_pin(self.settings.source_pin, ref.width, ref.height, ref.n_frames)
         key = self._source_key(ref)
         path = transfer_cache_dir() / "estimate" / f"{key[:40]}.npz"
         existing = bpy.data.objects.get("Source")
@@ -872,13 +662,14 @@ class TransferJob:
 
     def _target_key(self):
         s = self.settings
-        from ..solvers.cache_key import file_digest
-        from .motion import pin_tag
+        from ..solvers.cache_key import file_digest, quantised
+        from ..solvers.tracking import pin_tag
 
         calib = None if s.calibration is None else file_digest(s.calibration)
         pins = [pin_tag(p) for p in (s.target_pins or [None] * len(self.targets))]
-        return _digest(
-            "target", CACHE_VERSION, [file_digest(v) for v in self.targets], s.target_height_m, calib,
+        height = None if s.target_height_m is None else int(quantised(s.target_height_m, 1e-4))
+        return key_digest(
+            "target", CACHE_VERSION, [file_digest(v) for v in self.targets], height, calib,
             s.texture_size, s.pose_model, pins, stage_code_digest("target"), model_files_digest(s.pose_model),
         )  # fmt: skip
 
@@ -1131,16 +922,16 @@ class TransferJob:
         """Hide every doasido body but the Target (and the Source) for the render, with a warning.
 
         Returns:
-            [(object, its hide_render before)], to restore after the render. The scene's own objects,
-            which the artist placed on purpose, keep rendering.
+            The objects hidden, to show again after the render. The scene's own objects, which the
+            artist placed on purpose, keep rendering.
         """
-        keep = {self.target_arm, self.target_arm.doasido.mesh, self.source_arm, self.source_arm.doasido.mesh}
+        keep = {self.target_arm, self.source_arm}
         hidden, names = [], []
         for ob in scene.objects:
             arm = body.body_of(ob)
-            if arm is None or ob in keep or arm in keep or ob.hide_render:
+            if arm is None or arm in keep or ob.hide_render:
                 continue
-            hidden.append((ob, ob.hide_render))
+            hidden.append(ob)
             ob.hide_render = True
             if arm.name not in names:
                 names.append(arm.name)
@@ -1168,11 +959,11 @@ class TransferJob:
         if img is not None:
             px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
             img.pixels.foreach_get(px)
-            tex = _digest(px)
+            tex = key_digest(px)
         cam = scene.camera
         est = self.lighting
         levels = self.levels
-        glob = _digest(
+        glob = key_digest(
             "render", CACHE_VERSION, self.settings.tag(), self.plate.key, tex,
             quantised(body.shape_of(tgt), 1e-6),
             quantised(np.array(tgt.matrix_world), 1e-6), quantised(np.array(cam.matrix_world), 1e-6),
@@ -1185,7 +976,7 @@ class TransferJob:
         keys = {}
         for f in frames:
             i = min(max(f - lo, 0), res.pose.shape[0] - 1)
-            keys[f] = _digest(glob, quantised(res.pose[i], KEY_RAD), quantised(res.trans[i], KEY_M))[:24]
+            keys[f] = key_digest(glob, quantised(res.pose[i], KEY_RAD), quantised(res.trans[i], KEY_M))[:24]
         return glob[:24], keys
 
     def _render(self, context, st):
@@ -1238,8 +1029,8 @@ class TransferJob:
                 self.progress = self._share("render", len(self.frame_pngs) / n)
                 yield self.progress
         finally:
-            for ob, was in self._hidden_for_render:  # the artist's other bodies as they were
-                ob.hide_render = was
+            for ob in self._hidden_for_render:  # the artist's other bodies as they were
+                ob.hide_render = False
             if fg_node is not None:
                 fg_node.id_data.nodes.remove(fg_node)
             scene.render.filepath = saved[0]
@@ -1306,7 +1097,7 @@ class TransferJob:
             out = Path(self.outputs.png_dir)
             out.mkdir(parents=True, exist_ok=True)
             for i, src in enumerate(self.frame_pngs, start=1):
-                _link_or_copy(src, out / f"frame_{i:04d}.png")
+                link_or_copy(src, out / f"frame_{i:04d}.png")
             st.numbers["png_dir"] = str(out.resolve())
         if not st.numbers:
             st.state = "skipped"
@@ -1588,16 +1379,6 @@ def _key_visibility(ob, frames, first_frame, pad=2):
             ob.hide_render = not bool(v)
             ob.keyframe_insert("hide_render", frame=first_frame + i)
             prev = v
-
-
-def _link_or_copy(src, dst):
-    dst = Path(dst)
-    if dst.exists():
-        dst.unlink()
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)
 
 
 def _add_foreground_output(scene, folder):

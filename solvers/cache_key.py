@@ -137,13 +137,12 @@ def quantised(values: npt.ArrayLike, step: float) -> npt.NDArray[np.int64]:
     if not step > 0:
         raise SolverInputError(f"quantisation step must be > 0, got {step}")
     q = np.round(np.asarray(values, dtype=np.float64) / step)
-    return np.where(np.isfinite(q), q, 0).astype(np.int64) + 0
+    return np.where(np.isfinite(q), q, 0).astype(np.int64)
 
 
 def fmt_float(x: float, digits: int = 6) -> str:
     """``x`` as a short text for file names and tags: ``digits`` significant digits, never ``-0``."""
-    text = f"{float(x) + 0.0:.{int(digits)}g}"
-    return "0" if text in ("-0", "0") else text
+    return f"{float(x) + 0.0:.{int(digits)}g}"  # + 0.0: -0.0 becomes 0.0
 
 
 # ---------------------------------------------------------------------------------------- code files
@@ -264,7 +263,7 @@ def code_digest(*entries: str, shallow: Iterable[str] = (), root: Path | None = 
 
 
 def library_versions(*names: str) -> dict[str, str]:
-    """``{name: version}`` of installed distributions or modules (``"absent"`` if missing), for keys."""
+    """``{name: version}`` of installed distributions (``"absent"`` if missing), for keys."""
     from importlib import metadata
 
     out: dict[str, str] = {}

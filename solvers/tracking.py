@@ -499,11 +499,32 @@ class Pin:
             raise SolverInputError("a Pin needs exactly one of point=(x, y) or box=(xmin, ymin, xmax, ymax)")
 
 
+def _pin_pixels(pin: Pin) -> tuple[int, ...]:
+    """The pin's point (x, y) or box (x0, y0, x1, y1) in whole pixels."""
+    values = pin.point if pin.point is not None else pin.box
+    return tuple(round(float(v)) for v in values or ())
+
+
 def describe_pin(pin: Pin) -> str:
     """``point 640,360 in frame 1`` / ``box 10,20,300,700 in frame 5`` (whole pixels, frames from 1)."""
     what = "point" if pin.point is not None else "box"
-    values = pin.point if pin.point is not None else pin.box
-    return f"{what} {','.join(str(round(float(v))) for v in values or ())} in frame {pin.frame + 1}"
+    return f"{what} {','.join(map(str, _pin_pixels(pin)))} in frame {pin.frame + 1}"
+
+
+def as_pin(pin: Pin | Sequence[float] | None) -> Pin | None:
+    """A Pin from a Pin, a ``(frame from 0, x, y)`` tuple (the UI's pick), or None (unchanged)."""
+    if pin is None or isinstance(pin, Pin):
+        return pin
+    return Pin(frame=int(pin[0]), point=(float(pin[1]), float(pin[2])))
+
+
+def pin_tag(pin: Pin | Sequence[float] | None) -> str:
+    """A file-name-safe text of a pin in whole pixels, ``auto`` for None (part of cache keys)."""
+    pinned = as_pin(pin)
+    if pinned is None:
+        return "auto"
+    kind = "pin" if pinned.point is not None else "box"
+    return "-".join([kind, str(pinned.frame), *map(str, _pin_pixels(pinned))])
 
 
 def parse_pin(text: str, *, box: bool = False, max_frame: int | None = None) -> Pin:
@@ -558,9 +579,12 @@ def check_pin(pin: Pin, width: int, height: int, n_frames: int) -> None:
         raise SolverInputError(
             f"the pinned {describe_pin(pin)} is past the video's {n_frames} frames: pin an earlier frame"
         )
-    xs = [pin.point[0]] if pin.point is not None else [pin.box[0], pin.box[2]] if pin.box else []
-    ys = [pin.point[1]] if pin.point is not None else [pin.box[1], pin.box[3]] if pin.box else []
-    if min(xs) >= width or min(ys) >= height or (pin.point is not None and (xs[0] > width or ys[0] > height)):
+    if pin.point is not None:
+        outside = pin.point[0] > width or pin.point[1] > height
+    else:  # a box may run past the edge, but must start inside
+        x0, y0, _, _ = pin.box or (0.0, 0.0, 0.0, 0.0)
+        outside = x0 >= width or y0 >= height
+    if outside:
         raise SolverInputError(
             f"the pinned {describe_pin(pin)} lies outside the {width}x{height} video: give image pixels "
             f"(x 0-{width}, y 0-{height})"

@@ -71,9 +71,8 @@ _STALE_PART_S = 3600.0
 def _decoder_digest() -> str:
     from .cache_key import code_digest, library_versions, stable_digest
 
-    return stable_digest(code_digest("solvers/video.py"), library_versions("opencv-contrib-python-headless"))[
-        :8
-    ]
+    opencv = library_versions("opencv-contrib-python-headless")
+    return stable_digest(code_digest("solvers/video.py"), opencv)[:8]
 
 
 @dataclass(frozen=True)

@@ -56,29 +56,29 @@ def test_render_key_parts_of_a_floor_at_minus_zero_and_zero_are_equal(doasido):
     """Regression for #12.1: the floor at round(-1e-6, 4) = -0.0 re-rendered every frame on a re-run."""
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon import transfer_keys as tk
 
     def level(height):
         return SimpleNamespace(height=height, lo=np.array([-0.0, 0.1]), hi=np.array([0.5, 0.6]),
                                frames=np.ones(8, bool))  # fmt: skip
 
-    keys = [tf._digest(tf.levels_key([level(h)])) for h in (0.0, -0.0, -1e-6, 2e-6, round(-1e-6, 4))]
+    keys = [tk.key_digest(tk.levels_key([level(h)])) for h in (0.0, -0.0, -1e-6, 2e-6, round(-1e-6, 4))]
     assert len(set(keys)) == 1
-    assert tf._digest(tf.levels_key([level(0.01)])) != keys[0]  # a real change still counts
+    assert tk.key_digest(tk.levels_key([level(0.01)])) != keys[0]  # a real change still counts
 
 
 def test_every_stage_key_covers_the_code_it_runs(doasido):
     """Regression for #12.2: landmarks, kinematics and camera were missing from the estimate's key."""
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon import transfer_keys as tk
     from doasido.solvers.cache_key import module_closure
 
-    est = set(module_closure(tf.STAGE_CODE["estimate"]))
+    est = set(module_closure(tk.STAGE_CODE["estimate"]))
     assert {"solvers/landmarks.py", "solvers/kinematics.py", "solvers/camera.py"} <= est
-    assert {"solvers/target_shape.py", "solvers/texture.py"} <= set(module_closure(tf.STAGE_CODE["target"]))
+    assert {"solvers/target_shape.py", "solvers/texture.py"} <= set(module_closure(tk.STAGE_CODE["target"]))
     assert {"doasido_addon/composite.py", "solvers/makehuman.py"} <= set(
-        module_closure(tf.STAGE_CODE["render"])
+        module_closure(tk.STAGE_CODE["render"])
     )
-    assert len({tf.stage_code_digest(s) for s in tf.STAGE_CODE}) == len(tf.STAGE_CODE)
+    assert len({tk.stage_code_digest(s) for s in tk.STAGE_CODE}) == len(tk.STAGE_CODE)
 
 
 # ----------------------------------------------------------------------- 3. an output is never an input
@@ -219,6 +219,7 @@ def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_ro
 def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido):
     from doasido.doasido_addon import body
     from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon import transfer_keys as tk
 
     ctx = bpy.context
     src = body.add_body(ctx, name="Source").armature
@@ -229,15 +230,15 @@ def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido)
     job = tf.TransferJob.__new__(tf.TransferJob)
     job.source_arm, job.target_arm, job.warnings = src, tgt, []
     hidden = job._hide_other_bodies(ctx.scene)
-    assert {ob.name for ob, _ in hidden} >= {extra.doasido.mesh.name}
+    assert {ob.name for ob in hidden} >= {extra.doasido.mesh.name}
     assert extra.doasido.mesh.hide_render and not tgt.doasido.mesh.hide_render and not chair.hide_render
     (warning,) = job.warnings
     assert "'Body' was hidden for the render" in warning
     # The artist's own object is part of the render key; a doasido body is not.
-    key = tf._digest(tf.scene_objects_key(ctx.scene))
+    key = tk.key_digest(tk.scene_objects_key(ctx.scene))
     chair.location.x += 0.5
     ctx.view_layer.update()
-    assert tf._digest(tf.scene_objects_key(ctx.scene)) != key
+    assert tk.key_digest(tk.scene_objects_key(ctx.scene)) != key
 
 
 # ----------------------------------------------------------------------- 10. an unreachable contact warns

@@ -238,6 +238,14 @@ def test_parse_pin_reads_points_and_boxes_with_frames_from_one():
     assert b == Pin(4, box=(10.0, 20.0, 300.5, 700.0)) and describe_pin(b) == "box 10,20,300,700 in frame 5"
 
 
+def test_pin_tags_name_cache_files_in_whole_pixels():
+    from solvers.tracking import pin_tag
+
+    assert pin_tag(None) == "auto"
+    assert pin_tag(Pin(0, point=(640.0, 360.0))) == pin_tag((0, 640.4, 359.6)) == "pin-0-640-360"  # UI tuple
+    assert pin_tag(Pin(4, box=(10.0, 20.0, 300.5, 700.0))) == "box-4-10-20-300-700"
+
+
 @pytest.mark.parametrize(
     ("text", "box", "message"),
     [

@@ -12,28 +12,24 @@ body on :data:`EVAL_JOINTS`.
 Frames: world = Blender's (Z up, metres, floor z = 0); camera = OpenCV's (x right, y down, z forward).
 ``T_world_from_cam`` (true) is the render camera's ``matrix_world`` times diag(1, -1, -1, 1).
 
-Alignment (also written into the report):
-    * ``root_err_mm``: the estimate lives in its own world (floor from its feet, X along the camera's
-      right); its ``T_world_from_cam`` and the true one give ``T_true_from_est = T_true_world_from_cam @
-      inv(T_est_world_from_cam)``, which maps the estimated pelvis into the true world (equivalently: both
-      are compared in the camera frame). Mean distance of the SMPL pelvis joint over frames.
-    * ``root_err_mm_raw``: the hip-centred BlazePose world landmarks, rotated by the true camera rotation,
-      placed per frame by the same linear least-squares translation the estimator starts from
-      (``motion_fit.initial_translation``: the translation that best reprojects the 2D keypoints, weights
-      = visibility >= 0.3); compared at the mid-hip (BlazePose's origin) with the mean of the true SMPL
-      hip joints.
-    * ``mpjpe_mm`` / ``mpjpe_mm_raw``: both skeletons translated so that their mid-hip (mean of the two hip
-      joints) coincides with the truth's, in the true world orientation (no rotation fitted).
-    * ``pa_mpjpe_mm`` / ``pa_mpjpe_mm_raw``: per frame, the best similarity transform (rotation, uniform
-      scale, translation; Umeyama) of the predicted joints onto the truth.
-    * ``accel_err`` / ``accel_err_raw``: mean over frames 1..F-2 and joints of |second difference of
-      prediction - second difference of truth|, mid-hip-aligned joints, mm/frame².
+Camera: ``--azimuth`` degrees around the actor from the direction it faces, towards its right seen from
+above (0 = in front, looking at its face; 45 = front-right, the default; 90 = its right side; 180 =
+behind). Facing: the body's forward axis from the true hips and shoulders over the clip
+(:func:`facing_direction`).
+
+Render cache: ``clip.json`` beside ``clip.avi`` holds the digest of everything the pixels depend on
+(:func:`render_key`); a later run with the same key reuses the clip (``render_reused``, ``render_s`` 0).
+
+Scores and their alignment: ``bench/bench_motion_scores.py``. ``arrays.npz`` holds what its
+:func:`rescore` needs to re-run the estimator and score it without Blender.
 """
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import importlib
+import importlib.util
 import json
 import math
 import os
@@ -47,27 +43,37 @@ import numpy as np
 
 #: bench/bench_common.py, taken by path (the benches load as single files).
 _COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
+#: bench/bench_motion_scores.py: the scores and the offline re-run (:func:`rescore`).
+_SCORES = runpy.run_path(str(Path(__file__).with_name("bench_motion_scores.py")))
+EVAL_JOINTS, BLAZEPOSE_INDEX, SCORE_KEYS, OCCLUDED_BELOW, RESCORE_ARRAYS = (
+    _SCORES[k] for k in ("EVAL_JOINTS", "BLAZEPOSE_INDEX", "SCORE_KEYS", "OCCLUDED_BELOW", "RESCORE_ARRAYS")
+)
+umeyama, joint_errors, visibility_split, scores, rounded_scores = (
+    _SCORES[k] for k in ("umeyama", "joint_errors", "visibility_split", "scores", "rounded_scores")
+)
+raw_translation, raw_world, estimate_world, rescore = (
+    _SCORES[k] for k in ("raw_translation", "raw_world", "estimate_world", "rescore")
+)
 
-#: The common joint set (SMPL names); BlazePose landmark indices of the same joints follow.
-EVAL_JOINTS = (
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
-)  # fmt: skip
-BLAZEPOSE_INDEX = (11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
 #: The keys of report.json (and of the JSON on stdout), in order.
 REPORT_KEYS = (
-    "command", "motion", "out_dir", "video", "frames", "fps", "size", "samples", "focal_mm",
-    "actor_height_m", "joints", "alignment",
-    "pa_mpjpe_mm", "mpjpe_mm", "root_err_mm", "accel_err",
+    "command", "motion", "out_dir", "video", "frames", "fps", "size", "samples", "focal_mm", "azimuth_deg",
+    "pose_model", "actor_height_m", "joints", "alignment",
+    "pa_mpjpe_mm", "mpjpe_mm", "root_err_mm", "accel_err", "pa_mpjpe_mm_occluded", "pa_mpjpe_mm_visible",
     "pa_mpjpe_mm_raw", "mpjpe_mm_raw", "root_err_mm_raw", "accel_err_raw",
-    "tracked_frames", "pose_fps", "fit_fps", "pose_s", "fit_s", "render_s", "goals", "machine", "commit",
+    "pa_mpjpe_mm_occluded_raw", "pa_mpjpe_mm_visible_raw", "occluded_fraction",
+    "tracked_frames", "pose_fps", "fit_fps", "pose_s", "fit_s", "render_s", "render_reused", "goals",
+    "machine", "commit",
 )  # fmt: skip
+#: Azimuth limits, degrees.
+AZIMUTH_RANGE = (-360.0, 360.0)
 ALIGNMENT = (
     "root_err: estimate mapped into the true world by T_true_world_from_cam @ inv(T_est_world_from_cam), "
     "SMPL pelvis vs pelvis; root_err_raw: BlazePose world landmarks rotated by the true camera, placed by "
     "the estimator's linear reprojection translation init, mid-hip vs mean of the true hip joints; "
     "mpjpe: mid-hip aligned, true world orientation; pa_mpjpe: per-frame similarity (Umeyama); "
-    "accel_err: mid-hip aligned, mm/frame^2"
+    "accel_err: mid-hip aligned, mm/frame^2; pa_mpjpe_occluded / _visible: the pa_mpjpe per-joint errors "
+    "split by BlazePose visibility < 0.5 / >= 0.5 of that joint in that frame"
 )
 FPS = 30.0
 FOCAL_MM = 35.0
@@ -84,86 +90,6 @@ _OUTFIT = (
 
 def _sub(pkg, name):
     return importlib.import_module(f"{pkg.__name__}.{name}")
-
-
-# ------------------------------------------------------------------------------------------- metrics
-def umeyama(pred, true):
-    """Per-frame similarity alignment of ``pred`` onto ``true``.
-
-    Args:
-        pred: (F, J, 3) float, metres.
-        true: (F, J, 3) float, metres.
-
-    Returns:
-        (F, J, 3) aligned prediction.
-    """
-    mp, mt = pred.mean(axis=1, keepdims=True), true.mean(axis=1, keepdims=True)
-    p, t = pred - mp, true - mt
-    cov = np.einsum("fji,fjk->fik", t, p)  # (F, 3, 3) true x pred
-    u, s, vt = np.linalg.svd(cov)
-    d = np.sign(np.linalg.det(u @ vt))
-    fix = np.ones_like(s)
-    fix[:, -1] = d
-    rot = u @ (fix[:, :, None] * vt)
-    var = np.sum(p**2, axis=(1, 2))
-    scale = np.sum(s * fix, axis=1) / np.maximum(var, 1e-12)
-    return scale[:, None, None] * np.einsum("fik,fjk->fji", rot, p) + mt
-
-
-def joint_errors(pred, true, pred_root, true_root):
-    """PA-MPJPE, root-aligned MPJPE, root error (mm) and acceleration error (mm/frame²).
-
-    Args:
-        pred: (F, J, 3) predicted joints, metres, true world.
-        true: (F, J, 3) true joints, metres, world.
-        pred_root: (F, 3) predicted root, metres, true world.
-        true_root: (F, 3) true root, metres, world.
-    """
-    hips = [EVAL_JOINTS.index("left_hip"), EVAL_JOINTS.index("right_hip")]
-    p_rel = pred - pred[:, hips].mean(axis=1, keepdims=True)
-    t_rel = true - true[:, hips].mean(axis=1, keepdims=True)
-    mpjpe = np.linalg.norm(p_rel - t_rel, axis=-1).mean()
-    pa = np.linalg.norm(umeyama(pred, true) - true, axis=-1).mean()
-    root = np.linalg.norm(pred_root - true_root, axis=-1).mean()
-    acc = np.diff(p_rel, 2, axis=0) - np.diff(t_rel, 2, axis=0)
-    accel = np.linalg.norm(acc, axis=-1).mean() if len(acc) else 0.0
-    return 1e3 * float(pa), 1e3 * float(mpjpe), 1e3 * float(root), 1e3 * float(accel)
-
-
-def raw_translation(world, keypoints, visibility, k_matrix, min_visibility=0.3):
-    """Per-frame camera-frame translation of hip-centred landmarks that best reprojects the 2D keypoints.
-
-    The linear least squares of ``motion_fit.initial_translation`` with the landmarks as the points:
-    ``(q + t)_x - u (q + t)_z = 0`` and ``(q + t)_y - v (q + t)_z = 0`` per landmark, weighted by visibility.
-
-    Args:
-        world: (F, 33, 3) BlazePose world landmarks, metres, camera-aligned, hip-centred.
-        keypoints: (F, 33, 2) pixels.
-        visibility: (F, 33) in [0, 1].
-        k_matrix: (3, 3) intrinsics.
-        min_visibility: landmarks below it get weight 0.
-
-    Returns:
-        (F, 3) metres, OpenCV camera frame (NaN-free: frames without 2 landmarks get the mean).
-    """
-    n = world.shape[0]
-    out = np.full((n, 3), np.nan)
-    for i in range(n):
-        w = np.where(visibility[i] >= min_visibility, visibility[i], 0.0)
-        ok = w > 0
-        if ok.sum() < 2:
-            continue
-        u = (keypoints[i, ok, 0] - k_matrix[0, 2]) / k_matrix[0, 0]
-        v = (keypoints[i, ok, 1] - k_matrix[1, 2]) / k_matrix[1, 1]
-        q = world[i, ok]
-        one, zero = np.ones_like(u), np.zeros_like(u)
-        a = np.concatenate([np.stack([one, zero, -u], 1), np.stack([zero, one, -v], 1)])
-        rhs = np.concatenate([u * q[:, 2] - q[:, 0], v * q[:, 2] - q[:, 1]])
-        sw = np.sqrt(np.concatenate([w[ok], w[ok]]))
-        out[i] = np.linalg.lstsq(a * sw[:, None], rhs * sw, rcond=None)[0]
-    bad = np.isnan(out[:, 0])
-    out[bad] = np.nanmean(out, axis=0) if not bad.all() else 0.0
-    return out
 
 
 def _apply(t, pts):
@@ -258,6 +184,96 @@ def place_camera(points, size, focal_mm, view, *, height_m=1.4, margin=0.08):
         if min(u.min(), w - u.max()) >= margin * w and min(v.min(), h - v.max()) >= margin * h:
             break
     return t
+
+
+def facing_direction(true_world, joint_names):
+    """The horizontal direction the actor's body faces, over the clip.
+
+    The body's forward axis ``left x up``, where ``left`` is the horizontal part of the right-to-left hip
+    and shoulder joint vectors summed over all frames (a walk's travel is not used: cmu_131_01 drifts
+    0.6 m at 47° from where the body faces).
+
+    Args:
+        true_world: (F, 24, 3) true SMPL joints, metres, world Z up.
+        joint_names: the 24 SMPL joint names.
+
+    Returns:
+        (3,) unit vector, z = 0 (world -Y, the rest facing, when the hips and shoulders give none).
+    """
+    left = sum(
+        true_world[:, joint_names.index(f"left_{j}")] - true_world[:, joint_names.index(f"right_{j}")]
+        for j in ("hip", "shoulder")
+    ).sum(axis=0)
+    left = np.array([left[0], left[1], 0.0])
+    norm = np.linalg.norm(left)
+    if norm < 1e-6:
+        return np.array([0.0, -1.0, 0.0])
+    return np.array([left[1], -left[0], 0.0]) / norm
+
+
+def view_direction(facing, azimuth_deg):
+    """The camera's horizontal viewing direction for a camera ``azimuth_deg`` around the actor.
+
+    The camera stands in the direction ``cos(a) facing + sin(a) right`` from the actor (right = facing
+    turned -90° about Z), looking back at it: 0 looks at the face, 45 from the front-right, 90 at the
+    right side, 180 at the back. cos and sin are rounded to 12 decimals and the vector is divided by
+    the larger of the two, so that 45° gives exactly ``-facing + left``, and 90° exactly ``left``.
+
+    Args:
+        facing: (3,) horizontal unit vector (:func:`facing_direction`).
+        azimuth_deg: degrees, towards the actor's right seen from above.
+
+    Returns:
+        (3,) horizontal viewing direction, camera towards the actor (not unit length).
+    """
+    a = math.radians(float(azimuth_deg))
+    c, s = round(math.cos(a), 12) + 0.0, round(math.sin(a), 12) + 0.0
+    m = max(abs(c), abs(s))
+    left = np.array([-facing[1], facing[0], 0.0])
+    return -facing * (c / m) + left * (s / m)
+
+
+def view_points(true_world, joint_names):
+    """The world points the camera keeps in view: every joint's 0.3 m cube and the head's top.
+
+    Args:
+        true_world: (F, 24, 3) true SMPL joints, metres, world Z up.
+        joint_names: the 24 SMPL joint names.
+
+    Returns:
+        (P, 3) metres, world, clamped to z >= 0.
+    """
+    head = true_world[:, joint_names.index("head")] + [0.0, 0.0, 0.18]
+    corners = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * 0.15
+    pts = np.concatenate([(true_world[:, :, None] + corners).reshape(-1, 3), head])
+    pts[:, 2] = np.maximum(pts[:, 2], 0.0)
+    return pts
+
+
+def stage(scene, mesh, model, true_world, joint_names, size, azimuth_deg, camera_settings):
+    """Dress the body, place the known camera, add floor, camera and lights.
+
+    Args:
+        scene: the scene holding the BVH-driven body.
+        mesh: the body's mesh object.
+        model: the MakeHuman body model (skinning weights for the outfit).
+        true_world: (F, 24, 3) true SMPL joints, metres, world Z up.
+        joint_names: the 24 SMPL joint names.
+        size: (width, height) pixels.
+        azimuth_deg: camera azimuth (:func:`view_direction`).
+        camera_settings: ``solvers.video.blender_camera_settings``.
+
+    Returns:
+        (4, 4) T_world_from_cam, OpenCV camera axes.
+    """
+    dress(mesh, model.weights, joint_names)
+    pts = view_points(true_world, joint_names)
+    view = view_direction(facing_direction(true_world, joint_names), azimuth_deg)
+    t_world_from_cam = place_camera(pts, size, FOCAL_MM, view)
+    _floor(scene, pts.mean(axis=0), 30.0)
+    _camera(scene, t_world_from_cam, size, FOCAL_MM, camera_settings)
+    _lights(scene)
+    return t_world_from_cam
 
 
 def _camera(scene, t_world_from_cam, size, focal_mm, settings):
@@ -373,6 +389,114 @@ def render_clip(scene, out_dir, n_frames, size, samples, *, background=None, mas
     return video, render_s, len(files)
 
 
+#: The functions and constants of this file that the rendered pixels depend on (:func:`render_code_digest`).
+RENDER_CODE = (
+    "FPS", "FOCAL_MM", "_CV_TO_BLENDER_CAMERA", "_SKIN", "_OUTFIT", "_apply", "ground_truth", "dress",
+    "_floor", "facing_direction", "view_direction", "view_points", "place_camera", "stage", "_camera",
+    "_lights", "render_clip",
+)  # fmt: skip
+#: Beside clip.avi: the key of the render that wrote it (:func:`render_key`).
+CLIP_KEY_FILE = "clip.json"
+
+
+def render_code_digest(cache_key):
+    """Digest of the code of :data:`RENDER_CODE` in this file.
+
+    Each definition is hashed as its syntax tree without docstrings (``ast.dump``), so edits elsewhere
+    in the file, comments, docstrings and formatting keep the key.
+
+    Args:
+        cache_key: the ``solvers.cache_key`` module.
+    """
+    found = {}
+    for node in ast.parse(Path(__file__).read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.FunctionDef | ast.ClassDef):
+            names = [node.name]
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                node.body = body[1:] or [ast.Pass()]  # the docstring
+        elif isinstance(node, ast.Assign):
+            names = [t.id for t in node.targets if isinstance(t, ast.Name)]
+        else:
+            continue
+        for name in set(names) & set(RENDER_CODE):
+            found[name] = ast.dump(node)
+    return cache_key.stable_digest("bench-motion render code", [(n, found.get(n)) for n in RENDER_CODE])
+
+
+def render_key(cache_key, motion, frames, size, samples, azimuth_deg, t_world_from_cam, true_world, blender):
+    """The key of a rendered clip: equal keys, equal pixels.
+
+    Args:
+        cache_key: the ``solvers.cache_key`` module.
+        motion: the BVH file (hashed by content).
+        frames: frames rendered.
+        size: (width, height) pixels.
+        samples: Cycles samples per pixel.
+        azimuth_deg: camera azimuth, degrees.
+        t_world_from_cam: (4, 4) the camera placed (quantised to 1 µm / 1e-6; it covers the body model
+            and the BVH import, which move the joints the camera frames).
+        true_world: (F, 24, 3) the true joints, metres (quantised to 0.01 mm).
+        blender: Blender's version string (Cycles).
+
+    Returns:
+        (SHA-256 hex, the parts as a JSON-ready dict).
+    """
+    parts = {
+        "motion_sha256": cache_key.file_digest(motion),
+        "frames": int(frames),
+        "size": [int(size[0]), int(size[1])],
+        "samples": int(samples),
+        "azimuth_deg": float(azimuth_deg),
+        "render_code": render_code_digest(cache_key),
+        "blender": str(blender),
+    }
+    key = cache_key.stable_digest(
+        "bench-motion clip",
+        parts,
+        cache_key.quantised(t_world_from_cam, 1e-6),
+        cache_key.quantised(true_world, 1e-5),
+    )
+    return key, parts
+
+
+def reusable_clip(out_dir, key, n_frames, size):
+    """True when ``out_dir/clip.avi`` was written by a render with ``key`` and holds its frames.
+
+    Args:
+        out_dir: the bench's output folder.
+        key: :func:`render_key`'s digest.
+        n_frames: frames expected.
+        size: (width, height) expected.
+    """
+    import cv2
+
+    video, meta = out_dir / "clip.avi", out_dir / CLIP_KEY_FILE
+    if not (video.is_file() and meta.is_file()):
+        return False
+    try:
+        if json.loads(meta.read_text()).get("key") != key:
+            return False
+    except (OSError, ValueError, AttributeError):
+        return False
+    cap = cv2.VideoCapture(str(video))
+    try:
+        got = (
+            int(cap.get(cv2.CAP_PROP_FRAME_COUNT)),
+            int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        )
+    finally:
+        cap.release()
+    return got == (n_frames, size[0], size[1])
+
+
+def _write_json(path, data):
+    part = path.with_name(f".{path.name}.part")
+    part.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(part, path)
+
+
 def _machine():
     import bpy
     import onnxruntime
@@ -402,6 +526,33 @@ def _commit():
 
 
 # ------------------------------------------------------------------------------------------- command
+def ground_truth(body, mocap, kin, skel, path, frames):
+    """The BVH on a default-shape body in a new empty scene, resampled to 30 fps, and its FK.
+
+    Args:
+        body: the ``doasido_addon.body`` module.
+        mocap: the ``doasido_addon.mocap`` module.
+        kin: the ``solvers.kinematics`` module.
+        skel: the ``solvers.skeleton`` module.
+        path: the .bvh file.
+        frames: frames wanted (the clip may have fewer).
+
+    Returns:
+        (model, BvhImport, rest body of the default shape, (F, 24, 3) true joints, metres, world).
+    """
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    model = body.get_model()
+    shape = model.shape_default.copy()
+    done = mocap.import_bvh(bpy.context, path, fps=FPS, shape=shape, name="Truth")
+    n = min(int(frames), done.frames)
+    rest = model.rest(shape)
+    mot = done.retarget.motion
+    fk = kin.forward_kinematics(skel.PARENTS, rest.joints, mot.pose[:n], mot.trans[:n])
+    return model, done, rest, _apply(np.array(done.armature.matrix_world), fk.joints)
+
+
 def run(pkg, args, resolution):
     """The ``bench-motion`` command (see the module docstring); returns the report dict.
 
@@ -418,6 +569,7 @@ def run(pkg, args, resolution):
     kin = _sub(pkg, "solvers.kinematics")
     skel = _sub(pkg, "solvers.skeleton")
     pose_models = _sub(pkg, "solvers.pose_models")
+    cache_key = _sub(pkg, "solvers.cache_key")
 
     path = Path(args.motion)
     if not path.is_file():
@@ -428,55 +580,52 @@ def run(pkg, args, resolution):
         raise errors.SolverInputError(f"--frames {args.frames}: need at least 3")
     if not 1 <= args.samples <= 4096:
         raise errors.SolverInputError(f"--samples {args.samples}: need 1 … 4096")
+    azimuth = float(args.azimuth)
+    lo, hi = AZIMUTH_RANGE
+    if not (math.isfinite(azimuth) and lo <= azimuth <= hi):
+        raise errors.SolverInputError(
+            f"--azimuth {azimuth:g}: need {lo:g} … {hi:g} degrees around the actor from its front, towards "
+            "its right (0 in front, 45 front-right, 90 right side, 180 behind)"
+        )
     size = resolution
     out_dir = Path(args.out)
     report_path = out_dir / "report.json"
+    clip = out_dir / "clip.avi"
     if out_dir.exists() and not out_dir.is_dir():
         raise errors.OutputError(f"{out_dir} is a file: --out takes a folder")
-    for existing in (report_path, out_dir / "clip.avi"):
-        if existing.exists() and not args.overwrite:
-            raise errors.OutputError(f"{existing} exists: pass --overwrite to replace it")
+    if report_path.exists() and not args.overwrite:
+        raise errors.OutputError(f"{report_path} exists: pass --overwrite to replace it")
+    if clip.exists() and not args.overwrite and not (out_dir / CLIP_KEY_FILE).is_file():
+        raise errors.OutputError(f"{clip} exists: pass --overwrite to replace it")
     pose_models.model_path("pose_detection")
-    pose_models.model_path("pose_landmark_full")
+    pose_models.model_path(f"pose_landmark_{args.model.split('_')[0]}")
 
     # Ground truth: the BVH on a default-shape body, resampled to 30 fps (parsed before the scene changes).
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-    scene = bpy.context.scene
-    model = body.get_model()
-    shape = model.shape_default.copy()
-    done = mocap.import_bvh(bpy.context, path, fps=FPS, shape=shape, name="Truth")
-    n = min(int(args.frames), done.frames)
+    model, done, rest, true_world = ground_truth(body, mocap, kin, skel, path, args.frames)
+    n = len(true_world)
     if n < 3:
         raise errors.SolverInputError(f"{path} has {done.frames} frames at 30 fps: need at least 3")
-    arm = done.armature
-    rest = model.rest(shape)
-    mot = done.retarget.motion
-    fk = kin.forward_kinematics(skel.PARENTS, rest.joints, mot.pose[:n], mot.trans[:n])
-    t_world_from_body = np.array(arm.matrix_world)
-    true_world = _apply(t_world_from_body, fk.joints)  # (N, 24, 3)
-    dress(arm.doasido.mesh, model.weights, skel.JOINT_NAMES)
-
-    # Stage and known camera.
-    head = true_world[:, skel.JOINT_NAMES.index("head")] + [0.0, 0.0, 0.18]
-    corners = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * 0.15
-    view_pts = np.concatenate([(true_world[:, :, None] + corners).reshape(-1, 3), head])
-    view_pts[:, 2] = np.maximum(view_pts[:, 2], 0.0)
-    # Oblique view: 45 degrees between facing the walk and its side; a motion in place is seen from -Y.
-    pelvis = true_world[:, 0, :2]
-    travel = pelvis[-1] - pelvis[0]
-    if np.linalg.norm(travel) > 0.5:
-        d = np.array([*travel, 0.0]) / np.linalg.norm(travel)
-        view = -d + np.array([-d[1], d[0], 0.0])
-    else:
-        view = np.array([0.0, 1.0, 0.0])
-    t_world_from_cam = place_camera(view_pts, size, FOCAL_MM, view)
-    _floor(scene, view_pts.mean(axis=0), 30.0)
-    _camera(scene, t_world_from_cam, size, FOCAL_MM, video_mod.blender_camera_settings)
-    _lights(scene)
+    scene = bpy.context.scene
+    names = list(skel.JOINT_NAMES)
+    t_world_from_cam = stage(
+        scene, done.armature.doasido.mesh, model, true_world, names, size, azimuth,
+        video_mod.blender_camera_settings,
+    )  # fmt: skip
+    key, key_parts = render_key(
+        cache_key, path, n, size, args.samples, azimuth, t_world_from_cam, true_world, bpy.app.version_string
+    )
+    reused = reusable_clip(out_dir, key, n, size)
+    if clip.exists() and not reused and not args.overwrite:
+        raise errors.OutputError(f"{clip} exists from another render: pass --overwrite to replace it")
     out_dir.mkdir(parents=True, exist_ok=True)
-    video, render_s, rendered = render_clip(scene, out_dir, n, size, args.samples)
-    if rendered != n:
-        raise errors.OutputError(f"Cycles wrote {rendered} of {n} frames into {out_dir}")
+    if reused:
+        video, render_s = clip, 0.0
+    else:
+        (out_dir / CLIP_KEY_FILE).unlink(missing_ok=True)  # no stale key beside a clip being replaced
+        video, render_s, rendered = render_clip(scene, out_dir, n, size, args.samples)
+        if rendered != n:
+            raise errors.OutputError(f"Cycles wrote {rendered} of {n} frames into {out_dir}")
+        _write_json(out_dir / CLIP_KEY_FILE, {"key": key, **key_parts, "render_s": round(render_s, 2)})
 
     # The user's path, with the footage and pose caches inside out_dir (no stale cache hit on re-runs).
     cache = out_dir / ".cache"
@@ -497,7 +646,7 @@ def run(pkg, args, resolution):
             res = bpy.ops.doasido.import_source_video(filepath=str(video.resolve()), focal_length=FOCAL_MM)
             if res != {"FINISHED"}:
                 raise errors.FootageError(f"Import Source Video failed on {video} (see the log)")
-            res = bpy.ops.doasido.estimate_motion(height=height, model="full")
+            res = bpy.ops.doasido.estimate_motion(height=height, model=args.model)
             if res != {"FINISHED"} or "job" not in captured:
                 raise errors.TrackingError(f"Estimate Motion failed on {video} (see the log)")
     finally:
@@ -511,21 +660,11 @@ def run(pkg, args, resolution):
     track, est = job.result
 
     # Scoring.
-    sel = [skel.JOINT_NAMES.index(j) for j in EVAL_JOINTS]
-    hips = [skel.JOINT_NAMES.index("left_hip"), skel.JOINT_NAMES.index("right_hip")]
     rest_est = model.rest(job.shape)
-    fk_est = kin.forward_kinematics(skel.PARENTS, rest_est.joints, est.pose, est.trans)
-    t_true_from_est = t_world_from_cam @ np.linalg.inv(est.T_world_from_cam)
-    est_world = _apply(t_true_from_est @ est.T_world_from_fit, fk_est.joints)
-    errs = joint_errors(est_world[:, sel], true_world[:, sel], est_world[:, 0], true_world[:, 0])
-
+    est_world = estimate_world(kin, skel.PARENTS, rest_est.joints, est, t_world_from_cam)
     k = video_mod.K_from_focal(size[0], size[1], FOCAL_MM)
-    t_cam = raw_translation(track.world, track.keypoints_2d, track.visibility, k)
-    raw_world = _apply(t_world_from_cam, track.world + t_cam[:, None])
-    raw_j = raw_world[:, list(BLAZEPOSE_INDEX)]
-    errs_raw = joint_errors(
-        raw_j, true_world[:, sel], raw_j[:, [6, 7]].mean(axis=1), true_world[:, hips].mean(axis=1)
-    )
+    raw = raw_world(track.world, track.keypoints_2d, track.visibility, k, t_world_from_cam)
+    values = scores(true_world, est_world, raw, track.visibility, names)
     pose_s, fit_s = job.timings["pose_s"], job.timings["fit_s"]
     report = {
         "command": "bench-motion",
@@ -537,37 +676,43 @@ def run(pkg, args, resolution):
         "size": f"{size[0]}x{size[1]}",
         "samples": int(args.samples),
         "focal_mm": FOCAL_MM,
+        "azimuth_deg": azimuth,
+        "pose_model": args.model,
         "actor_height_m": round(height, 4),
         "joints": list(EVAL_JOINTS),
         "alignment": ALIGNMENT,
-        "pa_mpjpe_mm": round(errs[0], 2),
-        "mpjpe_mm": round(errs[1], 2),
-        "root_err_mm": round(errs[2], 2),
-        "accel_err": round(errs[3], 3),
-        "pa_mpjpe_mm_raw": round(errs_raw[0], 2),
-        "mpjpe_mm_raw": round(errs_raw[1], 2),
-        "root_err_mm_raw": round(errs_raw[2], 2),
-        "accel_err_raw": round(errs_raw[3], 3),
+        **rounded_scores(values),
         "tracked_frames": int(np.sum(~track.lost)),
         "pose_fps": round(n / pose_s, 3),
         "fit_fps": round(n / fit_s, 3),
         "pose_s": round(pose_s, 3),
         "fit_s": round(fit_s, 3),
         "render_s": round(render_s, 2),
+        "render_reused": reused,
         "goals": {
-            "pa_mpjpe_le_40mm": bool(errs[0] <= 40.0),
-            "pa_mpjpe_30pct_below_raw": bool(errs[0] <= 0.7 * errs_raw[0]),
+            "pa_mpjpe_le_40mm": bool(values["pa_mpjpe_mm"] <= 40.0),
+            "pa_mpjpe_30pct_below_raw": bool(values["pa_mpjpe_mm"] <= 0.7 * values["pa_mpjpe_mm_raw"]),
             "fit_ge_200fps": bool(n / fit_s >= 200.0),
             "pose_ge_30fps": bool(n / pose_s >= 30.0),
+            # issue #13: <= 45 mm at 45 degrees, <= 50 mm elsewhere; <= 0.8 x raw; hidden joints <= 1.2 x the
+            # visible ones; root error <= 0.7 x raw
+            "pa_mpjpe_le_issue13": bool(values["pa_mpjpe_mm"] <= (45.0 if azimuth == 45.0 else 50.0)),
+            "pa_mpjpe_le_0.8_raw": bool(values["pa_mpjpe_mm"] <= 0.8 * values["pa_mpjpe_mm_raw"]),
+            "occluded_le_1.2_visible": None
+            if values["pa_mpjpe_mm_occluded"] is None
+            else bool(values["pa_mpjpe_mm_occluded"] <= 1.2 * values["pa_mpjpe_mm_visible"]),
+            "root_err_le_0.7_raw": bool(values["root_err_mm"] <= 0.7 * values["root_err_mm_raw"]),
         },
         "machine": _machine(),
         "commit": _commit(),
     }
+    report = {key: report[key] for key in REPORT_KEYS}
+    footage = job.footage
     np.savez_compressed(
         out_dir / "arrays.npz",
         true_joints_world=true_world,
         est_joints_world=est_world,
-        raw_landmarks_world=raw_world,
+        raw_landmarks_world=raw,
         keypoints_2d=track.keypoints_2d,
         visibility=track.visibility,
         world_landmarks=track.world,
@@ -576,8 +721,16 @@ def run(pkg, args, resolution):
         T_world_from_cam=t_world_from_cam,
         T_est_world_from_cam=est.T_world_from_cam,
         k_matrix=k,
+        # What the operator passed to estimate_motion, for rescore().
+        est_k_matrix=video_mod.K_from_focal(footage.width, footage.height, footage.focal_mm),
+        est_fps=float(footage.fps),
+        est_shape=np.asarray(job.shape, dtype=np.float64),
+        true_shape=np.asarray(model.shape_default, dtype=np.float64),
+        actor_height_m=height,
+        azimuth_deg=azimuth,
+        est_pose=est.pose,
+        est_trans=est.trans,
+        T_est_world_from_fit=est.T_world_from_fit,
     )
-    part = out_dir / ".report.part.json"
-    part.write_text(json.dumps(report, indent=2) + "\n")
-    os.replace(part, report_path)
+    _write_json(report_path, report)
     return report

@@ -243,7 +243,17 @@ def build_parser():
     bm.add_argument("--frames", type=int, default=90, help="frames to render and estimate (default 90)")
     bm.add_argument("--size", default="640x360", help="WxH of the rendered clip (default 640x360)")
     bm.add_argument("--samples", type=int, default=8, help="Cycles samples per pixel (default 8)")
-    bm.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    bm.add_argument(
+        "--azimuth", type=float, default=45.0, metavar="DEG",
+        help="camera angle from the actor's front, to its right: 0 front, 45 (default), 90 side, 180 back",
+    )  # fmt: skip
+    bm.add_argument(
+        "--model", default="full", choices=("lite", "full", "heavy", "full_flip"),
+        help="BlazePose landmark model (default full; _flip: averaged with the mirrored image)",
+    )  # fmt: skip
+    bm.add_argument(
+        "--overwrite", action="store_true", help="replace an existing report.json (a matching clip is reused)"
+    )
     mv = sub.add_parser(
         "bench-multiview", help="score the monocular estimate against a multi-view triangulation"
     )

@@ -80,15 +80,17 @@ def pose_cache_key(footage_hash, pose_model, pin=None):
 
     Args:
         footage_hash: what identifies the frames (the footage's content hash, or a bench's file stamp).
-        pose_model: "lite", "full" or "heavy".
+        pose_model: a ``solvers.blazepose.VARIANTS`` name ("lite", "full", "heavy", "full_flip", ...).
         pin: the pin (see :func:`pose_track`), or None.
     """
+    from ..solvers.blazepose import split_variant
     from ..solvers.cache_key import code_digest, file_digest, library_versions, stable_digest
     from ..solvers.pose_models import model_path
     from ..solvers.tracking import pin_tag
 
     libraries = library_versions("onnxruntime", "opencv-contrib-python-headless")
-    models = [file_digest(model_path(n)) for n in ("pose_detection", f"pose_landmark_{pose_model}")]
+    landmark = f"pose_landmark_{split_variant(pose_model)[0]}"
+    models = [file_digest(model_path(n)) for n in ("pose_detection", landmark)]
     code = stable_digest(code_digest("solvers/pose_video.py"), libraries, models)[:16]
     return f"{footage_hash}:{pose_model}:{pin_tag(pin)}:v{POSE_CACHE_VERSION}:{code}"
 

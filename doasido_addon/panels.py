@@ -229,6 +229,13 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
         ssim = f"{_measured(res.ssim_mean, '{:.3f}')} (min {_measured(res.ssim_min, '{:.3f}')})"
         col.label(text=f"SSIM consecutive: {ssim}")
         col.label(text=f"Missed detections: {_measured(100 * res.missed_rate, '{:.1f}%')}")
+        limbs = (
+            f"{_measured(res.limb_visible_deg, '{:.1f}°')} visible, "
+            f"{_measured(res.limb_occluded_deg, '{:.1f}°')} occluded"
+        )
+        col.label(text=f"Limb angle off: {limbs}")
+        over = _measured(100 * res.limb_over_45_rate, "{:.1f}%")
+        col.label(text=f"Frames with a limb > 45° off: {over} of {_measured(res.limb_frames, '{}')}")
         col.label(text=f"Foot skate: {_measured(res.foot_skate_mm, '{:.2f} mm/frame')}")
         col.label(text=f"Contact residual: {_measured(res.contact_residual_mm, '{:.1f} mm')}")
         col.label(text=f"LPIPS: {LPIPS_UNAVAILABLE.split(':')[0]}")

@@ -188,6 +188,31 @@ class DOASIDO_TransferResult(bpy.types.PropertyGroup):
         precision=4,
         description="Share of the pose model's keypoints not found in the output frames",
     )
+    limb_visible_deg: FloatProperty(
+        name="Limb Angle (Visible)",
+        default=-1.0,
+        precision=2,
+        description="Median image-direction difference of the 8 limbs, output person against the source "
+        "person, where the source's pose model saw the limb, degrees",
+    )
+    limb_occluded_deg: FloatProperty(
+        name="Limb Angle (Occluded)",
+        default=-1.0,
+        precision=2,
+        description="The same where the source's pose model did not see the limb (visibility < 0.5), degrees",
+    )
+    limb_over_45_rate: FloatProperty(
+        name="Frames With A Limb Over 45°",
+        default=-1.0,
+        precision=4,
+        description="Share of the compared frames in which a limb points more than 45° from the source's",
+    )
+    limb_frames: IntProperty(
+        name="Limb Frames Compared",
+        default=-1,
+        min=-1,
+        description="Frames in which both the source person and the output person were found",
+    )
     foot_skate_mm: FloatProperty(
         name="Foot Skate", default=-1.0, precision=3, description="Planted-foot drift, mm per frame"
     )

@@ -15,7 +15,7 @@ retarget   the eq. 4–6 windowed solve → the "Target" body's Action          
 plate      actor masks (segmentation ∪ projected source body) → median plate    ``plates/`` (mask digest)
 render     Cycles + the compositor, one PNG per frame                           ``render/`` (per-frame key)
 encode     H.264 MP4 through Blender's FFmpeg (+ the PNG sequence)              —
-quality    SSIM of consecutive frames, missed detections, residuals, skate      —
+quality    SSIM, missed detections, limb agreement, residuals, skate           —
 =========  ==================================================================  =============================
 
 The rendered frames are keyed per frame by everything that changes the picture (the target's pose and
@@ -1112,10 +1112,16 @@ class TransferJob:
         numbers = yield from self._wait(self._quality_numbers, lambda: self._share("quality", self._q_frac))
         numbers.update(self._motion_numbers(context))
         st.numbers = numbers
+        if numbers["limb_agreement_note"]:
+            self.warnings.append(
+                f"limb agreement: no frame compared, {numbers['limb_agreement_note']} of the output (where "
+                "the source person first stands)"
+            )
         st.summary = (
             f"SSIM consecutive {numbers['ssim_consecutive_mean']:.3f} "
             f"(min {numbers['ssim_consecutive_min']:.3f}), "
             f"missed detections {100 * numbers['missed_detection_rate']:.1f}%, "
+            f"{_limbs_summary(numbers['limb_agreement'])}, "
             f"foot skate {numbers['foot_skate_mm_per_frame']:.2f} mm/frame"
         )
 
@@ -1125,7 +1131,8 @@ class TransferJob:
         import cv2
 
         from ..solvers.blazepose import BlazePose
-        from ..solvers.quality import missed_detections, ssim_consecutive
+        from ..solvers.quality import limb_agreement, output_pose_pass, rescale_pixels, ssim_consecutive
+        from ..solvers.tracking import Pin, describe_pin
 
         def frames():
             for p in self.frame_pngs:
@@ -1140,11 +1147,27 @@ class TransferJob:
         def progress(frac):
             self._q_frac = frac
 
-        missed = missed_detections(
-            frames(), model, total=len(self.frame_pngs), progress=progress, cancelled=self.cancelled
+        # One BlazePose pass over the output: each frame on its own (missed detections), and the person
+        # at the source person's place followed through the clip (limb agreement).
+        track = self.track
+        n = len(self.frame_pngs)
+        out_size = ssim.size  # the output frames' (width, height): SSIM ran at full size
+        who = track.person_box()
+        if who is None:
+            raise SceneError("the source track has no observed frame: run Estimate Motion again")
+        frame, box = who  # the first observed source frame, the box of its visible keypoints
+        box = rescale_pixels(np.reshape(box, (2, 2)), track.image_size, out_size).ravel()
+        pin = Pin(frame, box=tuple(float(v) for v in box))
+        poses = output_pose_pass(
+            frames(), model, pin, fps=track.fps, total=n, progress=progress, cancelled=self.cancelled
         )
-        if missed is None:
+        if poses is None:
             raise CancelledError()
+        missed = poses.missed
+        limbs = limb_agreement(
+            track.keypoints_2d[:n], track.visibility[:n], ~track.lost[:n],
+            rescale_pixels(poses.keypoints, out_size, track.image_size), poses.found,
+        )  # fmt: skip
         return {
             "ssim_consecutive_mean": round(float(ssim.mean), 5),
             "ssim_consecutive_min": round(float(ssim.min), 5),
@@ -1153,6 +1176,14 @@ class TransferJob:
             "frames_without_person": int(missed.frames_without_person),
             "no_person_rate": round(float(missed.no_person_rate), 5),
             "mean_missing_keypoints": round(float(missed.mean_missing_keypoints), 3),
+            "limb_agreement": limbs.as_report(),
+            "limb_agreement_pin": describe_pin(pin),
+            "limb_agreement_note": poses.note,
+            "output_pose_runs": {
+                "detector": poses.detector_runs,
+                "landmark": poses.landmark_runs,
+                "reused": poses.reused_runs,
+            },
         }
 
     def _motion_numbers(self, context):
@@ -1237,6 +1268,7 @@ class TransferJob:
             "missed_detection_rate": q.get("missed_detection_rate"),
             "frames_without_person": q.get("frames_without_person"),
             "mean_missing_keypoints": q.get("mean_missing_keypoints"),
+            "limb_agreement": q.get("limb_agreement"),
             "lpips": LPIPS_UNAVAILABLE,
             "constraint_residuals": q.get("constraint_residuals"),
             "contact_residual_mean_mm": q.get("contact_residual_mean_mm"),
@@ -1284,6 +1316,38 @@ def _drain(job, cancelled):
     if job.result is None and not cancelled.is_set():
         raise SceneError(f"{type(job).__name__} stopped without a result")
     return job.result
+
+
+def _limbs_summary(limbs):
+    """The limb agreement (``LimbAgreement.as_report()``) in a few words, for the quality summary."""
+    if not limbs["frames_compared"]:
+        return "limb agreement: no frame compared"
+
+    def deg(value):
+        return "–" if value is None else f"{value:.1f}°"
+
+    return (
+        f"limbs off {deg(limbs['visible_median_deg'])} visible / {deg(limbs['occluded_median_deg'])} "
+        f"occluded, {100 * limbs['frames_with_limb_over_45deg']:.1f}% of frames with one > 45°"
+    )
+
+
+def store_limb_agreement(scene, report):
+    """Keep a finished run's limb agreement on ``scene.doasido.transfer_result`` for the Transfer panel.
+
+    -1 where it was not measured (quality off, or no frame compared).
+    """
+    res = scene.doasido.transfer_result
+    limbs = report.get("limb_agreement") or {}
+
+    def num(key):
+        value = limbs.get(key)
+        return -1.0 if value is None else float(value)
+
+    res.limb_visible_deg = num("visible_median_deg")
+    res.limb_occluded_deg = num("occluded_median_deg")
+    res.limb_over_45_rate = num("frames_with_limb_over_45deg")
+    res.limb_frames = int(limbs.get("frames_compared", -1))
 
 
 def _person_height_px(track):

@@ -51,10 +51,11 @@ def stage_code_digest(stage):
 def model_files_digest(pose_model):
     """Digest of the data files the pose pass and the body depend on (ONNX models, body asset)."""
     from ..solvers.assets import default_asset_path
+    from ..solvers.blazepose import split_variant
     from ..solvers.cache_key import file_digest
     from ..solvers.pose_models import model_path
 
-    names = ("pose_detection", f"pose_landmark_{pose_model}")
+    names = ("pose_detection", f"pose_landmark_{split_variant(pose_model)[0]}")
     return key_digest([file_digest(model_path(n)) for n in names], file_digest(default_asset_path()))[:24]
 
 

@@ -35,7 +35,16 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
         items=(
             ("lite", "Lite", "Fastest BlazePose landmark model"),
             ("full", "Full", "BlazePose full (default)"),
-            ("heavy", "Heavy", "Most accurate, about 3x slower"),
+            (
+                "heavy",
+                "Heavy",
+                "The largest landmark model, about 2x slower (not more accurate on bench-motion)",
+            ),
+            (
+                "full_flip",
+                "Full + Flip",
+                "Full, also run on the mirrored image and averaged: better hidden limbs, about 1.5x slower",
+            ),
         ),
         default="full",
     )

@@ -131,6 +131,7 @@ def store_result(scene, job, replaced):
     res.foot_skate_mm = _num(rep.get("foot_skate_mm_per_frame"))
     res.contact_residual_mm = _num(rep.get("contact_residual_mean_mm"))
     res.mp4 = rep.get("out") or ""
+    transfer.store_limb_agreement(scene, rep)
     scene.doasido.transfer_report = rep.get("report") or ""
     parts = [f"Transfer: {res.frames} frames"]
     if res.s_per_frame >= 0:
@@ -143,6 +144,8 @@ def store_result(scene, job, replaced):
         parts.append(f"missed detections {100 * res.missed_rate:.1f}%")
     if res.foot_skate_mm >= 0:
         parts.append(f"foot skate {res.foot_skate_mm:.2f} mm/frame")
+    if res.limb_frames > 0:
+        parts.append(f"{100 * res.limb_over_45_rate:.1f}% of frames with a limb > 45° off")
     parts.append(f"{'replaced' if replaced else 'wrote'} {res.mp4}")
     res.summary = ", ".join(parts)
     return res.summary

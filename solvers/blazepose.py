@@ -594,6 +594,23 @@ def decode_landmarks(
 # ---------------------------------------------------------------------------------------------------
 # Runtime
 
+#: Landmark model variants: the three models, and each with flip averaging (:func:`average_flipped`).
+VARIANTS: tuple[str, ...] = ("lite", "full", "heavy", "lite_flip", "full_flip", "heavy_flip")
+
+
+def split_variant(variant: str) -> tuple[str, bool]:
+    """("full_flip" -> ("full", True)): the landmark model's name and whether flip averaging is on.
+
+    Raises:
+        SolverInputError: not one of :data:`VARIANTS`.
+    """
+    if variant not in VARIANTS:
+        raise SolverInputError(
+            f"unknown BlazePose variant {variant!r}; available: {', '.join(repr(v) for v in VARIANTS)}"
+        )
+    base, _, flip = variant.partition("_")
+    return base, flip == "flip"
+
 
 class BlazePose:
     """Detector + landmark model behind onnxruntime-like sessions.
@@ -605,6 +622,8 @@ class BlazePose:
         landmark_outputs: output names (landmarks, flag, mask, heatmap, world).
         input_name: the models' input name.
         refine: apply heatmap refinement.
+        flip_average: also run the landmark model on the mirrored crop and average the two (labels swapped
+            back, x mirrored): test-time augmentation, twice the landmark model's time.
     """
 
     def __init__(
@@ -616,7 +635,9 @@ class BlazePose:
         landmark_outputs: Sequence[str] = LANDMARK_OUTPUTS,
         input_name: str = INPUT_NAME,
         refine: bool = True,
+        flip_average: bool = False,
     ) -> None:
+        self.flip_average = flip_average
         self.detector = detector
         self.landmark = landmark
         self.detector_outputs = list(detector_outputs)
@@ -625,26 +646,26 @@ class BlazePose:
         self.refine = refine
 
     @classmethod
-    def from_models(cls, variant: str = "full", *, threads: int = 2) -> BlazePose:
+    def from_models(cls, variant: str = "full", *, threads: int = 2, flip_average: bool = False) -> BlazePose:
         """Load the converted ONNX models via ``solvers.pose_models`` (imports onnxruntime lazily).
 
         Args:
-            variant: landmark model, one of "lite", "full", "heavy".
+            variant: landmark model, one of :data:`VARIANTS` ("lite", "full", "heavy", each also with
+                "_flip": flip averaging on).
             threads: onnxruntime intra-op threads per session.
+            flip_average: see the class (on also when the variant ends in "_flip").
 
         Raises:
             SolverInputError: unknown variant.
             ModelFileError: (from pose_models) a model file is missing.
         """
-        if variant not in ("lite", "full", "heavy"):
-            raise SolverInputError(
-                f"unknown BlazePose variant {variant!r}; available: 'lite', 'full', 'heavy'"
-            )
+        base, flip = split_variant(variant)
         from . import pose_models  # lazy: pulls in onnxruntime
 
         return cls(
             pose_models.load_session("pose_detection", threads=threads),
-            pose_models.load_session(f"pose_landmark_{variant}", threads=threads),
+            pose_models.load_session(f"pose_landmark_{base}", threads=threads),
+            flip_average=flip_average or flip,
         )
 
     def detect(
@@ -679,10 +700,67 @@ class BlazePose:
             The decoded landmarks, world landmarks and ROI mask.
         """
         crop = crop_roi(image_bgr, roi)
-        lm, flag, mask, heat, world = self.landmark.run(
-            self.landmark_outputs, {self.input_name: crop.tensor}
-        )[:5]
+        lm, flag, mask, heat, world = self.raw_landmarks(crop.tensor)
         return decode_landmarks(lm, flag, mask, heat if self.refine else None, world, crop)
+
+    def raw_landmarks(self, tensor: npt.ArrayLike) -> Sequence[npt.ArrayLike]:
+        """The landmark model's five raw outputs on a crop tensor (see :func:`average_flipped`'s shapes).
+
+        With ``flip_average`` they are averaged with the mirrored crop's.
+
+        Args:
+            tensor: (1, 256, 256, 3) float32 RGB in [0, 1] (:attr:`RoiCrop.tensor`).
+        """
+        out = self.landmark.run(self.landmark_outputs, {self.input_name: tensor})[:5]
+        if not self.flip_average:
+            return out
+        t = np.asarray(tensor)
+        mirrored = self.landmark.run(
+            self.landmark_outputs, {self.input_name: np.ascontiguousarray(t[:, :, ::-1])}
+        )[:5]
+        return average_flipped(out, mirrored)
+
+
+#: Point index of each point's mirror image: left and right landmarks swapped, the centre points kept.
+FLIP_PERMUTATION: tuple[int, ...] = (
+    0, 4, 5, 6, 1, 2, 3, 8, 7, 10, 9,
+    *(i + d for i in range(11, 33, 2) for d in (1, 0)),
+    33, 34, 37, 38, 35, 36,  # the ROI centre and scale points; the auxiliary points are two left/right pairs
+)  # fmt: skip
+
+
+def average_flipped(
+    outputs: Sequence[npt.ArrayLike], mirrored: Sequence[npt.ArrayLike]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The landmark model's raw outputs on a crop averaged with its outputs on the mirrored crop.
+
+    The mirrored run's points are mapped back (x to ``LANDMARK_SIZE - x`` in the ROI, world x negated, left
+    and right swapped by :data:`FLIP_PERMUTATION`; masks and heatmaps mirrored back, heatmap channels
+    swapped), then every output is the mean of the two (visibility and presence as logits).
+
+    Args:
+        outputs: (landmarks (1, 195), flag (1, 1), mask (1, 256, 256, 1), heatmap (1, 64, 64, 39),
+            world (1, 117)) of the crop, ROI pixels / logits / metres.
+        mirrored: the same of the mirrored crop.
+
+    Returns:
+        The averaged five outputs, same shapes, float64.
+    """
+    perm = np.asarray(FLIP_PERMUTATION)
+    lm, flag, mask, heat, world = (np.asarray(o, dtype=np.float64) for o in outputs)
+    lm2, flag2, mask2, heat2, world2 = (np.asarray(o, dtype=np.float64) for o in mirrored)
+    p2 = lm2.reshape(NUM_POINTS, 5)[perm].copy()
+    p2[:, 0] = LANDMARK_SIZE - p2[:, 0]
+    w2 = world2.reshape(NUM_POINTS, 3)[perm].copy()
+    w2[:, 0] = -w2[:, 0]
+    h2 = heat2[:, :, ::-1, :][..., perm] if heat2.shape[-1] == NUM_POINTS else heat2[:, :, ::-1, :]
+    return (
+        0.5 * (lm + p2.reshape(lm.shape)),
+        0.5 * (flag + flag2),
+        0.5 * (mask + mask2[:, :, ::-1]),
+        0.5 * (heat + h2),
+        0.5 * (world + w2.reshape(world.shape)),
+    )
 
 
 def detection_roi(det: Detection) -> Roi:

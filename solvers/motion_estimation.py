@@ -24,7 +24,7 @@ from .camera import R_CAM_FROM_BODY
 from .errors import SolverInputError, TrackingError
 from .kinematic_jacobian import AttachedPoints, attached_positions, point_jacobian
 from .kinematics import FloatArray, forward_kinematics
-from .landmarks import Correspondence
+from .landmarks import LANDMARK_NAMES, Correspondence
 from .motion_fit import (
     FitWeights,
     LMSettings,
@@ -34,6 +34,7 @@ from .motion_fit import (
     fit_window,
     initial_translation,
 )
+from .poses import relaxed_pose
 from .skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds
 
 
@@ -71,6 +72,20 @@ class EstimateSettings:
     smoothing_sigma_frames: float = 1.5
     gamma: float = 10.0  # eq. 3: end-effector orientation weight
     min_visibility: float = 0.3
+    # A direction pair with an end below min_visibility keeps BlazePose's world-landmark guess at this weight
+    # (0 pulled a hidden limb to the prior; issue #13): the limb follows a plausible pose, never the T-pose.
+    hidden_direction_weight: float = 0.3
+    # The same for a hidden landmark's 2D keypoint (the network's guess) in the reprojection term.
+    hidden_keypoint_weight: float = 0.0
+    # Undo BlazePose's own left/right label swaps before the fit (label_swaps: the cost of one mirrored
+    # frame, m²; 0 turns it off).
+    swap_cost_m2: float = 0.02
+    # Through an occlusion a pair's direction is carried, in the torso frame, from the frames where it was
+    # seen, blended into the guess with share exp(-(gap / (carry_s * fps))²); none beyond max_carry_s.
+    # 0.25 s (BENCHMARKS.md, issue #13): 0.5 was best on bench-motion's 3D truth, 0 on the demo's limb
+    # agreement (a swinging forearm is not where it was half a second before).
+    carry_s: float = 0.25
+    max_carry_s: float = 1.5
     joint_limits: bool = True  # keep joints within solvers.skeleton.pose_bounds (not pelvis, shoulders)
     # Per-frame batched LM (no temporal term) that starts the windows; 0 starts them from the facing
     # direction alone. Then each window's LM adds the temporal term, up to window_iterations linearisations
@@ -113,6 +128,8 @@ class MotionEstimate:
         jitter_before: mean joint acceleration before smoothing, m/s².
         jitter_after: the same after smoothing, m/s².
         timings_s: seconds per stage.
+        label_swaps: (F, 2) bool, frames whose face-and-arms / legs labels were mirrored back before the
+            fit (:func:`label_swaps`); None when not computed.
     """
 
     pose: FloatArray
@@ -126,6 +143,182 @@ class MotionEstimate:
     jitter_before: float
     jitter_after: float
     timings_s: dict[str, float]
+    label_swaps: npt.NDArray[np.bool_] | None = None
+
+
+@dataclass(frozen=True)
+class DirectionTargets:
+    """The 3D direction term's targets for a whole clip.
+
+    Attributes:
+        directions: (F, B, 3) float64 unit vectors, camera frame: BlazePose's world-landmark direction of
+            each pair, and for a hidden pair that blended with the direction carried from where it was seen.
+        weights: (F, B) float64 >= 0 (visibility, the hidden floor, the lost-frame factor).
+        hidden: (F, B) bool, True where an end of the pair is below ``min_visibility``.
+        carried: (F, B) float64 in [0, 1], the carried direction's share in the target (0 where seen).
+    """
+
+    directions: FloatArray
+    weights: FloatArray
+    hidden: npt.NDArray[np.bool_]
+    carried: FloatArray
+
+
+def torso_frames(world: npt.ArrayLike) -> FloatArray:
+    """(F, 3, 3) rotation camera_from_torso per frame from the world landmarks' hips and shoulders.
+
+    Columns: left (right hip to left hip, shoulders averaged in), up (mid-hip to mid-shoulder,
+    orthogonalised), and their cross product. A degenerate frame gets the identity.
+
+    Args:
+        world: (F, 33, 3) BlazePose world landmarks, metres, camera-aligned.
+    """
+    w = np.asarray(world, dtype=np.float64)
+    x = 0.5 * (w[:, 23] + w[:, 11]) - 0.5 * (w[:, 24] + w[:, 12])
+    up = 0.5 * (w[:, 11] + w[:, 12]) - 0.5 * (w[:, 23] + w[:, 24])
+    out = np.broadcast_to(np.eye(3), (w.shape[0], 3, 3)).copy()
+    nx = np.linalg.norm(x, axis=-1)
+    ok = (nx > 1e-6) & (np.linalg.norm(up, axis=-1) > 1e-6)
+    x = x[ok] / nx[ok, None]
+    y = up[ok] - x * np.sum(x * up[ok], axis=-1, keepdims=True)
+    ny = np.linalg.norm(y, axis=-1)
+    ok2 = ny > 1e-6
+    idx = np.nonzero(ok)[0][ok2]
+    x, y = x[ok2], y[ok2] / ny[ok2, None]
+    out[idx] = np.stack([x, y, np.cross(x, y)], axis=-1)
+    return out
+
+
+def direction_targets(obs: Observations, corr: Correspondence, st: EstimateSettings) -> DirectionTargets:
+    """Direction targets and weights of every pair over the whole clip (issue #13's hidden limbs).
+
+    A pair whose ends are both at visibility >= ``min_visibility`` is seen: BlazePose's world-landmark
+    direction at weight min(visibility). A hidden pair keeps the network's guess at weight
+    ``hidden_direction_weight``; within ``max_carry_s`` of a frame where it was seen, the direction it had
+    there, expressed in the torso frame (:func:`torso_frames`) and interpolated between the seen frames
+    before and after, is blended in with share ``exp(-(gap / (carry_s fps))²)`` (gap: frames to the nearer
+    seen frame) and the weight rises towards that of a seen pair by the same share.
+
+    ``max_carry_s`` and ``carry_s`` are times in seconds; ``carry_s`` 0 turns the carry off.
+    """
+    vis = np.asarray(obs.visibility, dtype=np.float64)
+    a, b = corr.pairs[:, 0], corr.pairs[:, 1]
+    d = obs.world[:, b] - obs.world[:, a]  # (F, B, 3)
+    norm = np.linalg.norm(d, axis=-1)
+    dirs = d / np.maximum(norm, 1e-9)[..., None]
+    pair_vis = np.minimum(vis[:, a], vis[:, b])
+    seen = (pair_vis >= st.min_visibility) & obs.valid[:, None]
+    hidden = pair_vis < st.min_visibility
+    weights = np.where(hidden, st.hidden_direction_weight, pair_vis)
+    carried = np.zeros(pair_vis.shape)
+    n = obs.n_frames
+    tau = max(st.carry_s * obs.fps, 1e-9)
+    max_gap = st.max_carry_s * obs.fps
+    if st.carry_s > 0 and np.any(hidden & seen.any(axis=0)):
+        rot = torso_frames(obs.world)  # camera_from_torso
+        local = np.einsum("fji,fbj->fbi", rot, dirs)  # torso frame
+        frames = np.arange(n)
+        for j in np.nonzero(np.any(hidden, axis=0) & np.any(seen, axis=0))[0]:
+            s_idx = np.nonzero(seen[:, j])[0]
+            pos = np.searchsorted(s_idx, frames)  # first seen frame >= k
+            prev = s_idx[np.clip(pos - 1, 0, s_idx.size - 1)]
+            nxt = s_idx[np.clip(pos, 0, s_idx.size - 1)]
+            has_prev = pos > 0
+            has_next = pos < s_idx.size
+            gap_p = np.where(has_prev, frames - prev, np.inf)
+            gap_n = np.where(has_next, nxt - frames, np.inf)
+            gap = np.minimum(gap_p, gap_n)
+            todo = hidden[:, j] & (gap <= max_gap)
+            if not np.any(todo):
+                continue
+            both = has_prev & has_next
+            span = np.maximum(nxt - prev, 1)
+            u = np.where(both, (frames - prev) / span, np.where(has_prev, 0.0, 1.0))
+            lp = local[prev, j]
+            ln = local[nxt, j]
+            lc = (1.0 - u)[:, None] * lp + u[:, None] * ln
+            lc /= np.maximum(np.linalg.norm(lc, axis=-1, keepdims=True), 1e-9)
+            share = np.where(todo, np.exp(-((gap / tau) ** 2)), 0.0)
+            dc = np.einsum("fij,fj->fi", rot, lc)
+            mix = (1.0 - share)[:, None] * dirs[:, j] + share[:, None] * dc
+            mix /= np.maximum(np.linalg.norm(mix, axis=-1, keepdims=True), 1e-9)
+            dirs[todo, j] = mix[todo]
+            w_seen = np.where(has_prev, pair_vis[prev, j], 0.0)
+            w_seen = np.maximum(w_seen, np.where(has_next, pair_vis[nxt, j], 0.0))
+            weights[todo, j] += share[todo] * np.maximum(w_seen[todo] - weights[todo, j], 0.0)
+            carried[todo, j] = share[todo]
+    valid = obs.valid.astype(np.float64)[:, None]
+    weights = weights * (norm > 1e-6) * (0.05 + 0.95 * valid)
+    return DirectionTargets(directions=dirs, weights=weights, hidden=hidden, carried=carried)
+
+
+#: BlazePose landmark index of each landmark's mirror image (left and right swapped; the nose kept).
+MIRROR = np.array(
+    [LANDMARK_NAMES.index(n.replace("left", "@").replace("right", "left").replace("@", "right"))
+     for n in LANDMARK_NAMES]
+)  # fmt: skip
+#: The two halves whose labels BlazePose swaps on its own: face and arms (0-22), hips and legs (23-32).
+LABEL_HALVES: tuple[tuple[int, int], ...] = ((0, 23), (23, 33))
+
+
+def label_swaps(obs: Observations, swap_cost_m2: float = 0.02) -> npt.NDArray[np.bool_]:
+    """Frames where BlazePose swapped the left and right labels of a body half, by temporal agreement.
+
+    Per half (:data:`LABEL_HALVES`), a two-state Viterbi over the frames: each frame's labels as detected
+    or mirrored (:data:`MIRROR`); the cost of a path is the sum over consecutive tracked frames of the
+    squared motion of the half's world landmarks (hip-centred, metres) under the chosen labels, plus
+    ``swap_cost_m2`` per mirrored frame (the detector is right unless its labels jump). A person turning
+    round moves a little each frame and keeps its labels; a swap jumps the wrists across the body (about
+    0.5 m² of squared motion in and out) and is undone.
+
+    Args:
+        obs: the observations; lost frames (``valid`` False) are skipped (never swapped).
+        swap_cost_m2: cost of one mirrored frame, m².
+
+    Returns:
+        (F, 2) bool: True where the half's labels are to be mirrored.
+    """
+    valid = np.nonzero(obs.valid)[0]
+    out = np.zeros((obs.n_frames, len(LABEL_HALVES)), dtype=bool)
+    if valid.size < 2:
+        return out
+    w = np.asarray(obs.world, dtype=np.float64)[valid]
+    for h, (lo, hi) in enumerate(LABEL_HALVES):
+        idx = np.arange(lo, hi)
+        states = np.stack([w[:, idx], w[:, MIRROR[idx]]], axis=1)  # (V, 2, L, 3)
+        step = np.sum((states[1:, :, None] - states[:-1, None, :]) ** 2, axis=(-1, -2))  # (V-1, to, from)
+        cost = np.array([0.0, swap_cost_m2])
+        back = np.zeros((valid.size, 2), dtype=np.int64)
+        for k in range(1, valid.size):
+            total = cost[None, :] + step[k - 1]  # (to, from)
+            back[k] = np.argmin(total, axis=1)
+            cost = total[np.arange(2), back[k]] + np.array([0.0, swap_cost_m2])
+        state = int(np.argmin(cost))
+        for k in range(valid.size - 1, -1, -1):
+            out[valid[k], h] = state == 1
+            state = int(back[k, state])
+    return out
+
+
+def unswap_labels(obs: Observations, swaps: npt.ArrayLike) -> Observations:
+    """The observations with the halves :func:`label_swaps` found mirrored given their labels back.
+
+    Args:
+        obs: the observations.
+        swaps: (F, 2) bool from :func:`label_swaps`.
+    """
+    sw = np.asarray(swaps, dtype=bool)
+    kp, vis, world = obs.keypoints.copy(), obs.visibility.copy(), obs.world.copy()
+    for h, (lo, hi) in enumerate(LABEL_HALVES):
+        f = np.nonzero(sw[:, h])[0]
+        if f.size == 0:
+            continue
+        idx = np.arange(lo, hi)
+        src = MIRROR[idx]
+        kp[np.ix_(f, idx)] = obs.keypoints[np.ix_(f, src)]
+        vis[np.ix_(f, idx)] = obs.visibility[np.ix_(f, src)]
+        world[np.ix_(f, idx)] = obs.world[np.ix_(f, src)]
+    return Observations(keypoints=kp, visibility=vis, world=world, valid=obs.valid, fps=obs.fps)
 
 
 def _window_problem(
@@ -136,22 +329,24 @@ def _window_problem(
     s: int,
     e: int,
     st: EstimateSettings,
+    targets: DirectionTargets | None = None,
 ) -> WindowProblem:
-    """Frames s..e-1 as a fit problem, over the landmarks the correspondence trusts (the others dropped)."""
+    """Frames s..e-1 as a fit problem, over the landmarks the correspondence trusts (the others dropped).
+
+    The pose prior is centred on :func:`solvers.poses.relaxed_pose` (never the T-pose, θ = 0).
+    """
     used = np.nonzero(corr.trust > 0)[0]
     col = np.full(corr.trust.size, -1)
     col[used] = np.arange(used.size)
-    vis = np.where(obs.visibility[s:e] >= st.min_visibility, obs.visibility[s:e], 0.0)
+    vis = obs.visibility[s:e]
+    vis = np.where(vis >= st.min_visibility, vis, st.hidden_keypoint_weight)
     valid = obs.valid[s:e].astype(np.float64)[:, None]
     kw = vis * corr.trust[None, :] * (0.05 + 0.95 * valid)
-    w3 = obs.world[s:e]
     a, b = corr.pairs[:, 0], corr.pairs[:, 1]
     if np.any(col[a] < 0) or np.any(col[b] < 0):
         raise SolverInputError("a direction pair uses a landmark the correspondence does not trust")
-    d = w3[:, b] - w3[:, a]
-    norm = np.linalg.norm(d, axis=-1, keepdims=True)
-    dirs = d / np.maximum(norm, 1e-9)
-    dw = np.minimum(vis[:, a], vis[:, b]) * (norm[..., 0] > 1e-6) * (0.05 + 0.95 * valid)
+    tg = targets if targets is not None else direction_targets(obs, corr, st)
+    dirs, dw = tg.directions[s:e], tg.weights[s:e]
     pts = corr.points
     return WindowProblem(
         rest_joints=rest.joints,
@@ -164,7 +359,7 @@ def _window_problem(
         bones=np.stack([col[a], col[b]], axis=1).astype(np.int64),
         directions=dirs,
         direction_weights=dw,
-        prior_pose=np.zeros((e - s, N_JOINTS, 3)),
+        prior_pose=np.broadcast_to(relaxed_pose(), (e - s, N_JOINTS, 3)),
         weights=st.weights,
         pose_bounds=pose_bounds() if st.joint_limits else None,
     )
@@ -225,9 +420,10 @@ def iter_estimate(
     prev: WindowResult | None = None
     lm = LMSettings(max_iterations=st.window_iterations)
     frames: WindowResult | None = None
+    targets = direction_targets(obs, corr, st)
     if st.frame_iterations > 0:
-        prob_all = _window_problem(obs, corr, rest, k, 0, n, st)
-        pose_all = np.zeros((n, N_JOINTS, 3))
+        prob_all = _window_problem(obs, corr, rest, k, 0, n, st, targets)
+        pose_all = np.tile(relaxed_pose(), (n, 1, 1))
         pose_all[:, 0] = _facing_init(obs, 0, n)
         frames = fit_frames(
             prob_all, pose_all, initial_translation(prob_all, pose_all),
@@ -236,8 +432,8 @@ def iter_estimate(
     s = 0
     while True:
         e = min(s + st.window, n)
-        prob = _window_problem(obs, corr, rest, k, s, e, st)
-        pose0 = np.zeros((e - s, N_JOINTS, 3))
+        prob = _window_problem(obs, corr, rest, k, s, e, st, targets)
+        pose0 = np.tile(relaxed_pose(), (e - s, 1, 1))
         pose0[:, 0] = _facing_init(obs, s, e)
         if frames is not None:
             pose0 = frames.pose[s:e].copy()
@@ -485,6 +681,9 @@ def estimate_motion(
     """
     st = settings or EstimateSettings()
     t0 = time.perf_counter()
+    swaps = label_swaps(obs, st.swap_cost_m2) if st.swap_cost_m2 > 0 else np.zeros((obs.n_frames, 2), bool)
+    if swaps.any():
+        obs = unswap_labels(obs, swaps)
     windows = list(iter_estimate(obs, corr, rest, k_matrix, st))
     t1 = time.perf_counter()
     raw_pose, raw_trans = stitch(windows, obs.n_frames)
@@ -520,4 +719,5 @@ def estimate_motion(
         jitter_before=jitter(fk_raw.joints, obs.fps),
         jitter_after=jitter(fk.joints, obs.fps),
         timings_s={"fit": t1 - t0, "smooth": t2 - t1, "floor": t3 - t2},
+        label_swaps=swaps,
     )

@@ -380,7 +380,7 @@ class _FrameWork:
         m = self.model
         t0 = time.perf_counter()
         crop = crop_roi(self.frame, roi)
-        out = m.landmark.run(m.landmark_outputs, {m.input_name: crop.tensor})[:5]
+        out = m.raw_landmarks(crop.tensor)
         t1 = time.perf_counter()
         lm, flag, mask, heat, world = out
         res = decode_landmarks(lm, flag, mask, heat if m.refine else None, world, crop)

@@ -73,3 +73,20 @@ def demo_motion(n_frames: int = 48, fps: float = 24.0) -> Motion:
     trans[:, 1] = -0.12 * bend
     trans[:, 2] = -0.03 * bend
     return Motion(pose=pose, trans=trans, fps=float(fps))
+
+
+def relaxed_pose() -> FloatArray:
+    """A natural standing pose: arms hanging 20° out from the sides, elbows bent 15°, the rest at θ = 0.
+
+    The centre of the source fit's pose prior and its starting pose (θ = 0 is the T-pose, arms out at
+    shoulder height: never a plausible guess for a limb the detector does not see).
+
+    Returns:
+        (24, 3) float64, radians, SMPL axis-angle per joint.
+    """
+    pose = np.zeros((N_JOINTS, 3))
+    pose[joint_index("left_shoulder"), 2] = -np.radians(70.0)  # left arm (+X) down
+    pose[joint_index("right_shoulder"), 2] = np.radians(70.0)
+    pose[joint_index("left_elbow"), 1] = -np.radians(15.0)  # forearms forward (the hinges of RANGE_LIMITS)
+    pose[joint_index("right_elbow"), 1] = np.radians(15.0)
+    return pose

@@ -26,8 +26,8 @@ OUT_FRAMES, OUT_HEIGHT = 6, 120
 REPORT_KEYS = (
     "command", "source", "targets", "out", "report", "frames", "fps", "resolution", "settings", "timings_s",
     "render_s_per_frame", "stages", "ssim_consecutive_mean", "ssim_consecutive_min", "missed_detection_rate",
-    "lpips", "constraint_residuals", "contact_residual_mean_mm", "foot_skate_mm_per_frame", "coverage",
-    "source_motion", "target", "retarget", "plate", "render", "warnings",
+    "limb_agreement", "lpips", "constraint_residuals", "contact_residual_mean_mm", "foot_skate_mm_per_frame",
+    "coverage", "source_motion", "target", "retarget", "plate", "render", "warnings",
 )  # fmt: skip
 
 
@@ -36,6 +36,23 @@ def _settings(tf, **kw):
         render_height=OUT_HEIGHT, samples=1, denoise=False, frames=OUT_FRAMES, quality=True, texture_size=512,
         **kw,
     )  # fmt: skip
+
+
+def _check_limb_agreement(report, n_frames):
+    """The report's limb agreement (#13.1): its five keys, None or a number in range, all 8 limbs."""
+    from doasido.solvers.quality import LIMB_NAMES
+
+    la = report["limb_agreement"]
+    assert set(la) == {"visible_median_deg", "occluded_median_deg", "frames_with_limb_over_45deg",
+                       "per_limb_median_deg", "frames_compared"}  # fmt: skip
+    assert isinstance(la["frames_compared"], int) and 0 <= la["frames_compared"] <= n_frames
+    assert list(la["per_limb_median_deg"]) == list(LIMB_NAMES)
+    for v in [la["visible_median_deg"], la["occluded_median_deg"], *la["per_limb_median_deg"].values()]:
+        assert v is None or (isinstance(v, float) and 0.0 <= v <= 180.0), la
+    over = la["frames_with_limb_over_45deg"]
+    assert (over is None) == (la["frames_compared"] == 0) and (over is None or 0.0 <= over <= 1.0), la
+    if la["frames_compared"]:
+        assert la["visible_median_deg"] is not None or la["occluded_median_deg"] is not None, la
 
 
 def _decode(mp4):
@@ -76,6 +93,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert all(v >= 0 for v in on_disk["timings_s"].values())
     assert 0.0 < on_disk["ssim_consecutive_min"] <= on_disk["ssim_consecutive_mean"] <= 1.0
     assert 0.0 <= on_disk["missed_detection_rate"] <= 1.0
+    _check_limb_agreement(on_disk, OUT_FRAMES)
     assert on_disk["lpips"] == tf.LPIPS_UNAVAILABLE
     assert isinstance(on_disk["constraint_residuals"], list)
     for r in on_disk["constraint_residuals"]:
@@ -121,6 +139,14 @@ def test_a_smaller_render_builds_the_plate_at_its_size(doasido, clips, tmp_path)
     job = tf.TransferJob(source, [target], _settings(tf), tf.TransferOutputs(png_dir=png))
     report = job.run_blocking(bpy.context)
     assert report["resolution"] == [160, OUT_HEIGHT]
+    _check_limb_agreement(report, OUT_FRAMES)  # the limbs of a 160x120 output against the 320x240 source
+    from doasido.operators.run_all import store_result
+
+    summary = store_result(bpy.context.scene, job, replaced=False)  # what Run All does when the job ends
+    res = bpy.context.scene.doasido.transfer_result
+    assert res.limb_frames == report["limb_agreement"]["frames_compared"]
+    if res.limb_frames > 0:
+        assert f"{100 * res.limb_over_45_rate:.1f}% of frames with a limb" in summary
     folder = Path(report["plate"]["cache"])
     files = sorted(folder.glob("frame_*.jpg"))
     assert len(files) == SOURCE_FRAMES
@@ -409,8 +435,33 @@ def _draw_transfer_panel(doasido):
     for name in tf.STAGES:
         assert tf.STAGE_LABELS[name] in texts
     assert any(t.startswith("SSIM consecutive: ") and "–" not in t for t in texts)
+    assert any(t.startswith("Limb angle off: ") for t in texts)
     assert "LPIPS: unavailable" in texts
     assert ("operator", "doasido.run_all") in log
+
+
+def test_transfer_panel_shows_the_limb_agreement(doasido):
+    """#13.1: the report's limb agreement reaches the panel (no transfer run: a report is given)."""
+    from types import SimpleNamespace
+
+    from doasido.doasido_addon import panels
+    from doasido.doasido_addon import transfer as tf
+
+    scene = bpy.context.scene
+    la = {"visible_median_deg": 8.26, "occluded_median_deg": None, "frames_with_limb_over_45deg": 0.125,
+          "per_limb_median_deg": {}, "frames_compared": 40}  # fmt: skip
+    tf.store_limb_agreement(scene, {"limb_agreement": la})
+    res = scene.doasido.transfer_result
+    assert res.limb_visible_deg == pytest.approx(8.26) and res.limb_occluded_deg == -1.0
+    assert res.limb_over_45_rate == pytest.approx(0.125) and res.limb_frames == 40
+    res.summary = "Transfer: 40 frames"
+    log: list = []
+    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    texts = [e[1] for e in log if e[0] == "label"]
+    assert "Limb angle off: 8.3° visible, – occluded" in texts
+    assert "Frames with a limb > 45° off: 12.5% of 40" in texts
+    tf.store_limb_agreement(scene, {"limb_agreement": None})  # quality off: nothing measured
+    assert (res.limb_visible_deg, res.limb_over_45_rate, res.limb_frames) == (-1.0, -1.0, -1)
 
 
 def test_transfer_panel_draws_before_any_run(doasido):

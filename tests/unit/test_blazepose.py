@@ -195,7 +195,7 @@ def test_blazepose_runs_injected_sessions():
 
 
 def test_from_models_rejects_unknown_variants():
-    with pytest.raises(SolverInputError, match="available: 'lite', 'full', 'heavy'"):
+    with pytest.raises(SolverInputError, match="available: 'lite', 'full', 'heavy', 'lite_flip'"):
         bp.BlazePose.from_models("medium")
 
 
@@ -223,3 +223,25 @@ def test_refine_matches_the_reference_loop():
     pts = rng.uniform(-20, 276, size=(33, 2))
     pts[0], pts[1] = (1.0, 1.0), (255.5, 0.2)  # windows clipped at the corners
     np.testing.assert_allclose(bp.refine_from_heatmap(pts, heat), _refine_loop(pts, heat), atol=1e-9)
+
+
+def test_flip_average_of_an_exact_mirror_gives_the_outputs_back():
+    """Known answer: a mirrored run that is the exact mirror image of the first averages to the first."""
+    rng = np.random.default_rng(5)
+    lm = rng.uniform(0, 256, (1, bp.NUM_POINTS * 5))
+    flag = rng.normal(size=(1, 1))
+    mask = rng.normal(size=(1, 256, 256, 1))
+    heat = rng.normal(size=(1, 64, 64, bp.NUM_POINTS))
+    world = rng.normal(size=(1, bp.NUM_POINTS * 3))
+    perm = np.asarray(bp.FLIP_PERMUTATION)
+    assert np.array_equal(perm[perm], np.arange(bp.NUM_POINTS))  # an involution
+    p = lm.reshape(bp.NUM_POINTS, 5)[perm].copy()
+    p[:, 0] = bp.LANDMARK_SIZE - p[:, 0]
+    w = world.reshape(bp.NUM_POINTS, 3)[perm].copy()
+    w[:, 0] *= -1
+    mirrored = (p.reshape(1, -1), flag, mask[:, :, ::-1], heat[:, :, ::-1, :][..., perm], w.reshape(1, -1))
+    out = bp.average_flipped((lm, flag, mask, heat, world), mirrored)
+    for got, want in zip(out, (lm, flag, mask, heat, world), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    # The left wrist of the mirrored run is the right wrist of the image: its label is swapped back.
+    assert bp.FLIP_PERMUTATION[15] == 16 and bp.FLIP_PERMUTATION[0] == 0

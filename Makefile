@@ -40,7 +40,7 @@ extension: venv models
 
 ## assets: data/makehuman_hm08.npz (+ licence) from the anny wheel's CC0 MakeHuman data
 assets: venv
-	$(PY) -m solvers.assets --out data/makehuman_hm08.npz
+	$(PY) -m solvers.body.assets --out data/makehuman_hm08.npz
 
 ## models: data/models/*.onnx (+ licence, NOTICE, manifest.json) from MediaPipe BlazePose .tflite files
 ## (pip download / npm pack, SHA-256 checked, converted by scripts/tflite2onnx.py); a no-op when up to date

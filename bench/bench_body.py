@@ -84,10 +84,14 @@ def main():
 
     pkg = load_package()
     from doasido.doasido_addon import body, bridge
-    from doasido.solvers.assets import default_asset_path, load_assets
-    from doasido.solvers.kinematics import forward_kinematics, linear_blend_skinning, rotvec_to_quaternion
-    from doasido.solvers.makehuman import MakeHumanBody
-    from doasido.solvers.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.body.assets import default_asset_path, load_assets
+    from doasido.solvers.body.kinematics import (
+        forward_kinematics,
+        linear_blend_skinning,
+        rotvec_to_quaternion,
+    )
+    from doasido.solvers.body.makehuman import MakeHumanBody
+    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
 
     report = {}
     t0 = time.perf_counter()

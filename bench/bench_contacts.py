@@ -2,7 +2,7 @@
 
 Input: an OpenSim .trc marker file (lab frame, Y up) and its ground-reaction-force .mot file. The
 heel and toe-tip markers of each foot (:data:`FOOT_MARKERS`) play the role of SMPL's ankle and toe
-joints and go through the same detector, ``solvers.contacts.detect_point_contacts`` with
+joints and go through the same detector, ``solvers.retarget.contacts.detect_point_contacts`` with
 ``FOOT_THRESHOLDS``; a foot is predicted in contact where either of its markers is. Ground truth: a
 foot is in contact where its plate's vertical force (the ``<identifier>y`` column) is above
 :data:`FORCE_THRESHOLD_N`, the force linearly interpolated at the TRC frame times. The plate of each
@@ -10,7 +10,8 @@ foot comes from the ``<mot stem>.xml`` ExternalLoads file beside the .mot when t
 applied to ``calcn_r`` / ``calcn_l``), else OpenSim's default names (``ground_force_v`` right,
 ``1_ground_force_v`` left).
 
-Scores (``solvers.contacts.contact_scores``): frame-wise precision / recall / F1 at ±2 frames, per foot
+Scores (``solvers.retarget.contacts.contact_scores``): frame-wise precision / recall / F1 at ±2 frames, per
+foot
 and pooled; also at ±0 frames, and the contact start / end timing errors (each true boundary inside the
 clip against the nearest predicted boundary of the same kind and foot). The speeds are taken relative
 to the ground's velocity, estimated from the feet (``estimate_ground_velocity``): on a treadmill the
@@ -117,7 +118,7 @@ def run(pkg: Any, args: argparse.Namespace) -> dict[str, Any]:
     Raises:
         DoAsIDoError subclasses: bad input or output path, before anything is written.
     """
-    errors, contacts = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.contacts")
+    errors, contacts = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.retarget.contacts")
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     t0 = time.perf_counter()

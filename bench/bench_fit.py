@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from solvers.camera import R_CAM_FROM_BODY
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.motion_fit import WindowProblem, fit_window, initial_translation
-from solvers.skeleton import N_JOINTS, PARENTS
+from solvers.body.camera import R_CAM_FROM_BODY
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.skeleton import N_JOINTS, PARENTS
+from solvers.source.motion_fit import WindowProblem, fit_window, initial_translation
 
 ROOT = Path(__file__).resolve().parent.parent
 CLIP = ROOT.parent / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"
@@ -79,16 +79,16 @@ def synthetic(repeats: int) -> dict[str, Any]:
 
 def real(n_frames: int, cache: Path | None) -> dict[str, Any]:
     """Both solvers on the first window of the real clip, started as ``iter_estimate`` starts it."""
-    from solvers.landmarks import makehuman_correspondence
-    from solvers.makehuman import MakeHumanBody
-    from solvers.motion_estimation import EstimateSettings, Observations, _facing_init, _window_problem
+    from solvers.body.landmarks import makehuman_correspondence
+    from solvers.body.makehuman import MakeHumanBody
+    from solvers.source.motion_estimation import EstimateSettings, Observations, _facing_init, _window_problem
 
     if cache is not None and cache.is_file():
         d = np.load(cache)
         kp, vis, world, lost, fps = d["keypoints"], d["visibility"], d["world"], d["lost"], float(d["fps"])
     else:
-        from solvers.blazepose import BlazePose
-        from solvers.pose_video import read_video, track_video
+        from solvers.source.blazepose import BlazePose
+        from solvers.source.pose_video import read_video, track_video
 
         tr = track_video(read_video(CLIP, max_frames=n_frames), BlazePose.from_models("full"), fps=30.0)
         kp, vis, world, lost, fps = tr.keypoints_2d, tr.visibility, tr.world, tr.lost, tr.fps

@@ -261,7 +261,7 @@ def stage(scene, mesh, model, true_world, joint_names, size, azimuth_deg, camera
         joint_names: the 24 SMPL joint names.
         size: (width, height) pixels.
         azimuth_deg: camera azimuth (:func:`view_direction`).
-        camera_settings: ``solvers.video.blender_camera_settings``.
+        camera_settings: ``solvers.io.video.blender_camera_settings``.
 
     Returns:
         (4, 4) T_world_from_cam, OpenCV camera axes.
@@ -406,7 +406,7 @@ def render_code_digest(cache_key):
     in the file, comments, docstrings and formatting keep the key.
 
     Args:
-        cache_key: the ``solvers.cache_key`` module.
+        cache_key: the ``solvers.io.cache_key`` module.
     """
     found = {}
     for node in ast.parse(Path(__file__).read_text(encoding="utf-8")).body:
@@ -428,7 +428,7 @@ def render_key(cache_key, motion, frames, size, samples, azimuth_deg, t_world_fr
     """The key of a rendered clip: equal keys, equal pixels.
 
     Args:
-        cache_key: the ``solvers.cache_key`` module.
+        cache_key: the ``solvers.io.cache_key`` module.
         motion: the BVH file (hashed by content).
         frames: frames rendered.
         size: (width, height) pixels.
@@ -532,8 +532,8 @@ def ground_truth(body, mocap, kin, skel, path, frames):
     Args:
         body: the ``doasido_addon.body`` module.
         mocap: the ``doasido_addon.mocap`` module.
-        kin: the ``solvers.kinematics`` module.
-        skel: the ``solvers.skeleton`` module.
+        kin: the ``solvers.body.kinematics`` module.
+        skel: the ``solvers.body.skeleton`` module.
         path: the .bvh file.
         frames: frames wanted (the clip may have fewer).
 
@@ -565,11 +565,11 @@ def run(pkg, args, resolution):
     body = _sub(pkg, "doasido_addon.body")
     mocap = _sub(pkg, "doasido_addon.mocap")
     motion_mod = _sub(pkg, "doasido_addon.motion")
-    video_mod = _sub(pkg, "solvers.video")
-    kin = _sub(pkg, "solvers.kinematics")
-    skel = _sub(pkg, "solvers.skeleton")
-    pose_models = _sub(pkg, "solvers.pose_models")
-    cache_key = _sub(pkg, "solvers.cache_key")
+    video_mod = _sub(pkg, "solvers.io.video")
+    kin = _sub(pkg, "solvers.body.kinematics")
+    skel = _sub(pkg, "solvers.body.skeleton")
+    pose_models = _sub(pkg, "solvers.source.pose_models")
+    cache_key = _sub(pkg, "solvers.io.cache_key")
 
     path = Path(args.motion)
     if not path.is_file():

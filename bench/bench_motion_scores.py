@@ -215,7 +215,7 @@ def estimate_world(kin, parents, rest_joints, est, t_world_from_cam):
     """The estimate's SMPL joints mapped into the true world through the two cameras.
 
     Args:
-        kin: the ``solvers.kinematics`` module.
+        kin: the ``solvers.body.kinematics`` module.
         parents: (24,) SMPL parent indices.
         rest_joints: (24, 3) rest joints of the estimate's body, metres, body frame.
         est: the MotionEstimate.
@@ -256,13 +256,14 @@ def _solvers():
 def rescore(npz_path, settings=None):
     """Re-run the motion estimate on a bench's saved track and score it as the bench does; no Blender.
 
-    Rebuilds what ``doasido.estimate_motion`` passes to ``solvers.motion_estimation.estimate_motion``:
+    Rebuilds what ``doasido.estimate_motion`` passes to ``solvers.source.motion_estimation.estimate_motion``:
     the MakeHuman body (``load_assets(None)``, the add-on's default) shaped by the saved ``est_shape``,
     its BlazePose correspondence, the Observations from the saved track, the footage's K and fps.
 
     Args:
         npz_path: a bench-motion ``arrays.npz``.
-        settings: a ``solvers.motion_estimation.EstimateSettings`` (of the ``solvers`` package as imported
+        settings: a ``solvers.source.motion_estimation.EstimateSettings`` (of the ``solvers`` package as
+        imported
             by the caller, or this checkout's); None = the defaults, as the operator uses.
 
     Returns:
@@ -274,7 +275,7 @@ def rescore(npz_path, settings=None):
     """
     sv = _solvers()
     errors = _sub(sv, "errors")
-    me = _sub(sv, "motion_estimation")
+    me = _sub(sv, "source.motion_estimation")
     path = Path(npz_path)
     if not path.is_file():
         raise errors.SolverInputError(f"{path} does not exist: pass a bench-motion arrays.npz")
@@ -285,11 +286,11 @@ def rescore(npz_path, settings=None):
                 f"{path} lacks {', '.join(missing)}: re-run bench-motion to write them"
             )
         a = {k: data[k] for k in data.files}
-    skel = _sub(sv, "skeleton")
-    model = _sub(sv, "makehuman").MakeHumanBody(_sub(sv, "assets").load_assets(None))
+    skel = _sub(sv, "body.skeleton")
+    model = _sub(sv, "body.makehuman").MakeHumanBody(_sub(sv, "body.assets").load_assets(None))
     t0 = time.perf_counter()
     rest = model.rest(a["est_shape"])
-    corr = _sub(sv, "landmarks").makehuman_correspondence(model, rest)
+    corr = _sub(sv, "body.landmarks").makehuman_correspondence(model, rest)
     obs = me.Observations(
         keypoints=a["keypoints_2d"], visibility=a["visibility"], world=a["world_landmarks"],
         valid=~a["lost"], fps=float(a["est_fps"]),
@@ -297,7 +298,7 @@ def rescore(npz_path, settings=None):
     est = me.estimate_motion(obs, corr, rest, a["est_k_matrix"], settings or me.EstimateSettings())
     fit_s = time.perf_counter() - t0
     t_world_from_cam = a["T_world_from_cam"]
-    est_world = estimate_world(_sub(sv, "kinematics"), skel.PARENTS, rest.joints, est, t_world_from_cam)
+    est_world = estimate_world(_sub(sv, "body.kinematics"), skel.PARENTS, rest.joints, est, t_world_from_cam)
     raw = raw_world(a["world_landmarks"], a["keypoints_2d"], a["visibility"], a["k_matrix"], t_world_from_cam)
     out = rounded_scores(
         scores(a["true_joints_world"], est_world, raw, a["visibility"], list(skel.JOINT_NAMES))

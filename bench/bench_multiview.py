@@ -39,17 +39,17 @@ def run(pkg: Any, args: argparse.Namespace, pins_for: Callable[[int], list | Non
         args: the parsed command line.
         pins_for: ``pins_for(n_views)``: the ``--person`` pins, one per view, or None.
     """
-    errors, mvw = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.multiview")
-    pv, bp = _sub(pkg, "solvers.pose_video"), _sub(pkg, "solvers.blazepose")
+    errors, mvw = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.target.multiview")
+    pv, bp = _sub(pkg, "solvers.source.pose_video"), _sub(pkg, "solvers.source.blazepose")
     me, lm, kin = (
-        _sub(pkg, "solvers.motion_estimation"),
-        _sub(pkg, "solvers.landmarks"),
-        _sub(pkg, "solvers.kinematics"),
+        _sub(pkg, "solvers.source.motion_estimation"),
+        _sub(pkg, "solvers.body.landmarks"),
+        _sub(pkg, "solvers.body.kinematics"),
     )
     kj, sk, camera = (
-        _sub(pkg, "solvers.kinematic_jacobian"),
-        _sub(pkg, "solvers.skeleton"),
-        _sub(pkg, "solvers.camera"),
+        _sub(pkg, "solvers.body.kinematic_jacobian"),
+        _sub(pkg, "solvers.body.skeleton"),
+        _sub(pkg, "solvers.body.camera"),
     )
     calib = args.views / "Calib.qca.txt"
     if not calib.is_file():

@@ -18,7 +18,7 @@ Part 2, inpainting with known answers: person-shaped holes cut into real backgro
 the clip's plate, where every pixel was seen, with a 160 px tall person; two 600 px crops with a
 420 px person for the large-hole case) and into procedural textures; PSNR and SSIM in the hole,
 the gradient-energy ratio in the hole (result / truth: < 1 means the fill is blurred, texture lost)
-and the run time, for every :class:`solvers.plate.InpaintMethod` (FSR_BEST only with ``--fsr-best``:
+and the run time, for every :class:`solvers.plate.build.InpaintMethod` (FSR_BEST only with ``--fsr-best``:
 tens of seconds a case).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_plate.py --out DIR`` (``--skip-real`` for part 2 only).
@@ -41,8 +41,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from solvers import plate as pl
-from solvers import video
+from solvers.io import video
+from solvers.plate import build as pl
 
 #: bench/bench_common.py, taken by path (the benches load as single files).
 _COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
@@ -80,13 +80,13 @@ def _ms(samples: list[float]) -> dict[str, float]:
 
 
 def _pose_track(info: video.FootageInfo, out: Path) -> Any:
-    from solvers import blazepose as bp
-    from solvers.cache_key import code_digest, file_digest
-    from solvers.pose_models import model_path
-    from solvers.pose_video import load_pose_track, read_video, track_video
+    from solvers.io.cache_key import code_digest, file_digest
+    from solvers.source import blazepose as bp
+    from solvers.source.pose_models import model_path
+    from solvers.source.pose_video import load_pose_track, read_video, track_video
 
     models = "|".join(file_digest(model_path(n)) for n in ("pose_detection", "pose_landmark_full"))
-    key = f"{info.hash}|full|{code_digest('solvers/pose_video.py')}|{models}"
+    key = f"{info.hash}|full|{code_digest('solvers/source/pose_video.py')}|{models}"
     path = out / "track.npz"
     tr = load_pose_track(path, key)
     if tr is not None:

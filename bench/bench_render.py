@@ -149,7 +149,7 @@ def build_scene(
 
     body = _sub(pkg, "doasido_addon.body")
     comp = _sub(pkg, "doasido_addon.composite")
-    poses = _sub(pkg, "solvers.poses")
+    poses = _sub(pkg, "solvers.body.poses")
     out.mkdir(parents=True, exist_ok=True)
     plates, plate_source = _plate_frames(frames, size, video)
     pdir = out / "plate"

@@ -1,16 +1,18 @@
 """Retargeting benchmark (``batch.py bench-retarget``): our eq. 6 solver against the naive copy, same run.
 
 A BVH goes onto the default MakeHuman body (the source, resampled to 30 fps, body space Y up). Contacts
-are detected on the source (``solvers.contacts.detect_contacts``, foot lock "auto"): feet become "floor"
-constraints (the spot under the scaled source, see ``solvers.retarget.scaled_source_joints``), hands
+are detected on the source (``solvers.retarget.contacts.detect_contacts``, foot lock "auto"): feet become
+"floor"
+constraints (the spot under the scaled source, see ``solvers.retarget.spacetime.scaled_source_joints``), hands
 "fixed" ones at the scaled source position. The motion is retargeted onto a target of another height
-(and shape) by ``solvers.retarget.retarget_motion`` and by ``naive_retarget`` (joint rotations copied,
+(and shape) by ``solvers.retarget.spacetime.retarget_motion`` and by ``naive_retarget`` (joint rotations
+copied,
 root translation scaled by the leg-length ratio), and both are scored against the same constraints:
 
 * ``contact_err_mm``: mean distance of constrained joints from their constraint positions over the
   constrained frames (frame-weighted over all constraints);
 * ``foot_skate_mm_per_frame``: mean horizontal (x, z) motion per frame of each floor-constrained joint
-  during its contact (``solvers.quality.foot_skate``);
+  during its contact (``solvers.quality.measures.foot_skate``);
 * ``bone_len_err_mm``: largest deviation of any bone's length from the target rest's, over all frames;
 * ``angle_dev_deg``: mean rotation angle between the target's and the source's local joint rotations;
 * ``solve_fps``: frames / seconds of ``retarget_motion``; ``scaling_ratio``: time of 3000 frames over
@@ -104,13 +106,13 @@ def score(
 def run(pkg: Any, args: Any) -> dict:
     """The command; returns the report (also printed by batch.py and written to DIR/report.json)."""
     errors = _sub(pkg, "solvers.errors")
-    bvh = _sub(pkg, "solvers.bvh")
-    retarget = _sub(pkg, "solvers.retarget")
-    contacts = _sub(pkg, "solvers.contacts")
-    kin = _sub(pkg, "solvers.kinematics")
-    skel = _sub(pkg, "solvers.skeleton")
-    mh = _sub(pkg, "solvers.makehuman")
-    quality = _sub(pkg, "solvers.quality")
+    bvh = _sub(pkg, "solvers.io.bvh")
+    retarget = _sub(pkg, "solvers.retarget.spacetime")
+    contacts = _sub(pkg, "solvers.retarget.contacts")
+    kin = _sub(pkg, "solvers.body.kinematics")
+    skel = _sub(pkg, "solvers.body.skeleton")
+    mh = _sub(pkg, "solvers.body.makehuman")
+    quality = _sub(pkg, "solvers.quality.measures")
 
     path = Path(args.motion)
     if not path.is_file():

@@ -148,8 +148,8 @@ def render_turnaround(
     import cv2
 
     body = _sub(pkg, "doasido_addon.body")
-    poses = _sub(pkg, "solvers.poses")
-    video_mod = _sub(pkg, "solvers.video")
+    poses = _sub(pkg, "solvers.body.poses")
+    video_mod = _sub(pkg, "solvers.io.video")
     bm = _load_bench_motion()
 
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
@@ -257,9 +257,9 @@ def _scores(
 
     ``oracle``: also bake the build's frames and masks through the true meshes (``texture_*_true_pose``).
     """
-    tex = _sub(pkg, "solvers.texture")
-    ts = _sub(pkg, "solvers.target_shape")
-    raster = _sub(pkg, "solvers.raster")
+    tex = _sub(pkg, "solvers.target.texture")
+    ts = _sub(pkg, "solvers.target.shape")
+    raster = _sub(pkg, "solvers.body.raster")
     body = _sub(pkg, "doasido_addon.body")
     model = body.get_model()
     fit = build.fit
@@ -336,9 +336,9 @@ def run(pkg: Any, args: Any) -> dict:
     import os
 
     errors = _sub(pkg, "solvers.errors")
-    mh = _sub(pkg, "solvers.makehuman")
+    mh = _sub(pkg, "solvers.body.makehuman")
     target = _sub(pkg, "doasido_addon.target")
-    video_mod = _sub(pkg, "solvers.video")
+    video_mod = _sub(pkg, "solvers.io.video")
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     if args.frames < 8:

@@ -198,8 +198,8 @@ def _pins(pkg, raw, n_videos, flag, *, one=False):
     """
     if not raw:
         return None
-    tracking = sub(pkg, "solvers.tracking")
-    max_frame = sub(pkg, "solvers.pose_video").PoseVideoOptions().max_buffer
+    tracking = sub(pkg, "solvers.source.tracking")
+    max_frame = sub(pkg, "solvers.source.pose_video").PoseVideoOptions().max_buffer
     pins = [tracking.parse_pin(text, box=kind == "box", max_frame=max_frame) for kind, text in raw]
     if one and len(pins) > 1:
         raise sub(pkg, "solvers.errors").SolverInputError(f"give {flag} (or {flag}-box) once")
@@ -407,7 +407,11 @@ def cmd_body(pkg, args):
         "blend": str(args.out.resolve()),
         "standing_height_m": round(objs.armature.doasido.standing_height, 5),
         "shape": dict(
-            zip(sub(pkg, "solvers.makehuman").SHAPE_NAMES, (round(float(x), 5) for x in shape), strict=True)
+            zip(
+                sub(pkg, "solvers.body.makehuman").SHAPE_NAMES,
+                (round(float(x), 5) for x in shape),
+                strict=True,
+            )
         ),
         "vertices": len(objs.mesh.data.vertices),
         "bones": len(objs.armature.data.bones),
@@ -429,7 +433,7 @@ def cmd_demo(pkg, args):
 
     render = sub(pkg, "doasido_addon.render")
     body = sub(pkg, "doasido_addon.body")
-    poses = sub(pkg, "solvers.poses")
+    poses = sub(pkg, "solvers.body.poses")
     out_blend, out_png = args.out_dir / "demo.blend", args.out_dir / "demo.png"
     render.check_output(out_blend, overwrite=args.overwrite, suffixes=(".blend",))
     render.check_output(out_png, overwrite=args.overwrite, suffixes=(".png",))
@@ -623,7 +627,7 @@ def cmd_build_target(pkg, args):
         "height_source": fit.height_source,
         "shape": dict(
             zip(
-                sub(pkg, "solvers.makehuman").SHAPE_NAMES,
+                sub(pkg, "solvers.body.makehuman").SHAPE_NAMES,
                 [round(float(v), 4) for v in fit.shape],
                 strict=True,
             )
@@ -653,7 +657,7 @@ def cmd_retarget(pkg, args):
     body = sub(pkg, "doasido_addon.body")
     rt = sub(pkg, "doasido_addon.retarget")
     errors = sub(pkg, "solvers.errors")
-    solver = sub(pkg, "solvers.retarget")
+    solver = sub(pkg, "solvers.retarget.spacetime")
     render.check_not_inputs(
         {"--out": args.out},
         {

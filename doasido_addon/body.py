@@ -16,18 +16,18 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
+from ..solvers.body.skeleton import JOINT_NAMES, PARENTS
 from ..solvers.errors import SceneError
-from ..solvers.skeleton import JOINT_NAMES, PARENTS
 from . import bridge, prefs
 from .props import SHAPE_SLIDERS
 
 # scipy-backed solvers are imported inside the functions that use them, so that enabling the add-on
 # (Blender start-up) stays fast; see BENCHMARKS.md "import to registered".
 
-#: Slider names, in the order of solvers.makehuman.SHAPE_NAMES (a test checks they agree).
+#: Slider names, in the order of solvers.body.makehuman.SHAPE_NAMES (a test checks they agree).
 SHAPE_NAMES = tuple(name for name, _label, _desc in SHAPE_SLIDERS)
 #: Mesh attribute (POINT, FLOAT_VECTOR; metres, body space) holding a body's kept free-form offsets (the
-#: target fit's clothing and hair, solvers.target_offsets). :func:`rebuild_body` adds it to the shaped rest
+#: target fit's clothing and hair, solvers.target.offsets). :func:`rebuild_body` adds it to the shaped rest
 #: vertices, so the shape sliders keep working: the same per-vertex displacement rides on the new shape.
 OFFSETS_ATTRIBUTE = "doasido_offsets"
 
@@ -57,8 +57,8 @@ def get_model(context=None):
     path = bpy.path.abspath(p.body_assets) if p is not None and p.body_assets else ""
     model = _models.get(path)
     if model is None:
-        from ..solvers.assets import load_assets
-        from ..solvers.makehuman import MakeHumanBody
+        from ..solvers.body.assets import load_assets
+        from ..solvers.body.makehuman import MakeHumanBody
 
         model = MakeHumanBody(load_assets(path or None))
         _models[path] = model
@@ -112,7 +112,7 @@ def add_body(context, shape=None, *, name="Body", location=(0.0, 0.0, 0.0), colo
 
     Args:
         context: Blender context.
-        shape: (6,) β (see solvers.makehuman); None for the default human.
+        shape: (6,) β (see solvers.body.makehuman); None for the default human.
         name: base name of the objects.
         location: world position of the point between the soles, metres.
         color: (3,) linear RGB of the skin material.
@@ -253,7 +253,7 @@ def set_height(arm, height_m, context=None):
     """Solve the height macro of a body for a standing height, then rebuild it.
 
     Returns:
-        solvers.makehuman.HeightSolution.
+        solvers.body.makehuman.HeightSolution.
     """
     sol = get_model(context).solve_height(height_m, shape_of(arm))
     set_shape(arm, sol.shape)
@@ -261,8 +261,8 @@ def set_height(arm, height_m, context=None):
 
 
 def apply_motion(arm, motion, *, frame_start=1, action_name=None):
-    """Key a solvers.poses.Motion onto a body armature through the foreach_set bridge; returns the Action."""
-    from ..solvers.kinematics import rotvec_to_quaternion
+    """Key a solvers.body.poses.Motion onto a body armature (foreach_set bridge); returns the Action."""
+    from ..solvers.body.kinematics import rotvec_to_quaternion
 
     quats = rotvec_to_quaternion(motion.pose)
     return bridge.write_motion(

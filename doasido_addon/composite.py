@@ -41,7 +41,7 @@ Verified on bpy 5.0.1:
   ``audio_codec`` 'NONE'.
 
 The numerical helpers (``srgb_to_linear``, :func:`estimate_lighting`, :func:`poisson_blend`) use no bpy;
-they should move to ``solvers/compositing.py`` (cv2 imported lazily, as in ``solvers/video.py``) once
+they should move to ``solvers/compositing.py`` (cv2 imported lazily, as in ``solvers/io/video.py``) once
 this module settles.
 """
 

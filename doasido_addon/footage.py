@@ -1,8 +1,8 @@
-"""Scene set-up from imported source footage (:class:`solvers.video.FootageInfo`).
+"""Scene set-up from imported source footage (:class:`solvers.io.video.FootageInfo`).
 
 The scene gets the footage's frame rate (``render.fps / render.fps_base``, e.g. 30 / 1.001 for 29.97),
 frame range 1..N, render resolution = video resolution at 100 %, and a camera "Source Camera" whose
-intrinsics are :func:`solvers.video.K_from_focal` (lens = the 35 mm-equivalent focal length, a 36 mm
+intrinsics are :func:`solvers.io.video.K_from_focal` (lens = the 35 mm-equivalent focal length, a 36 mm
 sensor on the image's long side, ``sensor_fit`` HORIZONTAL or VERTICAL by aspect, zero shift). The
 decoded JPEG sequence is the camera's background image (scene frame *f* shows file *f*; after the last
 frame it holds the last one) and a MovieClip (``scene.active_clip``, for Blender's tracker).
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import bpy
 
 from ..solvers.errors import FootageError
-from ..solvers.video import FootageInfo, blender_camera_settings, blender_fps
+from ..solvers.io.video import FootageInfo, blender_camera_settings, blender_fps
 
 CAMERA_NAME = "Source Camera"
 #: Where a new Source Camera is placed: metres, world Z up; looking along +Y.
@@ -98,7 +98,7 @@ def setup_scene(scene, info: FootageInfo, *, focal_mm: float | None = None) -> F
     Args:
         scene: the ``bpy.types.Scene``.
         info: the imported footage.
-        focal_mm: 35 mm-equivalent focal length; None for :data:`solvers.video.DEFAULT_FOCAL_MM`.
+        focal_mm: 35 mm-equivalent focal length; None for :data:`solvers.io.video.DEFAULT_FOCAL_MM`.
 
     Returns:
         The camera object, the image sequence and the movie clip.

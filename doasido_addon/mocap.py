@@ -1,6 +1,6 @@
 """Mocap in and out: BVH import onto a doasido body, BVH and FBX export through Blender's exporters.
 
-Import reads and retargets the whole file first (solvers.bvh), and only then touches the scene, so a bad
+Import reads and retargets the whole file first (solvers.io.bvh), and only then touches the scene, so a bad
 file leaves nothing behind. The motion is keyed with body.apply_motion: rotations into the 24 pose bones,
 the root path (metres, body space) into the pelvis location, so root motion is part of the Action.
 
@@ -21,8 +21,8 @@ from pathlib import Path
 import bpy
 import numpy as np
 
+from ..solvers.body.skeleton import JOINT_NAMES
 from ..solvers.errors import OutputError, SceneError, SolverInputError
-from ..solvers.skeleton import JOINT_NAMES
 from . import body, bridge, render
 
 
@@ -34,7 +34,7 @@ class BvhImport:
         armature: the body armature that holds the motion.
         action: the new Action.
         created_body: True when a new body was added.
-        retarget: the solvers.bvh.BvhRetarget (motion, mapping, unit, scale …).
+        retarget: the solvers.io.bvh.BvhRetarget (motion, mapping, unit, scale …).
         frames: number of keyed frames.
         fps: the motion's frame rate.
         root_travel_m: horizontal distance from the first to the last pelvis position, metres.
@@ -81,7 +81,7 @@ def import_bvh(context, filepath, *, arm=None, joint_map=None, fps=None, shape=N
     Raises:
         DoAsIDoError subclasses (bad file, unmapped joints, bad joint map) before anything is created.
     """
-    from ..solvers import bvh
+    from ..solvers.io import bvh
 
     t0 = time.perf_counter()
     if not str(filepath).strip() or str(filepath).strip() in (".", "//"):

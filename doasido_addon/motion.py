@@ -64,7 +64,7 @@ def read_frames(frames_dir, n_frames, cancelled=None, indices=None):
     """
     import cv2
 
-    from ..solvers.video import frame_name
+    from ..solvers.io.video import frame_name
 
     for i in range(n_frames) if indices is None else indices:
         if cancelled is not None and cancelled.is_set():
@@ -80,18 +80,18 @@ def pose_cache_key(footage_hash, pose_model, pin=None):
 
     Args:
         footage_hash: what identifies the frames (the footage's content hash, or a bench's file stamp).
-        pose_model: a ``solvers.blazepose.VARIANTS`` name ("lite", "full", "heavy", "full_flip", ...).
+        pose_model: a ``solvers.source.blazepose.VARIANTS`` name ("lite", "full", "heavy", "full_flip", ...).
         pin: the pin (see :func:`pose_track`), or None.
     """
-    from ..solvers.blazepose import split_variant
-    from ..solvers.cache_key import code_digest, file_digest, library_versions, stable_digest
-    from ..solvers.pose_models import model_path
-    from ..solvers.tracking import pin_tag
+    from ..solvers.io.cache_key import code_digest, file_digest, library_versions, stable_digest
+    from ..solvers.source.blazepose import split_variant
+    from ..solvers.source.pose_models import model_path
+    from ..solvers.source.tracking import pin_tag
 
     libraries = library_versions("onnxruntime", "opencv-contrib-python-headless")
     landmark = f"pose_landmark_{split_variant(pose_model)[0]}"
     models = [file_digest(model_path(n)) for n in ("pose_detection", landmark)]
-    code = stable_digest(code_digest("solvers/pose_video.py"), libraries, models)[:16]
+    code = stable_digest(code_digest("solvers/source/pose_video.py"), libraries, models)[:16]
     return f"{footage_hash}:{pose_model}:{pin_tag(pin)}:v{POSE_CACHE_VERSION}:{code}"
 
 
@@ -105,18 +105,18 @@ def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pi
         footage_hash: the footage's content hash (the cache key).
         fps: frame rate.
         pose_model: "lite", "full" or "heavy".
-        pin: the person to follow: a ``solvers.tracking.Pin`` (a point or a box, image pixels, at a
+        pin: the person to follow: a ``solvers.source.tracking.Pin`` (a point or a box, image pixels, at a
             frame from 0), a ``(frame from 0, x, y)`` tuple, or None (the most persistent large person).
         progress: callable(fraction in [0, 1]) or None.
         cancelled: threading.Event or None; when set, returns None.
 
     Returns:
-        solvers.pose_video.PoseTrack, or None when cancelled.
+        solvers.source.pose_video.PoseTrack, or None when cancelled.
     """
-    from ..solvers.assets import cache_dir
-    from ..solvers.blazepose import BlazePose
-    from ..solvers.pose_video import PoseVideoJob, load_pose_track, prefetch
-    from ..solvers.tracking import as_pin, pin_tag
+    from ..solvers.body.assets import cache_dir
+    from ..solvers.source.blazepose import BlazePose
+    from ..solvers.source.pose_video import PoseVideoJob, load_pose_track, prefetch
+    from ..solvers.source.tracking import as_pin, pin_tag
 
     pinned = as_pin(pin)
     key = pose_cache_key(footage_hash, pose_model, pinned)
@@ -147,7 +147,8 @@ class SourceMotionJob:
         pose_model: BlazePose landmark variant: "lite", "full" or "heavy".
         pin: (frame index from 0, x, y) with x, y in image pixels: follow the person under that point;
             None follows the most persistent large person.
-        fit_shape: estimate one shape for the clip from the track (``solvers.shape_estimation``) instead
+        fit_shape: estimate one shape for the clip from the track (``solvers.source.shape_estimation``)
+        instead
             of using ``shape`` as given (the operator does so when no height is entered).
     """
 
@@ -176,9 +177,9 @@ class SourceMotionJob:
 
     def steps(self):
         """Run, yielding after each frame / window; sets :attr:`result` (or stops early when cancelled)."""
-        from ..solvers.landmarks import makehuman_correspondence
-        from ..solvers.motion_estimation import EstimateSettings, Observations, estimate_motion
-        from ..solvers.video import K_from_focal
+        from ..solvers.body.landmarks import makehuman_correspondence
+        from ..solvers.io.video import K_from_focal
+        from ..solvers.source.motion_estimation import EstimateSettings, Observations, estimate_motion
 
         t0 = time.perf_counter()
         self.stage = "tracking the person"
@@ -190,7 +191,7 @@ class SourceMotionJob:
         self.stage = "fitting the motion"
         model = body.get_model()
         if self.fit_shape:
-            from ..solvers.shape_estimation import estimate_shape
+            from ..solvers.source.shape_estimation import estimate_shape
 
             self.shape_estimate = estimate_shape(
                 model, track.world, track.visibility, ~track.lost, shape0=self.shape
@@ -270,7 +271,7 @@ def apply_source_motion(context, shape, pose, trans, fps, T_world_from_fit, T_wo
     Returns:
         The armature object. On failure the scene keeps its earlier Source body.
     """
-    from ..solvers.poses import Motion
+    from ..solvers.body.poses import Motion
 
     scene = context.scene
     old = bpy.data.objects.get("Source")

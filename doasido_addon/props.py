@@ -53,7 +53,7 @@ TRANSFER_BLEND_MODES = (
 )
 MODEL_ITEMS = (("MAKEHUMAN", "MakeHuman", "MakeHuman hm08 (CC0) with macro shape parameters"),)
 
-#: (name, label, description) of each shape slider; order = solvers.makehuman.SHAPE_NAMES.
+#: (name, label, description) of each shape slider; order = solvers.body.makehuman.SHAPE_NAMES.
 SHAPE_SLIDERS = (
     ("gender", "Gender", "0 female … 1 male"),
     ("age", "Age", "0 = 1 year, 0.1875 = 10, 0.5 = 25, 1 = 90 years"),
@@ -92,7 +92,7 @@ def _shape_prop(name, label, description):
 
 
 def _joint_items(self, context):
-    from ..solvers.skeleton import JOINT_NAMES
+    from ..solvers.body.skeleton import JOINT_NAMES
 
     return [(n, n.replace("_", " ").title(), f"SMPL joint {i}") for i, n in enumerate(JOINT_NAMES)]
 

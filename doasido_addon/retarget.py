@@ -2,7 +2,8 @@
 
 A contact is an Empty (``Object.doasido.role == "CONTACT"``) whose ``Object.doasido.contact`` group says
 which target joint it holds, over which scene frames, how strongly and of what kind. Its world location
-(animated for "moving" contacts) is where that joint must be. The solver (``solvers.retarget``) works in
+(animated for "moving" contacts) is where that joint must be. The solver (``solvers.retarget.spacetime``)
+works in
 the source armature's space; the target armature takes the source's object transform, so the empties'
 world positions map into that space through the source's ``matrix_world``.
 """
@@ -15,8 +16,8 @@ import numpy as np
 from bpy_extras import anim_utils
 from mathutils import Matrix
 
+from ..solvers.body.skeleton import JOINT_NAMES
 from ..solvers.errors import SceneError
-from ..solvers.skeleton import JOINT_NAMES
 from . import body, bridge
 from .mocap import animated_range
 
@@ -96,7 +97,7 @@ def read_motion(arm, frame_start, frame_end):
     Raises:
         SceneError: no Action, or a bone channel is missing.
     """
-    from ..solvers.kinematics import quaternion_to_rotvec
+    from ..solvers.body.kinematics import quaternion_to_rotvec
 
     ad = arm.animation_data
     if ad is None or ad.action is None:
@@ -146,7 +147,7 @@ def constraints_from_empties(scene, source, target, frame_start, frame_end, *, c
         SceneError: naming the empty: no joint, frames outside the motion, or two contacts holding one joint
             at one frame more than ``conflict_m`` apart.
     """
-    from ..solvers.retarget import Constraint
+    from ..solvers.retarget.spacetime import Constraint
 
     bpy.context.view_layer.update()  # new or moved empties: bring matrix_world up to date
     inv = np.linalg.inv(np.array(source.matrix_world))
@@ -234,15 +235,16 @@ def retarget(context, source, target, *, settings=None, grounding=False):
 
     The target's previous retargeted Action (if any) is replaced; the target takes the source's object
     transform. On failure nothing in the scene changes. ``grounding`` (the foot-lock preset) also keeps the
-    feet from sinking below the source's floor level (``solvers.retarget.retarget_grounded``; the floor is
+    feet from sinking below the source's floor level (``solvers.retarget.spacetime.retarget_grounded``; the
+    floor is
     the scaled source's lowest foot joint, level in the body's space).
 
     Raises:
         SceneError: missing motion or bodies that are not doasido bodies.
         SolverInputError: from the solver (bad contacts).
     """
-    from ..solvers.poses import Motion
-    from ..solvers.retarget import retarget_grounded, retarget_motion
+    from ..solvers.body.poses import Motion
+    from ..solvers.retarget.spacetime import retarget_grounded, retarget_motion
 
     t0 = time.perf_counter()
     _check_bodies(source, target)
@@ -299,7 +301,8 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True, level
         target: the target body's armature (the contacts are its).
         mode: foot-lock preset: "auto", "always", "never" or "grounding".
         replace: remove the target's earlier contact empties first.
-        levels: the surfaces the source stands on (``solvers.contacts.support_levels`` on the world foot
+        levels: the surfaces the source stands on (``solvers.retarget.contacts.support_levels`` on the world
+        foot
             joints, frames from the motion's first keyed frame), or None for one floor at z = 0 ("auto":
             estimated). Each level's foot contacts are detected against its own height and kept where
             the contact lies on that level's frames (a man on a box, then on the ground).
@@ -309,10 +312,10 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True, level
     Returns:
         the new empties.
     """
-    from ..solvers.contacts import detect_contacts as detect
-    from ..solvers.kinematics import forward_kinematics
-    from ..solvers.retarget import leg_length, scaled_source_joints
-    from ..solvers.skeleton import PARENTS
+    from ..solvers.body.kinematics import forward_kinematics
+    from ..solvers.body.skeleton import PARENTS
+    from ..solvers.retarget.contacts import detect_contacts as detect
+    from ..solvers.retarget.spacetime import leg_length, scaled_source_joints
 
     _check_bodies(source, target)
     lo, hi = animated_range(source)

@@ -2,8 +2,9 @@
 
 :class:`BuildTargetJob` does the numerical work without bpy (so it can run in a worker thread): decode
 each video into the footage cache, track the person (BlazePose, by identity), fit one body shape to the
-keypoints and silhouettes of all views (``solvers.target_shape``), bake the texture on MakeHuman's UV
-layout from the fitted, posed meshes (``solvers.texture``) and fuse the face region. :func:`apply_target`
+keypoints and silhouettes of all views (``solvers.target.shape``), bake the texture on MakeHuman's UV
+layout from the fitted, posed meshes (``solvers.target.texture``) and fuse the face region.
+:func:`apply_target`
 then builds the Blender side on the main thread: a "Target" body with that shape and an image texture.
 """
 
@@ -33,16 +34,16 @@ class TargetBuild:
     """What :class:`BuildTargetJob` produced.
 
     Attributes:
-        fit: solvers.target_shape.TargetFit.
-        texture: solvers.texture.TextureResult (the body texture, face fused in).
+        fit: solvers.target.shape.TargetFit.
+        texture: solvers.target.texture.TextureResult (the body texture, face fused in).
         face: the face fusion result (before / after enhancement), or None.
-        footage: the decoded videos (solvers.video.FootageInfo), one per view.
+        footage: the decoded videos (solvers.io.video.FootageInfo), one per view.
         tracks: their pose tracks.
         warnings: one-line messages for the user (unseen area filled, short clip, frames or views left
             out by the input checks…).
         timings: seconds per stage.
         face_enhance: the enhanced face was asked for.
-        checks: solvers.target_checks.InputCheck: per view the person's height, masks and identity,
+        checks: solvers.target.checks.InputCheck: per view the person's height, masks and identity,
             and which views and frames were used (``footage`` and ``tracks`` hold the used views only).
     """
 
@@ -77,9 +78,9 @@ class BuildTargetJob:
         face_enhance: also sharpen the fused face (edge-preserving detail enhancement). Off by default: on
             the bench it lowers the face SSIM (BENCHMARKS.md); the registered multi-frame fusion is kept.
         offsets: also fit free-form vertex offsets along the normals to the silhouettes (loose clothing,
-            hair; ``TargetSettings.offsets``, ``solvers.target_offsets``). Off by default; the texture is
+            hair; ``TargetSettings.offsets``, ``solvers.target.offsets``). Off by default; the texture is
             then baked on, and the body built with, the offset mesh.
-        pins: the person to follow in each video (``solvers.tracking.Pin``: a point or a box, image
+        pins: the person to follow in each video (``solvers.source.tracking.Pin``: a point or a box, image
             pixels, at a frame from 0; None in a video follows the most persistent large person), one
             per video, or None for all.
     """
@@ -88,7 +89,7 @@ class BuildTargetJob:
                  texture_size=1024, face_model=None, face_enhance=False, offsets=False,
                  pins=None):  # fmt: skip
         from ..solvers.errors import SolverInputError
-        from ..solvers.video import validate_video_path
+        from ..solvers.io.video import validate_video_path
 
         self.videos = [validate_video_path(v) for v in videos]
         if not self.videos:
@@ -112,7 +113,7 @@ class BuildTargetJob:
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
             )
         if self.face_model is not None:  # a broken model fails now, not after the fit and the bake
-            from ..solvers.texture import check_face_model
+            from ..solvers.target.texture import check_face_model
 
             check_face_model(self.face_model)
         self.pins = [None] * len(self.videos) if pins is None else list(pins)
@@ -120,8 +121,8 @@ class BuildTargetJob:
             raise SolverInputError(
                 f"{len(self.pins)} person pins for {len(self.videos)} videos: give one per video, in order"
             )
-        from ..solvers.tracking import check_pin
-        from ..solvers.video import probe_video
+        from ..solvers.io.video import probe_video
+        from ..solvers.source.tracking import check_pin
 
         for video, pin in zip(self.videos, self.pins, strict=True):  # a pin outside its video: now
             if pin is not None:
@@ -135,7 +136,7 @@ class BuildTargetJob:
 
     # ------------------------------------------------------------------------------------ stages
     def _decode(self, share):
-        from ..solvers.video import FootageImport
+        from ..solvers.io.video import FootageImport
 
         infos = []
         for i, v in enumerate(self.videos):
@@ -178,7 +179,7 @@ class BuildTargetJob:
         return tracks
 
     def _check(self, infos, tracks):
-        """The input checks (``solvers.target_checks``) before anything is fitted or built.
+        """The input checks (``solvers.target.checks``) before anything is fitted or built.
 
         Returns:
             (infos, tracks) of the views used, the tracks with the frames left out marked lost and their
@@ -186,7 +187,7 @@ class BuildTargetJob:
         """
         from dataclasses import replace
 
-        from ..solvers.target_checks import ViewInput, check_views
+        from ..solvers.target.checks import ViewInput, check_views
 
         inputs = []
         for info, t in zip(infos, tracks, strict=True):
@@ -216,8 +217,8 @@ class BuildTargetJob:
         import cv2
 
         from ..solvers.errors import FootageError
-        from ..solvers.target_checks import appearance_descriptor
-        from ..solvers.video import frame_name
+        from ..solvers.io.video import frame_name
+        from ..solvers.target.checks import appearance_descriptor
 
         h, w = track.masks.shape[1:]
         reduce = max(r for r in (1, 2, 4, 8) if r <= 1.0 / track.mask_scale + 1e-6)
@@ -292,11 +293,11 @@ class BuildTargetJob:
     def _cameras(self, infos):
         """Per view: (K, distortion or None, T_cam_from_world in metres or None)."""
         from ..solvers.errors import SolverInputError
-        from ..solvers.video import K_from_focal
+        from ..solvers.io.video import K_from_focal
 
         if self.calibration is None:
             return [(K_from_focal(i.width, i.height, self.focal_mm), None, None) for i in infos]
-        from ..solvers.multiview import parse_qca
+        from ..solvers.target.multiview import parse_qca
 
         cams = parse_qca(self.calibration)
         if len(cams) != len(self.videos):
@@ -325,8 +326,8 @@ class BuildTargetJob:
     def _fit(self, infos, tracks):
         from dataclasses import replace
 
-        from ..solvers.multiview import undistort_pixels
-        from ..solvers.target_shape import TargetSettings, TargetView, fit_target_shape
+        from ..solvers.target.multiview import undistort_pixels
+        from ..solvers.target.shape import TargetSettings, TargetView, fit_target_shape
 
         self._cams = self._cameras(infos)
         views = []
@@ -343,8 +344,8 @@ class BuildTargetJob:
     def _bake(self, infos, tracks, fit, views):
         import cv2
 
-        from ..solvers.target_checks import unseen_warning
-        from ..solvers.texture import Observation, bake_texture, fuse_face, makehuman_uv_layout
+        from ..solvers.target.checks import unseen_warning
+        from ..solvers.target.texture import Observation, bake_texture, fuse_face, makehuman_uv_layout
 
         model = body.get_model()
         rest = body.offset_rest(model.rest(fit.shape), fit.offsets)  # the free-form offsets, when fitted

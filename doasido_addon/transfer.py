@@ -27,7 +27,7 @@ heavy numerical work of the estimate, target, plate and quality stages runs in a
 the generator yields, so the UI (a timer-driven modal operator) stays responsive and Esc cancels
 between steps. ``batch.py transfer`` simply drains it.
 
-Caches live under ``solvers.assets.cache_dir()/transfer`` (the plates under ``.../plates``).
+Caches live under ``solvers.body.assets.cache_dir()/transfer`` (the plates under ``.../plates``).
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class TransferSettings:
         source_focal_mm: 35 mm-equivalent focal length of the source camera, or None (the import default).
         frames: render only the first N scene frames (None: all).
         quality: compute the quality report's image measures (pose model on every output frame).
-        source_pin: the person to follow in the source video (``solvers.tracking.Pin``, image pixels,
+        source_pin: the person to follow in the source video (``solvers.source.tracking.Pin``, image pixels,
             frame from 0), or None for the most persistent large person.
         target_pins: one Pin (or None) per target video, or None to follow the largest person in each.
     """
@@ -195,7 +195,7 @@ class TransferOutputs:
 
 def transfer_cache_dir():
     """``cache_dir()/transfer``."""
-    from ..solvers.assets import cache_dir
+    from ..solvers.body.assets import cache_dir
 
     return cache_dir() / "transfer"
 
@@ -294,8 +294,8 @@ def _check_pins_in_videos(pairs):
     Raises:
         SolverInputError: a pin outside its video, naming both.
     """
-    from ..solvers.tracking import check_pin
-    from ..solvers.video import probe_video
+    from ..solvers.io.video import probe_video
+    from ..solvers.source.tracking import check_pin
 
     for video, pin in pairs:
         if pin is not None:
@@ -331,7 +331,7 @@ class TransferJob:
     """
 
     def __init__(self, source, targets, settings=None, outputs=None, *, reuse_scene=False):
-        from ..solvers.video import validate_video_path
+        from ..solvers.io.video import validate_video_path
 
         self.settings = settings or TransferSettings()
         self.settings.check()
@@ -480,7 +480,7 @@ class TransferJob:
 
     # ----------------------------------------------------------------------------------- stages
     def _import(self, context, st):
-        from ..solvers.video import FootageImport
+        from ..solvers.io.video import FootageImport
         from .footage import setup_scene
 
         scene = context.scene
@@ -513,8 +513,8 @@ class TransferJob:
         )
 
     def _source_key(self, ref):
-        from ..solvers.cache_key import quantised
-        from ..solvers.tracking import pin_tag
+        from ..solvers.io.cache_key import quantised
+        from ..solvers.source.tracking import pin_tag
 
         return key_digest(
             "estimate", CACHE_VERSION, ref.hash, int(quantised(ref.focal_mm, 1e-4)), self.settings.pose_model,
@@ -596,9 +596,9 @@ class TransferJob:
         """Find the surfaces the source stands on; put the lowest at z = 0 (Source body and camera moved)."""
         from mathutils import Matrix
 
-        from ..solvers.contacts import FOOT_JOINTS, support_levels
-        from ..solvers.kinematics import forward_kinematics
-        from ..solvers.skeleton import PARENTS, joint_index
+        from ..solvers.body.kinematics import forward_kinematics
+        from ..solvers.body.skeleton import PARENTS, joint_index
+        from ..solvers.retarget.contacts import FOOT_JOINTS, support_levels
         from .mocap import animated_range
         from .retarget import read_motion
 
@@ -627,7 +627,7 @@ class TransferJob:
         self.ground_shift_m = dz
 
     def _source_numbers(self, ref, rec):
-        from ..solvers.tracking import describe_pin
+        from ..solvers.source.tracking import describe_pin
 
         n = int(self.track.lost.shape[0])
         who = self.track.person_box()
@@ -662,8 +662,8 @@ class TransferJob:
 
     def _target_key(self):
         s = self.settings
-        from ..solvers.cache_key import file_digest, quantised
-        from ..solvers.tracking import pin_tag
+        from ..solvers.io.cache_key import file_digest, quantised
+        from ..solvers.source.tracking import pin_tag
 
         calib = None if s.calibration is None else file_digest(s.calibration)
         pins = [pin_tag(p) for p in (s.target_pins or [None] * len(self.targets))]
@@ -814,7 +814,7 @@ class TransferJob:
         yield self.progress
 
     def _plate(self, context, st):
-        from ..solvers.plate import PlateOptions, PlateSequenceJob, actor_masks
+        from ..solvers.plate.build import PlateOptions, PlateSequenceJob, actor_masks
 
         info = self.footage
         # The plate at the render's size (the compositor then shows it pixel for pixel): a 4K clip
@@ -856,8 +856,8 @@ class TransferJob:
         (W, H) is the plate's size, the render's (:func:`render_size`); the silhouettes are rendered at
         a quarter of the footage's size, or at the plate's when that is smaller.
         """
-        from ..solvers.plate import BodySilhouettes
-        from ..solvers.video import K_from_focal
+        from ..solvers.io.video import K_from_focal
+        from ..solvers.plate.build import BodySilhouettes
         from .mocap import animated_range
         from .retarget import read_motion
 
@@ -944,7 +944,7 @@ class TransferJob:
 
     def _frame_keys(self, context, frames):
         """Per scene frame: a digest of everything that changes its picture."""
-        from ..solvers.cache_key import quantised
+        from ..solvers.io.cache_key import quantised
 
         scene = context.scene
         tgt = self.target_arm
@@ -1130,9 +1130,14 @@ class TransferJob:
     def _quality_numbers(self):
         import cv2
 
-        from ..solvers.blazepose import BlazePose
-        from ..solvers.quality import limb_agreement, output_pose_pass, rescale_pixels, ssim_consecutive
-        from ..solvers.tracking import Pin, describe_pin
+        from ..solvers.quality.measures import (
+            limb_agreement,
+            output_pose_pass,
+            rescale_pixels,
+            ssim_consecutive,
+        )
+        from ..solvers.source.blazepose import BlazePose
+        from ..solvers.source.tracking import Pin, describe_pin
 
         def frames():
             for p in self.frame_pngs:
@@ -1187,9 +1192,9 @@ class TransferJob:
         }
 
     def _motion_numbers(self, context):
-        from ..solvers.kinematics import forward_kinematics
-        from ..solvers.quality import foot_skate
-        from ..solvers.skeleton import JOINT_NAMES, PARENTS
+        from ..solvers.body.kinematics import forward_kinematics
+        from ..solvers.body.skeleton import JOINT_NAMES, PARENTS
+        from ..solvers.quality.measures import foot_skate
 
         res = self.run.result
         model = body.get_model(context)
@@ -1352,7 +1357,7 @@ def store_limb_agreement(scene, report):
 
 def _person_height_px(track):
     """Median over tracked frames of the keypoints' vertical extent, image pixels (0 if never tracked)."""
-    from ..solvers.target_checks import person_height_px
+    from ..solvers.target.checks import person_height_px
 
     return round(person_height_px(track.keypoints_2d, track.visibility, ~np.asarray(track.lost)), 1)
 
@@ -1506,7 +1511,7 @@ def encode_mp4(pngs, fps, out_mp4, *, overwrite=False, crf="HIGH", preset="GOOD"
     """
     import cv2
 
-    from ..solvers.video import blender_fps
+    from ..solvers.io.video import blender_fps
     from . import composite
     from .render import check_output
 

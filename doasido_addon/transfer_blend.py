@@ -92,7 +92,7 @@ def save_self_contained(scene, blend, footage, *, overwrite=False):
     Args:
         scene: the transfer's scene.
         blend: the .blend path.
-        footage: the source's ``solvers.video.FootageInfo``.
+        footage: the source's ``solvers.io.video.FootageInfo``.
         overwrite: replace earlier ``<name>_plate`` / ``<name>_footage`` folders.
 
     Raises:

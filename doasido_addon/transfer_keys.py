@@ -1,6 +1,6 @@
 """The transfer's cache keys: what each cached stage's result depends on (issue #12).
 
-A key is :func:`solvers.cache_key.stable_digest` of its parts: never a float's ``repr``; measured values
+A key is :func:`solvers.io.cache_key.stable_digest` of its parts: never a float's ``repr``; measured values
 are quantised to integers first (:func:`levels_key`, :func:`lighting_key`, :func:`scene_objects_key`),
 so last-bit differences between machines and −0.0 against 0.0 do not change it; and it covers the code
 (each stage's modules and all they import), the model and body files and the library versions.
@@ -14,7 +14,7 @@ import numpy as np
 
 from . import body
 
-#: The code each cached stage's result depends on: these modules and, through ``solvers.cache_key``,
+#: The code each cached stage's result depends on: these modules and, through ``solvers.io.cache_key``,
 #: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
 #: stale estimate). The render also hashes ``transfer.py`` alone (its stage code lives there).
 STAGE_CODE = {
@@ -30,15 +30,15 @@ SUPPORT_KEY = "doasido_transfer_support"
 
 
 def key_digest(*parts):
-    """The canonical, machine-independent digest of a cache key's parts (``solvers.cache_key``)."""
-    from ..solvers.cache_key import stable_digest
+    """The canonical, machine-independent digest of a cache key's parts (``solvers.io.cache_key``)."""
+    from ..solvers.io.cache_key import stable_digest
 
     return stable_digest(*parts)
 
 
 def stage_code_digest(stage):
     """Digest of the code (and library versions) a cached stage's result depends on."""
-    from ..solvers.cache_key import code_digest, library_versions
+    from ..solvers.io.cache_key import code_digest, library_versions
 
     if stage not in _CODE_DIGESTS:
         shallow = ("doasido_addon/transfer.py",) if stage == "render" else ()
@@ -50,10 +50,10 @@ def stage_code_digest(stage):
 
 def model_files_digest(pose_model):
     """Digest of the data files the pose pass and the body depend on (ONNX models, body asset)."""
-    from ..solvers.assets import default_asset_path
-    from ..solvers.blazepose import split_variant
-    from ..solvers.cache_key import file_digest
-    from ..solvers.pose_models import model_path
+    from ..solvers.body.assets import default_asset_path
+    from ..solvers.io.cache_key import file_digest
+    from ..solvers.source.blazepose import split_variant
+    from ..solvers.source.pose_models import model_path
 
     names = ("pose_detection", f"pose_landmark_{split_variant(pose_model)[0]}")
     return key_digest([file_digest(model_path(n)) for n in names], file_digest(default_asset_path()))[:24]
@@ -64,7 +64,7 @@ def levels_key(levels):
 
     Integers, never ``repr`` of a float: a level at -0.00001 m and one at 0.0 m are the same picture.
     """
-    from ..solvers.cache_key import quantised
+    from ..solvers.io.cache_key import quantised
 
     return [
         (int(quantised(lv.height, 1e-4)), quantised(lv.lo, 1e-3), quantised(lv.hi, 1e-3),
@@ -84,7 +84,7 @@ def scene_objects_key(scene):
     vertex count and coordinates; doasido bodies, contact empties and the compositor's floor, sun and
     support catchers are keyed elsewhere or hidden.
     """
-    from ..solvers.cache_key import quantised
+    from ..solvers.io.cache_key import quantised
     from .composite import OWNER_KEY
 
     parts = []
@@ -106,7 +106,7 @@ def scene_objects_key(scene):
 
 def lighting_key(est):
     """A :class:`~.composite.LightingEstimate` as integer key parts (1e-6 steps), or None."""
-    from ..solvers.cache_key import quantised
+    from ..solvers.io.cache_key import quantised
 
     if est is None:
         return None

@@ -7,8 +7,8 @@ from bpy.props import EnumProperty, IntProperty
 from .. import ids
 from ..doasido_addon import bridge, retarget
 from ..doasido_addon.props import CONTACT_KINDS
+from ..solvers.body.skeleton import JOINT_NAMES
 from ..solvers.errors import DoAsIDoError
-from ..solvers.skeleton import JOINT_NAMES
 from ._retarget_common import target_body
 
 

@@ -29,7 +29,7 @@ class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
         """Write the keys and set the scene's frame range."""
         arm = body.body_of(context.active_object)
         scene = context.scene
-        from ..solvers.poses import demo_motion
+        from ..solvers.body.poses import demo_motion
 
         try:
             motion = demo_motion(self.frames, fps=scene.render.fps / scene.render.fps_base)

@@ -9,8 +9,8 @@ from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
 from ..doasido_addon import footage
-from ..solvers import video
 from ..solvers.errors import DoAsIDoError, FootageError
+from ..solvers.io import video
 
 #: Work done per timer tick in the UI (seconds), so the interface stays responsive.
 _TICK_BUDGET_S = 0.05

@@ -22,7 +22,7 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
 
     def execute(self, context):
         """Read, solve, write; report the numbers."""
-        from ..solvers.retarget import RetargetSettings, RetargetWeights
+        from ..solvers.retarget.spacetime import RetargetSettings, RetargetWeights
 
         d = context.scene.doasido
         try:

@@ -6,7 +6,7 @@ Steps (each one skipped when already done):
    (``pip download --require-hashes``, cp311 manylinux x86_64). Wheels already there with a locked hash
    are kept; other ``*.whl`` files in ./wheels/ are removed.
 2. Check that ``wheels`` in blender_manifest.toml lists exactly the files in ./wheels/.
-3. Generate data/makehuman_hm08.npz (``python -m solvers.assets``) when it is missing.
+3. Generate data/makehuman_hm08.npz (``python -m solvers.body.assets``) when it is missing.
 4. Validate and build with Blender's own CLI, ``bpy/<ver>/scripts/addons_core/bl_pkg/cli/blender_ext.py``
    from the bpy wheel, with ``--split-platforms``; then check the zip's listing.
 
@@ -237,8 +237,8 @@ def ensure_asset() -> None:
     """Step 3: generate the MakeHuman body data when it is missing."""
     if (ROOT / ASSET).exists():
         return
-    print(f"build_extension: generating {ASSET} (python -m solvers.assets)")
-    cmd = [sys.executable, "-m", "solvers.assets", "--out", str(ASSET)]
+    print(f"build_extension: generating {ASSET} (python -m solvers.body.assets)")
+    cmd = [sys.executable, "-m", "solvers.body.assets", "--out", str(ASSET)]
     proc = subprocess.run(cmd, cwd=ROOT, check=False)
     if proc.returncode != 0 or not (ROOT / ASSET).exists():
         raise BuildError(f"{' '.join(cmd)} failed ({proc.returncode}); try: make assets")

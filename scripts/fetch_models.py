@@ -126,7 +126,7 @@ def sha256_file(path: Path) -> str:
 
 
 def default_cache() -> Path:
-    """The download cache, ``$XDG_CACHE_HOME/doasido/downloads`` (as solvers.assets.cache_dir())."""
+    """The download cache, ``$XDG_CACHE_HOME/doasido/downloads`` (as solvers.body.assets.cache_dir())."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "doasido" / "downloads"
 

@@ -1,8 +1,13 @@
-"""doasido's numerical core: body models, kinematics and (later) estimation and retargeting solvers.
+"""doasido's numerical core, one subpackage per pipeline stage.
+
+``body`` (skeleton, kinematics, body models, camera), ``io`` (footage, BVH, cache keys), ``source``
+(BlazePose, tracking, eq. 1 and eq. 3), ``target`` (the target character), ``retarget`` (contacts,
+eq. 4–6), ``plate`` (actor removal), ``quality`` (measures on frames); ``errors`` is the one exception
+family. Each subpackage's docstring says what it owns.
 
 No bpy, mathutils, bmesh or gpu here (a ruff TID251 rule enforces it). Only numpy, scipy, opencv,
-onnxruntime and trimesh. Modules use internal relative imports only, so this package imports both as
-``bl_ext.user_default.doasido.solvers`` inside Blender and as plain ``solvers`` under pytest.
+onnxruntime and trimesh. Relative imports never climb above solvers/, so this package imports both
+as ``bl_ext.user_default.doasido.solvers`` inside Blender and as plain ``solvers`` under pytest.
 
 Conventions used throughout:
     * Body space: right-handed, metres, Y up, the body faces +Z, the character's left is +X (SMPL's).

@@ -21,7 +21,7 @@ _load = runpy.run_path(str(REPO_ROOT / "doasido_addon" / "batch.py"))["load_chec
 def doasido():
     """The registered add-on package (skips if the MakeHuman body data is not available)."""
     pkg = _load()
-    from doasido.solvers.assets import default_asset_path
+    from doasido.solvers.body.assets import default_asset_path
     from doasido.solvers.errors import ModelFileError
 
     try:
@@ -55,7 +55,7 @@ def factory_reset(doasido):
 def pose_models(doasido):
     """Skips the test when the BlazePose models are not installed ('make models')."""
     from doasido.solvers.errors import ModelFileError
-    from doasido.solvers.pose_models import model_path
+    from doasido.solvers.source.pose_models import model_path
 
     try:
         model_path("pose_detection")
@@ -108,8 +108,8 @@ def bench_module(name):
 def _render_clip(out_dir, motion, n):
     """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
     from doasido.doasido_addon import body
-    from doasido.solvers import video
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
+    from doasido.solvers.io import video
 
     bm = bench_module("bench_motion")
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
@@ -133,7 +133,7 @@ def _render_clip(out_dir, motion, n):
 @pytest.fixture(scope="session")
 def clips(doasido, pose_models, tmp_path_factory, _cache_root):
     """(source clip, target clip): the demo motion, and an A-pose turnaround; rendered once per session."""
-    from doasido.solvers import poses
+    from doasido.solvers.body import poses
 
     root = tmp_path_factory.mktemp("transfer clips")
     with pytest.MonkeyPatch.context() as mp:

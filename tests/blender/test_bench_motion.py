@@ -46,8 +46,8 @@ def run(*args, cwd=None):
 def write_bvh(path, n=8, fps=30.0):
     """A short SMPL-named BVH (centimetres): arms down, a small step, the root moving 0.3 m along +X."""
     from doasido.doasido_addon import body
-    from doasido.solvers import bvh
-    from doasido.solvers.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.io import bvh
     from scipy.spatial.transform import Rotation
 
     rest = body.get_model().rest(None).joints

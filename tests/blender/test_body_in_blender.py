@@ -24,7 +24,7 @@ def _world_min_z(mesh):
 
 def test_add_body_builds_skinned_mesh_and_smpl_armature(doasido, model):
     from doasido.doasido_addon import bridge
-    from doasido.solvers.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
 
     arm, mesh = _add(height=1.8, gender=1.0)
     rest = model.rest(doasido.doasido_addon.body.shape_of(arm))
@@ -53,8 +53,8 @@ def test_add_body_builds_skinned_mesh_and_smpl_armature(doasido, model):
 def test_blender_deformation_matches_numpy_fk_and_lbs(doasido, model):
     """The issue's acceptance test: Blender-evaluated joints and vertices vs our numpy FK/LBS, 1e-5 m."""
     from doasido.doasido_addon import body, bridge
-    from doasido.solvers.poses import Motion
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.poses import Motion
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     arm, mesh = _add(height=1.7, gender=0.3)
     rng = np.random.default_rng(2024)
@@ -74,8 +74,8 @@ def test_blender_deformation_matches_numpy_fk_and_lbs(doasido, model):
 
 def test_shape_sliders_rebuild_mesh_and_skeleton_in_place(doasido, model):
     from doasido.doasido_addon import body, bridge
-    from doasido.solvers.poses import demo_motion
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.poses import demo_motion
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     arm, mesh = _add(height=0.0)
     me_name, n_objects = mesh.data.name, len(bpy.data.objects)
@@ -148,8 +148,8 @@ def test_demo_motion_is_written_as_a_layered_action(doasido):
 
 def test_write_motion_rejects_bad_arrays(doasido):
     from doasido.doasido_addon import bridge
+    from doasido.solvers.body.skeleton import JOINT_NAMES
     from doasido.solvers.errors import SolverInputError
-    from doasido.solvers.skeleton import JOINT_NAMES
 
     arm, _mesh = _add()
     n_actions = len(bpy.data.actions)
@@ -215,6 +215,6 @@ def test_registration_is_reversible(doasido):
 
 def test_slider_names_follow_the_solver_shape_order(doasido):
     from doasido.doasido_addon import body
-    from doasido.solvers.makehuman import SHAPE_NAMES
+    from doasido.solvers.body.makehuman import SHAPE_NAMES
 
     assert body.SHAPE_NAMES == SHAPE_NAMES

@@ -89,8 +89,8 @@ SHIRTS = {"A": ((0, 0, 200), (160, 40, 20)), "B": ((40, 180, 40), (120, 120, 120
 def _synthetic_view(folder, n, height_px, people="A" * 60):
     """Frames on disk and a PoseTrack of an upright person ``height_px`` tall; people[f] names who is seen."""
     import cv2
-    from doasido.solvers.pose_video import PoseTimings, PoseTrack
-    from doasido.solvers.video import frame_name
+    from doasido.solvers.io.video import frame_name
+    from doasido.solvers.source.pose_video import PoseTimings, PoseTrack
 
     folder.mkdir(parents=True)
     rng = np.random.default_rng(len(str(folder)))
@@ -154,7 +154,7 @@ def _synthetic_job(tmp_path, monkeypatch, views, calibration=None):
 def test_another_person_and_a_tiny_view_are_left_out_before_the_fit(doasido, tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from doasido.solvers import multiview
+    from doasido.solvers.target import multiview
 
     calib = tmp_path / "Calib.qca.txt"
     calib.write_text("<qca/>")

@@ -23,7 +23,7 @@ def test_estimate_motion_on_real_footage(doasido, pose_models, tmp_path):
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
     import cv2
     from doasido.doasido_addon import bridge
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     # The first 12 frames, re-encoded (a short clip keeps the test fast).
     cap = cv2.VideoCapture(str(CLIP))

@@ -49,7 +49,7 @@ def _project_blender(scene, cam_ob, p_world):
 
 
 def _check_camera_matches_k(scene, cam_ob, width, height, focal_mm):
-    from doasido.solvers.video import K_from_focal
+    from doasido.solvers.io.video import K_from_focal
 
     k = K_from_focal(width, height, focal_mm)
     rng = np.random.default_rng(0)

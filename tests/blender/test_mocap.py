@@ -26,9 +26,9 @@ def _walk(seed=0, n=N_FRAMES):
 
 def write_bvh(path, rest, pose, trans, *, names=None, units_per_m=100.0, fps=30.0):
     """A BVH of our skeleton (Euler ZXY channels), in centimetres by default."""
-    from doasido.solvers import bvh
-    from doasido.solvers.kinematics import forward_kinematics
-    from doasido.solvers.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.body.kinematics import forward_kinematics
+    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.io import bvh
     from scipy.spatial.transform import Rotation
 
     fk = forward_kinematics(PARENTS, rest, pose, trans)
@@ -64,8 +64,8 @@ def _import(path, **kw):
 
 def _bvh_joints(path):
     """Joint positions of a BVH file by our parser, SMPL order, (F, 24, 3) in the file's units."""
-    from doasido.solvers import bvh
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
+    from doasido.solvers.io import bvh
 
     clip = bvh.read_bvh(path)
     return bvh.bvh_forward_kinematics(clip).positions[:, [clip.index(n) for n in JOINT_NAMES]], clip
@@ -73,7 +73,7 @@ def _bvh_joints(path):
 
 def test_import_bvh_adds_a_body_and_keys_rotations_and_root_motion(doasido, model, tmp_path):
     from doasido.doasido_addon import bridge
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk()
     ref = write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
@@ -92,8 +92,8 @@ def test_import_bvh_adds_a_body_and_keys_rotations_and_root_motion(doasido, mode
 
 def test_import_reuses_the_selected_body_and_its_skeleton(doasido, model, tmp_path):
     from doasido.doasido_addon import body, bridge
-    from doasido.solvers.kinematics import forward_kinematics
-    from doasido.solvers.skeleton import JOINT_NAMES, PARENTS
+    from doasido.solvers.body.kinematics import forward_kinematics
+    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
 
     assert bpy.ops.doasido.add_body(height=1.85, gender=1.0) == {"FINISHED"}
     tall = bpy.context.view_layer.objects.active
@@ -118,7 +118,7 @@ def test_import_reuses_the_selected_body_and_its_skeleton(doasido, model, tmp_pa
 
 
 def test_import_errors_are_one_line_and_leave_nothing(doasido, model, tmp_path):
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk(n=4)
     write_bvh(tmp_path / "ok.bvh", model.rest().joints, pose, trans)
@@ -138,9 +138,9 @@ def test_import_errors_are_one_line_and_leave_nothing(doasido, model, tmp_path):
 
 def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, tmp_path):
     from doasido.doasido_addon import bridge
-    from doasido.solvers import bvh
-    from doasido.solvers.kinematics import rotvec_to_matrix
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.kinematics import rotvec_to_matrix
+    from doasido.solvers.body.skeleton import JOINT_NAMES
+    from doasido.solvers.io import bvh
 
     pose, trans = _walk(seed=2)
     write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
@@ -166,7 +166,7 @@ def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, t
 
 def test_export_fbx_and_reimport(doasido, model, tmp_path):
     from doasido.doasido_addon import bridge
-    from doasido.solvers.skeleton import JOINT_NAMES
+    from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk(seed=3)
     write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)

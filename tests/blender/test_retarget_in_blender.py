@@ -8,7 +8,7 @@ bpy = pytest.importorskip("bpy")
 
 def _bodies(doasido):
     from doasido.doasido_addon import body
-    from doasido.solvers.poses import demo_motion
+    from doasido.solvers.body.poses import demo_motion
 
     ctx = bpy.context
     model = body.get_model(ctx)
@@ -137,7 +137,7 @@ def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, se
     elif setup == "one_frame":
         from bpy_extras import anim_utils
         from doasido.doasido_addon import body
-        from doasido.solvers.poses import demo_motion
+        from doasido.solvers.body.poses import demo_motion
 
         body.apply_motion(src, demo_motion(2), frame_start=1)  # then drop frame 2: a one-frame motion
         ad = src.animation_data
@@ -152,10 +152,10 @@ def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, se
 def test_contacts_per_support_level_plant_the_feet_on_the_box_and_the_ground(doasido):
     """The demo motion played on a 1 m box for its first half, on the ground after: feet found on both."""
     from doasido.doasido_addon import body, retarget
-    from doasido.solvers.contacts import FOOT_JOINTS, support_levels
-    from doasido.solvers.kinematics import forward_kinematics
-    from doasido.solvers.poses import Motion, demo_motion
-    from doasido.solvers.skeleton import PARENTS, joint_index
+    from doasido.solvers.body.kinematics import forward_kinematics
+    from doasido.solvers.body.poses import Motion, demo_motion
+    from doasido.solvers.body.skeleton import PARENTS, joint_index
+    from doasido.solvers.retarget.contacts import FOOT_JOINTS, support_levels
 
     ctx = bpy.context
     model = body.get_model(ctx)

@@ -70,12 +70,14 @@ def test_render_key_parts_of_a_floor_at_minus_zero_and_zero_are_equal(doasido):
 def test_every_stage_key_covers_the_code_it_runs(doasido):
     """Regression for #12.2: landmarks, kinematics and camera were missing from the estimate's key."""
     from doasido.doasido_addon import transfer_keys as tk
-    from doasido.solvers.cache_key import module_closure
+    from doasido.solvers.io.cache_key import module_closure
 
     est = set(module_closure(tk.STAGE_CODE["estimate"]))
-    assert {"solvers/landmarks.py", "solvers/kinematics.py", "solvers/camera.py"} <= est
-    assert {"solvers/target_shape.py", "solvers/texture.py"} <= set(module_closure(tk.STAGE_CODE["target"]))
-    assert {"doasido_addon/composite.py", "solvers/makehuman.py"} <= set(
+    assert {"solvers/body/landmarks.py", "solvers/body/kinematics.py", "solvers/body/camera.py"} <= est
+    assert {"solvers/target/shape.py", "solvers/target/texture.py"} <= set(
+        module_closure(tk.STAGE_CODE["target"])
+    )
+    assert {"doasido_addon/composite.py", "solvers/body/makehuman.py"} <= set(
         module_closure(tk.STAGE_CODE["render"])
     )
     assert len({tk.stage_code_digest(s) for s in tk.STAGE_CODE}) == len(tk.STAGE_CODE)
@@ -349,7 +351,7 @@ def test_a_pin_on_nobody_says_so_and_a_pin_outside_the_video_is_refused(
 ):
     from doasido.doasido_addon import target
     from doasido.solvers.errors import SolverInputError, TrackingError
-    from doasido.solvers.tracking import Pin
+    from doasido.solvers.source.tracking import Pin
 
     source, clip = clips
     job = target.BuildTargetJob([clip], pins=[Pin(0, point=(3.0, 3.0))])  # the corner: nobody there

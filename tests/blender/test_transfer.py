@@ -40,7 +40,7 @@ def _settings(tf, **kw):
 
 def _check_limb_agreement(report, n_frames):
     """The report's limb agreement (#13.1): its five keys, None or a number in range, all 8 limbs."""
-    from doasido.solvers.quality import LIMB_NAMES
+    from doasido.solvers.quality.measures import LIMB_NAMES
 
     la = report["limb_agreement"]
     assert set(la) == {"visible_median_deg", "occluded_median_deg", "frames_with_limb_over_45deg",
@@ -609,7 +609,7 @@ def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
     from types import SimpleNamespace
 
     from doasido.doasido_addon import transfer as tf
-    from doasido.solvers import plate
+    from doasido.solvers.plate import build as plate
 
     moving = "the camera moves (40 px over the clip): the background plate will smear; use a tripod"
     seq = SimpleNamespace(

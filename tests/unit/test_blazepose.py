@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from solvers import blazepose as bp
 from solvers.errors import SolverInputError
+from solvers.source import blazepose as bp
 
 
 def test_anchors_count_layout_and_order():

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solvers import bvh
+from solvers.body.kinematics import forward_kinematics, rotvec_to_matrix
+from solvers.body.poses import Motion
+from solvers.body.skeleton import JOINT_NAMES, PARENTS
 from solvers.errors import SolverInputError
-from solvers.kinematics import forward_kinematics, rotvec_to_matrix
-from solvers.poses import Motion
-from solvers.skeleton import JOINT_NAMES, PARENTS
+from solvers.io import bvh
 
 SHARED_MOCAP = Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from solvers.cache_key import (
+from solvers.errors import SolverInputError
+from solvers.io.cache_key import (
     PACKAGE_ROOT,
     code_digest,
     fmt_float,
@@ -15,7 +16,6 @@ from solvers.cache_key import (
     quantised,
     stable_digest,
 )
-from solvers.errors import SolverInputError
 
 
 def test_negative_zero_and_zero_give_one_key():
@@ -108,18 +108,19 @@ def test_the_estimate_code_covers_landmarks_kinematics_and_camera():
     """Regression for #12: the estimate's key listed three solver files and reused stale results."""
     closure = set(module_closure(["doasido_addon/motion.py"]))
     needed = {
-        "solvers/landmarks.py", "solvers/kinematics.py", "solvers/camera.py",
-        "solvers/motion_estimation.py", "solvers/motion_fit.py", "solvers/shape_estimation.py",
-        "solvers/pose_video.py", "solvers/tracking.py", "solvers/blazepose.py", "solvers/makehuman.py",
-        "solvers/video.py",
+        "solvers/body/landmarks.py", "solvers/body/kinematics.py", "solvers/body/camera.py",
+        "solvers/source/motion_estimation.py", "solvers/source/motion_fit.py",
+        "solvers/source/shape_estimation.py", "solvers/source/pose_video.py", "solvers/source/tracking.py",
+        "solvers/source/blazepose.py", "solvers/body/makehuman.py",
+        "solvers/io/video.py",
     }  # fmt: skip
     assert needed <= closure, needed - closure
     target = set(module_closure(["doasido_addon/target.py"]))
     assert {
-        "solvers/target_shape.py",
-        "solvers/texture.py",
-        "solvers/raster.py",
-        "solvers/multiview.py",
+        "solvers/target/shape.py",
+        "solvers/target/texture.py",
+        "solvers/body/raster.py",
+        "solvers/target/multiview.py",
     } <= target
 
 
@@ -129,6 +130,6 @@ def test_a_change_in_a_deep_solver_changes_the_estimate_digest(tmp_path):
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(PACKAGE_ROOT / rel, root / rel)
     before = code_digest("doasido_addon/motion.py", root=root)
-    with open(root / "solvers" / "camera.py", "a") as fh:
+    with open(root / "solvers" / "body" / "camera.py", "a") as fh:
         fh.write("\n# changed\n")
     assert code_digest("doasido_addon/motion.py", root=root) != before

@@ -1,4 +1,4 @@
-"""Contact detection (solvers.contacts): known-answer synthetic gait, hysteresis, presets, readers, scores.
+"""Contact detection (solvers.retarget.contacts): known-answer gait, hysteresis, presets, readers, scores.
 
 The real-data tests (OpenSim gait2354 markers and force plates in ``../shared``) skip when it is absent.
 """
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from solvers import contacts as ct
+from solvers.body.skeleton import joint_index
 from solvers.errors import SolverInputError
-from solvers.skeleton import joint_index
+from solvers.retarget import contacts as ct
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "contact" / "opensim_gait2354"
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "bench_contacts.py"

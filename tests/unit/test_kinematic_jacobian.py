@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from solvers.kinematic_jacobian import (
+from solvers.body.kinematic_jacobian import (
     AttachedPoints,
     attached_positions,
     orientation_jacobian,
     point_jacobian,
     so3_left_jacobian,
 )
-from solvers.kinematics import forward_kinematics, rotvec_to_matrix
-from solvers.skeleton import PARENTS, joint_index
+from solvers.body.kinematics import forward_kinematics, rotvec_to_matrix
+from solvers.body.skeleton import PARENTS, joint_index
 
 
 def _skeleton(rng):

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solvers.errors import SolverInputError
-from solvers.kinematics import (
+from solvers.body.kinematics import (
     forward_kinematics,
     linear_blend_skinning,
     quaternion_to_rotvec,
@@ -13,7 +12,8 @@ from solvers.kinematics import (
     rotvec_to_quaternion,
     skinning_matrix,
 )
-from solvers.skeleton import JOINT_NAMES, PARENTS, check_parents, joint_index
+from solvers.body.skeleton import JOINT_NAMES, PARENTS, check_parents, joint_index
+from solvers.errors import SolverInputError
 
 
 def _skeleton(rng):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from solvers import multiview as mv
 from solvers.errors import SolverInputError
-from solvers.target_shape import (
+from solvers.target import multiview as mv
+from solvers.target.shape import (
     FIRST_LOWER_LANDMARK,
     MIRROR_LANDMARKS,
     LabelSwaps,

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from test_pose_video import clip, fake_model
 
-from solvers import blazepose as bp
-from solvers import quality
 from solvers.errors import SolverInputError
-from solvers.pose_video import track_video
-from solvers.quality import LIMB_NAMES, limb_agreement, output_pose_pass, rescale_pixels
-from solvers.tracking import Pin
+from solvers.quality import measures as quality
+from solvers.quality.measures import LIMB_NAMES, limb_agreement, output_pose_pass, rescale_pixels
+from solvers.source import blazepose as bp
+from solvers.source.pose_video import track_video
+from solvers.source.tracking import Pin
 
 F = 10
 FOREARM_L = LIMB_NAMES.index("left_forearm")
@@ -340,7 +340,7 @@ def test_output_pose_pass_cancels_and_refuses_bad_input() -> None:
         output_pose_pass(frames, fake_model(), Pin(0, box=_box(centres[0])), fps=30.0, cancelled=cancelled)
         is None
     )
-    with pytest.raises(SolverInputError, match=r"pin must be a solvers\.tracking\.Pin"):
+    with pytest.raises(SolverInputError, match=r"pin must be a solvers\.source\.tracking\.Pin"):
         output_pose_pass(frames, fake_model(), (0, 100.0, 120.0), fps=30.0)  # type: ignore[arg-type]
     with pytest.raises(SolverInputError, match="fps must be a positive"):
         output_pose_pass(frames, fake_model(), Pin(0, box=_box(centres[0])), fps=0.0)

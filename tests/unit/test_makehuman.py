@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from solvers.assets import SMPL_JOINT_BONES, find_anny_data
+from solvers.body.assets import SMPL_JOINT_BONES, find_anny_data
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.makehuman import SHAPE_NAMES, macro_target_weights
+from solvers.body.skeleton import JOINT_NAMES, PARENTS, joint_index
 from solvers.errors import SolverInputError
-from solvers.kinematics import forward_kinematics
-from solvers.makehuman import SHAPE_NAMES, macro_target_weights
-from solvers.skeleton import JOINT_NAMES, PARENTS, joint_index
 
 needs_anny = pytest.mark.skipif(find_anny_data() is None, reason="anny==0.6.2 not installed (make venv)")
 
@@ -166,7 +166,7 @@ def test_posing_the_makehuman_body(makehuman):
 @needs_anny
 @pytest.mark.slow
 def test_conversion_is_reproducible(tmp_path, makehuman):
-    from solvers.assets import convert_anny_assets, load_assets
+    from solvers.body.assets import convert_anny_assets, load_assets
 
     out = convert_anny_assets(find_anny_data(), tmp_path / "mh.npz")
     again = load_assets(out)

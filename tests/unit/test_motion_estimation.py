@@ -3,13 +3,19 @@
 import numpy as np
 import pytest
 
-from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.motion_estimation import EstimateSettings, Observations, estimate_motion, jitter, smooth_motion
-from solvers.poses import demo_motion
-from solvers.skeleton import PARENTS
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.poses import demo_motion
+from solvers.body.skeleton import PARENTS
+from solvers.source.motion_estimation import (
+    EstimateSettings,
+    Observations,
+    estimate_motion,
+    jitter,
+    smooth_motion,
+)
 
 LEGS = [1, 2, 4, 5, 7, 8, 10, 11]
 
@@ -155,7 +161,7 @@ def test_direction_targets_keep_the_guess_at_the_floor_and_carry_it_through_a_ga
 
     Inside a short gap the carried direction (the seen one, the torso being still) replaces the guess.
     """
-    from solvers.motion_estimation import direction_targets, torso_frames
+    from solvers.source.motion_estimation import direction_targets, torso_frames
 
     _, corr, _, obs, _ = _hidden_arm(makehuman)
     st = EstimateSettings()
@@ -188,7 +194,7 @@ def test_direction_targets_keep_the_guess_at_the_floor_and_carry_it_through_a_ga
 
 def test_label_swaps_undo_the_detectors_own_left_right_swap(makehuman):
     """Known answer: the arms' labels swapped in frames 6-8 are found and given back; a turn is kept."""
-    from solvers.motion_estimation import MIRROR, label_swaps, unswap_labels
+    from solvers.source.motion_estimation import MIRROR, label_swaps, unswap_labels
 
     assert np.array_equal(MIRROR[MIRROR], np.arange(33)) and MIRROR[15] == 16 and MIRROR[0] == 0
     obs = _synthetic(makehuman, n_frames=16)[3]

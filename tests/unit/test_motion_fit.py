@@ -5,11 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.kinematic_jacobian import AttachedPoints, attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.skeleton import JOINT_NAMES, PARENTS
 from solvers.errors import SolverInputError
-from solvers.kinematic_jacobian import AttachedPoints, attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.motion_fit import (
+from solvers.source.motion_fit import (
     FitWeights,
     WindowProblem,
     fit_frames,
@@ -24,7 +25,6 @@ from solvers.motion_fit import (
     robust_cost,
     solve_normal_equations,
 )
-from solvers.skeleton import JOINT_NAMES, PARENTS
 
 BONES = np.array([[PARENTS[j], j] for j in range(1, 24)])
 
@@ -199,7 +199,7 @@ def test_bad_shapes_are_named():
 @pytest.mark.parametrize("solver", ["lm", "scipy"])
 def test_joint_limits_hold_at_the_solution(solver):
     """The truth bends both knees backwards (hyperextension); with the hinge limits the fit may not."""
-    from solvers.skeleton import joint_index, pose_bounds
+    from solvers.body.skeleton import joint_index, pose_bounds
 
     problem, pose, trans, _ = _scene(n_frames=6, seed=7)
     knees = [joint_index("left_knee"), joint_index("right_knee")]
@@ -221,7 +221,7 @@ def test_joint_limits_hold_at_the_solution(solver):
 
 
 def test_pose_bounds_table():
-    from solvers.skeleton import HINGE_LIMITS, RANGE_LIMITS, pose_bounds
+    from solvers.body.skeleton import HINGE_LIMITS, RANGE_LIMITS, pose_bounds
 
     b = pose_bounds()
     assert b.shape == (24, 3, 2)

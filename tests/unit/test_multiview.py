@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solvers import multiview as mv
 from solvers.errors import ModelFileError, SolverInputError
+from solvers.target import multiview as mv
 
 SHARED_CALIB = (
     Path(__file__).resolve().parents[3]

@@ -1,4 +1,4 @@
-"""solvers.plate: actor masks, the masked temporal median, inpainting, camera motion, the plate cache.
+"""solvers.plate.build: actor masks, the masked temporal median, inpainting, camera motion, the plate cache.
 
 All inputs are synthetic (no footage, no models): known-answer tests in the house style.
 """
@@ -13,9 +13,9 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from solvers import plate as pl  # noqa: E402
-from solvers import video  # noqa: E402
 from solvers.errors import FootageError, SolverInputError  # noqa: E402
+from solvers.io import video  # noqa: E402
+from solvers.plate import build as pl  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------------ helpers

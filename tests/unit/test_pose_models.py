@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from solvers import pose_models
 from solvers.errors import ModelFileError
+from solvers.source import pose_models
 
 ROOT = Path(__file__).resolve().parents[2]
 VIDEO = ROOT.parent / "shared" / "data" / "video"

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from solvers import blazepose as bp
 from solvers.errors import TrackingError
-from solvers.pose_video import (
+from solvers.source import blazepose as bp
+from solvers.source.pose_video import (
     PoseTrack,
     PoseVideoJob,
     PoseVideoOptions,
@@ -21,7 +21,7 @@ from solvers.pose_video import (
     read_video,
     track_video,
 )
-from solvers.tracking import Pin
+from solvers.source.tracking import Pin
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +192,7 @@ def test_save_load_roundtrip_and_stale_key(tmp_path):
 
 def _models_present():
     from solvers.errors import ModelFileError
-    from solvers.pose_models import model_path
+    from solvers.source.pose_models import model_path
 
     try:
         for name in ("pose_detection", "pose_landmark_full"):
@@ -283,7 +283,7 @@ def test_prefetch_keeps_order_errors_and_stops_early():
     import threading
     import time as _time
 
-    from solvers.pose_video import prefetch
+    from solvers.source.pose_video import prefetch
 
     frames = [np.full((2, 2, 3), i, np.uint8) for i in range(10)]
     assert [int(f[0, 0, 0]) for f in prefetch(iter(frames), depth=2)] == list(range(10))

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from solvers import quality
-from solvers.blazepose import NUM_LANDMARKS, Detection, LandmarkResult, Roi
 from solvers.errors import ModelFileError, SolverInputError
+from solvers.quality import measures as quality
+from solvers.source.blazepose import NUM_LANDMARKS, Detection, LandmarkResult, Roi
 
 ROOT = Path(__file__).resolve().parents[2]
 RNG_SEED = 6
@@ -283,7 +283,7 @@ def test_missed_detections_bad_inputs(frames: Any, kwargs: dict[str, Any], match
 def _real_model() -> Any:
     if importlib.util.find_spec("onnxruntime") is None:
         pytest.skip("onnxruntime is not installed: run 'make venv'")
-    from solvers.blazepose import BlazePose
+    from solvers.source.blazepose import BlazePose
 
     try:
         return BlazePose.from_models("full")

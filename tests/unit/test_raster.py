@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from solvers.camera import intrinsics
+from solvers.body.camera import intrinsics
+from solvers.body.raster import rasterize, rasterize_2d, render_texture
 from solvers.errors import SolverInputError
-from solvers.raster import rasterize, rasterize_2d, render_texture
 
 
 def _pixel_rays(k, width, height):

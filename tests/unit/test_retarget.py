@@ -5,10 +5,11 @@ import itertools
 import numpy as np
 import pytest
 
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.poses import demo_motion
+from solvers.body.skeleton import PARENTS, joint_index
 from solvers.errors import SolverInputError
-from solvers.kinematics import forward_kinematics
-from solvers.poses import demo_motion
-from solvers.retarget import (
+from solvers.retarget.spacetime import (
     Constraint,
     RetargetSettings,
     SolveStatus,
@@ -28,7 +29,6 @@ from solvers.retarget import (
     window_problem,
     window_starts,
 )
-from solvers.skeleton import PARENTS, joint_index
 
 FPS = 30.0
 TALL = np.array([0.5, 0.5, 0.5, 0.5, 1.0, 0.0])  # height macro up, proportions down: s ≈ 1.5
@@ -119,7 +119,7 @@ def test_jacobian_matches_finite_differences(bodies, first):
 @pytest.mark.parametrize("first", [True, False])
 def test_block_normal_equations_match_the_sparse_jacobian(bodies, first):
     """JᵀJ and Jᵀr from the batched dense blocks equal those of the FD-checked sparse J (all or some cols)."""
-    from solvers.retarget import _ACTIVE, _solve_band
+    from solvers.retarget.spacetime import _ACTIVE, _solve_band
 
     src, tgt = bodies
     rng = np.random.default_rng(7)
@@ -333,7 +333,7 @@ def test_bad_input_raises_clear_errors(bodies):
 
 def test_grounding_keeps_the_feet_out_of_the_floor(bodies):
     """A source that sinks 6 cm into the floor mid-clip: plain eq. 6 follows it, grounding does not."""
-    from solvers.retarget import FOOT_JOINTS
+    from solvers.retarget.spacetime import FOOT_JOINTS
 
     src, tgt = bodies
     pose, trans = _walk(src, n=60)

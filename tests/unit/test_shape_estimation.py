@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.makehuman import SHAPE_NAMES
+from solvers.body.poses import demo_motion
+from solvers.body.skeleton import PARENTS
 from solvers.errors import TrackingError
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.makehuman import SHAPE_NAMES
-from solvers.poses import demo_motion
-from solvers.shape_estimation import SEGMENTS, estimate_shape, measure_segments
-from solvers.skeleton import PARENTS
+from solvers.source.shape_estimation import SEGMENTS, estimate_shape, measure_segments
 
 
 def _landmarks(makehuman, shape, n_frames=40, noise_m=0.01, seed=0):

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from solvers.body.skeleton import PARENTS
+from solvers.body.smpl import SMPL_KEYS, SmplBody
 from solvers.errors import ModelFileError, SolverInputError
-from solvers.skeleton import PARENTS
-from solvers.smpl import SMPL_KEYS, SmplBody
 
 
 def _synthetic(rng, n=60, n_betas=4):

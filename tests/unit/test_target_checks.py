@@ -1,10 +1,10 @@
-"""Build Target's bad-input checks (solvers.target_checks) on synthetic people (issue #5 §5)."""
+"""Build Target's bad-input checks (solvers.target.checks) on synthetic people (issue #5 §5)."""
 
 import numpy as np
 import pytest
 
-from solvers import target_checks as tc
 from solvers.errors import SolverInputError, TrackingError
+from solvers.target import checks as tc
 
 SIZE = (360, 480)  # image (W, H) pixels
 SCALE = 0.5  # mask pixels per image pixel

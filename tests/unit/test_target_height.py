@@ -11,13 +11,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solvers import target_shape as ts
-from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.skeleton import N_JOINTS, PARENTS, joint_index
+from solvers.target import shape as ts
 
 log = logging.getLogger(__name__)
 

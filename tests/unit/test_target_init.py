@@ -1,4 +1,4 @@
-"""The triangulated start of the calibrated multi-view target fit (solvers.target_shape, issue #5)."""
+"""The triangulated start of the calibrated multi-view target fit (solvers.target.shape, issue #5)."""
 
 import logging
 import time
@@ -8,11 +8,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from test_target_shape import FAST, TRUE_SHAPE, look_at, render_view
 
-from solvers import target_shape as ts
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
+from solvers.target import shape as ts
 
 log = logging.getLogger(__name__)
 

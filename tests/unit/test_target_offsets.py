@@ -1,19 +1,19 @@
-"""Free-form vertex offsets fitted to silhouettes (solvers.target_offsets), on a synthetic skirt."""
+"""Free-form vertex offsets fitted to silhouettes (solvers.target.offsets), on a synthetic skirt."""
 
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from solvers import target_offsets as to
-from solvers import target_shape as ts
-from solvers.body_model import RestBody
-from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.body_model import RestBody
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.skeleton import N_JOINTS, PARENTS, joint_index
+from solvers.target import offsets as to
+from solvers.target import shape as ts
 
 #: The person of test_target_shape: short-ish gender, heavier, tall, other macros at their defaults.
 SHAPE = np.array([0.2, 0.5, 0.5, 0.7, 0.8, 0.5])

@@ -1,4 +1,4 @@
-"""Target-person shape from keypoints and silhouettes (solvers.target_shape), on synthetic turnarounds."""
+"""Target-person shape from keypoints and silhouettes (solvers.target.shape), on synthetic turnarounds."""
 
 import logging
 from dataclasses import replace
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solvers import target_shape as ts
-from solvers.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
+from solvers.body.kinematic_jacobian import attached_positions
+from solvers.body.kinematics import forward_kinematics
+from solvers.body.landmarks import makehuman_correspondence
+from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError, TrackingError
-from solvers.kinematic_jacobian import attached_positions
-from solvers.kinematics import forward_kinematics
-from solvers.landmarks import makehuman_correspondence
-from solvers.multiview import procrustes
-from solvers.skeleton import N_JOINTS, PARENTS, joint_index
+from solvers.target import shape as ts
+from solvers.target.multiview import procrustes
 
 log = logging.getLogger(__name__)
 
@@ -390,7 +390,7 @@ def _swap_labels(keypoints, frames, *, upper=True, lower=True):
 
 
 def test_mirror_landmarks_pair_left_with_right():
-    from solvers.landmarks import LANDMARK_NAMES
+    from solvers.body.landmarks import LANDMARK_NAMES
 
     for i, j in enumerate(ts.MIRROR_LANDMARKS):
         assert ts.MIRROR_LANDMARKS[j] == i

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from solvers import target_checks as tc
-from solvers import target_shape as ts
 from solvers.errors import SolverInputError
+from solvers.target import checks as tc
+from solvers.target import shape as ts
 
 
 def _view(height_px, n=5, lost=()):

@@ -1,7 +1,7 @@
 """Texture baking on MakeHuman's UV layout (issue #5 §2): known-answer turnarounds of a rendered body.
 
 Each known answer renders a posed MakeHuman body with a known texture from known cameras
-(``solvers.raster.render_texture``), bakes it back with the exact meshes and masks, and compares with the
+(``solvers.body.raster.render_texture``), bakes it back with the exact meshes and masks, and compares with the
 texture. Numbers measured when this was written (2 shared cores): turnaround of 8 views, 512² images, 512²
 texture: SSIM 0.936, PSNR 29.0 dB on observed texels (median fusion).
 """
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solvers.camera import R_CAM_FROM_BODY, intrinsics
+from solvers.body.camera import R_CAM_FROM_BODY, intrinsics
+from solvers.body.raster import render_texture, uv_to_texel
+from solvers.body.skeleton import joint_index
 from solvers.errors import ModelFileError, SolverInputError
-from solvers.raster import render_texture, uv_to_texel
-from solvers.skeleton import joint_index
-from solvers.texture import (
+from solvers.target.texture import (
     BakeSettings,
     FaceSettings,
     Observation,

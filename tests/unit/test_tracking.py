@@ -6,9 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solvers.blazepose import Roi
 from solvers.errors import SolverInputError, TrackingError
-from solvers.tracking import (
+from solvers.source.blazepose import Roi
+from solvers.source.tracking import (
     Candidate,
     PersonTracker,
     Pin,
@@ -230,7 +230,7 @@ def test_tracker_is_deterministic():
 
 # ----------------------------------------------------------------------- pins from the command line (#12)
 def test_parse_pin_reads_points_and_boxes_with_frames_from_one():
-    from solvers.tracking import describe_pin, parse_pin
+    from solvers.source.tracking import describe_pin, parse_pin
 
     p = parse_pin("640,360")
     assert p == Pin(0, point=(640.0, 360.0)) and describe_pin(p) == "point 640,360 in frame 1"
@@ -239,7 +239,7 @@ def test_parse_pin_reads_points_and_boxes_with_frames_from_one():
 
 
 def test_pin_tags_name_cache_files_in_whole_pixels():
-    from solvers.tracking import pin_tag
+    from solvers.source.tracking import pin_tag
 
     assert pin_tag(None) == "auto"
     assert pin_tag(Pin(0, point=(640.0, 360.0))) == pin_tag((0, 640.4, 359.6)) == "pin-0-640-360"  # UI tuple
@@ -262,14 +262,14 @@ def test_pin_tags_name_cache_files_in_whole_pixels():
     ],
 )
 def test_parse_pin_refuses_bad_text_with_the_format(text, box, message):
-    from solvers.tracking import parse_pin
+    from solvers.source.tracking import parse_pin
 
     with pytest.raises(SolverInputError, match=message):
         parse_pin(text, box=box, max_frame=48)
 
 
 def test_check_pin_refuses_a_pin_outside_the_video():
-    from solvers.tracking import check_pin
+    from solvers.source.tracking import check_pin
 
     check_pin(Pin(0, point=(319.0, 239.0)), 320, 240, 24)
     check_pin(Pin(3, box=(300.0, 200.0, 400.0, 300.0)), 320, 240, 24)  # a box may run past the edge

@@ -1,4 +1,4 @@
-"""solvers.video: decoding into the footage cache, bad input, rotation, frame rate, intrinsics (no bpy)."""
+"""solvers.io.video: decoding into the footage cache, bad input, rotation, frame rate, intrinsics (no bpy)."""
 
 import math
 import os
@@ -11,8 +11,8 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-from solvers import video  # noqa: E402
 from solvers.errors import FootageError, SolverInputError  # noqa: E402
+from solvers.io import video  # noqa: E402
 
 
 def write_clip(path, n=12, size=(160, 96), fps=30.0, fourcc="mp4v"):

@@ -1,0 +1,855 @@
+"""Run BlazePose over a clip and follow one person: frames in, a :class:`PoseTrack` out.
+
+No bpy. Frames are (H, W, 3) uint8 BGR arrays (``cv2.VideoCapture.read`` order), all the same size.
+The work is a generator of steps (house style section 10): :meth:`PoseVideoJob.steps` yields one
+:class:`PoseStep` per processed frame so a UI can show progress and cancel; :meth:`PoseVideoJob.result`
+then builds the track. :func:`track_video` drains it in one call.
+
+How the person is found and followed:
+    1. Start-up scan: the first ``options.init_frames`` frames that contain anyone plausible are
+       buffered. In each, the detector runs and every person already found is followed by ROI tracking;
+       when the detector finds no plausible person in the first frame of the scan, a coarse grid of
+       upright ROI proposals is tried (the Sports2D case: the detector fires on a sun flare,
+       ``pose-models.md`` 10.1). :func:`solvers.source.tracking.select_target` picks the most persistent
+       large person, or the pinned one.
+    2. The seed frame is tracked backwards through the buffer and forwards to the end with
+       :class:`solvers.source.tracking.PersonTracker` (ROI tracking from landmarks 33/34, the detector and
+       recovery ROIs when needed, identity gates).
+    3. Lost frames are filled by linear interpolation and flagged.
+
+Outputs and frames:
+    * ``keypoints_2d``: image pixels, x right, y down, origin at the top-left corner.
+    * ``world``: metres, hip-centred, BlazePose's camera-like frame (x right, y down, z forward, away
+      from the camera), see ``solvers.source.blazepose``.
+    * ``masks``: person probability x 255 at ``mask_scale`` of the image resolution (the long side is at
+      most ``options.mask_max_side`` pixels).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import SolverInputError, TrackingError
+from .blazepose import (
+    NUM_LANDMARKS,
+    BlazePose,
+    Detection,
+    LandmarkResult,
+    Roi,
+    check_image,
+    crop_roi,
+    decode_detections,
+    decode_landmarks,
+    detection_roi,
+    downscale,
+    letterbox,
+    weighted_nms,
+)
+from .tracking import (
+    Candidate,
+    PersonTracker,
+    Pin,
+    Source,
+    StepStatus,
+    TargetChoice,
+    TrackerParams,
+    TrackStep,
+    check_plausible,
+    fill_gaps,
+    keypoint_distance,
+    select_target,
+)
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+UInt8Array = npt.NDArray[np.uint8]
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PoseVideoOptions:
+    """Settings of the video pose pass.
+
+    Attributes:
+        init_frames: frames scanned at the start to choose whom to follow.
+        max_buffer: most frames held in memory for the start-up scan and the backward pass.
+        max_detections: detections per frame that get a landmark run.
+        grid: start-up ROI grid proposals: "if_needed" (when the detector finds nobody plausible in the
+            first scanned frame), "always" or "never".
+        grid_sides: proposal ROI sides as fractions of the image's long side.
+        grid_refine: landmark passes from points 33/34 after a grid proposal.
+        mask_max_side: long side of the stored masks, pixels.
+        tracker: identity-tracker gates.
+    """
+
+    init_frames: int = 12
+    max_buffer: int = 48
+    max_detections: int = 3
+    grid: str = "if_needed"
+    grid_sides: tuple[float, ...] = (0.9, 0.55, 0.34, 0.22)
+    grid_refine: int = 2
+    mask_max_side: int = 480
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+
+    def __post_init__(self) -> None:
+        if self.grid not in ("if_needed", "always", "never"):
+            raise SolverInputError(f"grid must be 'if_needed', 'always' or 'never', got {self.grid!r}")
+        if self.init_frames < 1 or self.max_buffer < self.init_frames:
+            raise SolverInputError(
+                f"need 1 <= init_frames <= max_buffer, got init_frames={self.init_frames}, "
+                f"max_buffer={self.max_buffer}"
+            )
+
+
+@dataclass(frozen=True)
+class PoseStep:
+    """Progress of the video pass, yielded once per processed frame.
+
+    Attributes:
+        phase: "scan" (start-up), "backward" or "forward".
+        frame: the frame just processed.
+        frames_read: frames read from the input so far.
+        status: the tracker's outcome ("SCAN" during the start-up scan).
+    """
+
+    phase: str
+    frame: int
+    frames_read: int
+    status: str
+
+
+@dataclass(frozen=True)
+class PoseTimings:
+    """Per-frame wall-clock cost of each stage, milliseconds (all calls of the stage in that frame).
+
+    Attributes:
+        detector_ms: (F,) letterbox + detector + decoding + NMS.
+        landmark_ms: (F,) ROI crops + landmark model runs.
+        post_ms: (F,) landmark decoding, heatmap refinement, mask warps, appearance descriptors.
+        landmark_calls: (F,) int landmark-model runs.
+    """
+
+    detector_ms: FloatArray
+    landmark_ms: FloatArray
+    post_ms: FloatArray
+    landmark_calls: npt.NDArray[np.int64]
+
+    def summary(self) -> str:
+        """One line of medians and means, e.g. for a log or a report."""
+        total = self.detector_ms + self.landmark_ms + self.post_ms
+        return (
+            f"{total.size} frames: total median {np.median(total):.1f} ms/frame (mean {np.mean(total):.1f}); "
+            f"detector mean {np.mean(self.detector_ms):.1f}, landmarks mean {np.mean(self.landmark_ms):.1f} "
+            f"({np.mean(self.landmark_calls):.2f} runs/frame), "
+            f"post-processing mean {np.mean(self.post_ms):.1f}"
+        )
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """One person's BlazePose results through a clip.
+
+    Attributes:
+        keypoints_2d: (F, 33, 2) float64 image pixels (x right, y down).
+        visibility: (F, 33) float64 in [0, 1]; interpolated frames carry interpolated values.
+        presence: (F,) float64 person-presence flag, [0, 1]; 0 in lost frames.
+        world: (F, 33, 3) float64 metres, hip-centred, x right, y down, z forward (BlazePose frame).
+        masks: (F, h, w) uint8 person probability x 255 at ``mask_scale``; zeros in lost frames.
+        roi: (F, 5) float64 (cx, cy, side, rotation, score) of the ROI the landmarks came from: pixels,
+            radians clockwise on screen, score = presence flag.
+        detected: (F,) bool, the accepted pose came from a detector, recovery or proposal ROI.
+        tracked: (F,) bool, the accepted pose came from ROI tracking (landmarks 33/34).
+        interpolated: (F,) bool, lost frames filled by linear interpolation between observed frames.
+        lost: (F,) bool, no accepted pose (interpolated frames included; the others copy the nearest
+            observed frame).
+        fps: frames per second of the clip.
+        image_size: (width, height) pixels.
+        mask_scale: mask pixels per image pixel.
+        cache_key: the caller's key (e.g. footage hash + options) this track belongs to.
+        timings: per-frame stage costs.
+    """
+
+    keypoints_2d: FloatArray
+    visibility: FloatArray
+    presence: FloatArray
+    world: FloatArray
+    masks: UInt8Array
+    roi: FloatArray
+    detected: BoolArray
+    tracked: BoolArray
+    interpolated: BoolArray
+    lost: BoolArray
+    fps: float
+    image_size: tuple[int, int]
+    mask_scale: float
+    cache_key: str
+    timings: PoseTimings
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames F."""
+        return int(self.keypoints_2d.shape[0])
+
+    @property
+    def hip_centre(self) -> FloatArray:
+        """(F, 2) float64 midpoint of the hips (landmarks 23/24), image pixels."""
+        return np.asarray(0.5 * (self.keypoints_2d[:, 23] + self.keypoints_2d[:, 24]))
+
+    def person_box(self, min_visibility: float = 0.5) -> tuple[int, tuple[float, float, float, float]] | None:
+        """Who was followed: the first observed frame (from 0) and the box of its visible keypoints.
+
+        Args:
+            min_visibility: keypoints below this visibility are left out (all are used if none passes).
+
+        Returns:
+            (frame, (xmin, ymin, xmax, ymax) image pixels), or None when the person was never observed.
+        """
+        observed = np.flatnonzero(~self.lost & ~self.interpolated)
+        if observed.size == 0:
+            return None
+        f = int(observed[0])
+        kp, vis = self.keypoints_2d[f], self.visibility[f]
+        sel = vis >= min_visibility
+        pts = kp[sel] if np.any(sel) else kp
+        x0, y0 = (float(v) for v in pts.min(axis=0))
+        x1, y1 = (float(v) for v in pts.max(axis=0))
+        return f, (x0, y0, x1, y1)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the track as a compressed .npz without pickles (atomically: temp file, then rename).
+
+        Args:
+            path: destination file; ``.npz`` is not appended.
+
+        Returns:
+            The path written.
+        """
+        dest = Path(path)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, npt.NDArray[np.generic]] = {
+            "format_version": np.array(FORMAT_VERSION),
+            "cache_key": np.array(self.cache_key),
+            "fps": np.array(self.fps),
+            "image_size": np.array(self.image_size, dtype=np.int64),
+            "mask_scale": np.array(self.mask_scale),
+            "keypoints_2d": self.keypoints_2d,
+            "visibility": self.visibility,
+            "presence": self.presence,
+            "world": self.world,
+            "masks": self.masks,
+            "roi": self.roi,
+            "detected": self.detected,
+            "tracked": self.tracked,
+            "interpolated": self.interpolated,
+            "lost": self.lost,
+            "timing_detector_ms": self.timings.detector_ms,
+            "timing_landmark_ms": self.timings.landmark_ms,
+            "timing_post_ms": self.timings.post_ms,
+            "timing_landmark_calls": self.timings.landmark_calls,
+        }
+        fd, tmp = tempfile.mkstemp(prefix=dest.name + ".", suffix=".part", dir=dest.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+            os.replace(tmp, dest)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return dest
+
+
+def load_pose_track(path: str | os.PathLike[str], cache_key: str) -> PoseTrack | None:
+    """Read a track written by :meth:`PoseTrack.save` if it belongs to ``cache_key``.
+
+    Args:
+        path: the .npz file.
+        cache_key: the key the caller expects.
+
+    Returns:
+        The track, or None when the file is absent, unreadable, of another format version, or was made
+        for another key (a stale cache).
+    """
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if int(z["format_version"]) != FORMAT_VERSION or str(z["cache_key"]) != cache_key:
+                return None
+            w, h = (int(v) for v in z["image_size"])
+            return PoseTrack(
+                keypoints_2d=z["keypoints_2d"],
+                visibility=z["visibility"],
+                presence=z["presence"],
+                world=z["world"],
+                masks=z["masks"],
+                roi=z["roi"],
+                detected=z["detected"],
+                tracked=z["tracked"],
+                interpolated=z["interpolated"],
+                lost=z["lost"],
+                fps=float(z["fps"]),
+                image_size=(w, h),
+                mask_scale=float(z["mask_scale"]),
+                cache_key=cache_key,
+                timings=PoseTimings(
+                    z["timing_detector_ms"],
+                    z["timing_landmark_ms"],
+                    z["timing_post_ms"],
+                    z["timing_landmark_calls"],
+                ),
+            )
+    except (OSError, KeyError, ValueError) as err:
+        log.warning("ignoring unreadable pose cache %s: %s", p, err)
+        return None
+
+
+# ---------------------------------------------------------------------------------------------------
+# Per-frame model work
+
+
+def hsv_descriptor(hsv_small: UInt8Array, mask_small: UInt8Array, box_small: FloatArray) -> FloatArray | None:
+    """Appearance descriptor: an 8x4x4 HSV histogram of the masked person inside their box.
+
+    Args:
+        hsv_small: (h, w, 3) uint8 HSV frame at mask resolution.
+        mask_small: (h, w) uint8 person probability x 255.
+        box_small: (4,) (xmin, ymin, xmax, ymax) at mask resolution.
+
+    Returns:
+        (128,) float64 histogram summing to 1, or None when fewer than 30 pixels are inside.
+    """
+    h, w = mask_small.shape
+    x0, y0 = max(0, int(box_small[0])), max(0, int(box_small[1]))
+    x1, y1 = min(w, math.ceil(box_small[2]) + 1), min(h, math.ceil(box_small[3]) + 1)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    sel = np.zeros_like(mask_small)
+    sel[y0:y1, x0:x1] = (mask_small[y0:y1, x0:x1] > 127).astype(np.uint8) * 255
+    if int(np.count_nonzero(sel)) < 30:
+        return None
+    hist = cv2.calcHist([hsv_small], [0, 1, 2], sel, [8, 4, 4], [0, 180, 0, 256, 0, 256]).reshape(-1)
+    hist = hist.astype(np.float64)
+    return np.asarray(hist / max(float(hist.sum()), 1e-12))
+
+
+class _FrameWork:
+    """The model work for one frame, with stage timers."""
+
+    def __init__(self, model: BlazePose, frame: UInt8Array, mask_scale: float) -> None:
+        self.model = model
+        self.frame = frame
+        h, w = frame.shape[:2]
+        self.image_size = (w, h)
+        self.mask_scale = mask_scale
+        self.detector_ms = 0.0
+        self.landmark_ms = 0.0
+        self.post_ms = 0.0
+        self.landmark_calls = 0
+        t = time.perf_counter()
+        small = downscale(frame, (max(1, round(w * mask_scale)), max(1, round(h * mask_scale))))
+        self.hsv_small = np.asarray(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), dtype=np.uint8)
+        self.post_ms += (time.perf_counter() - t) * 1000.0
+        self._detections: list[Detection] | None = None
+
+    def detections(self) -> list[Detection]:
+        if self._detections is None:
+            t = time.perf_counter()
+            m = self.model
+            tensor, lb = letterbox(self.frame)
+            boxes, scores = m.detector.run(m.detector_outputs, {m.input_name: tensor})[:2]
+            self._detections = weighted_nms(decode_detections(boxes, scores, lb))
+            self.detector_ms += (time.perf_counter() - t) * 1000.0
+        return self._detections
+
+    def landmarks(self, roi: Roi) -> LandmarkResult:
+        m = self.model
+        t0 = time.perf_counter()
+        crop = crop_roi(self.frame, roi)
+        out = m.raw_landmarks(crop.tensor)
+        t1 = time.perf_counter()
+        lm, flag, mask, heat, world = out
+        res = decode_landmarks(lm, flag, mask, heat if m.refine else None, world, crop)
+        self.landmark_ms += (t1 - t0) * 1000.0
+        self.post_ms += (time.perf_counter() - t1) * 1000.0
+        self.landmark_calls += 1
+        return res
+
+    def candidate(self, roi: Roi, source: Source, refine: int = 0) -> Candidate:
+        res = self.landmarks(roi)
+        for _ in range(refine):
+            if res.flag < 0.5:
+                break
+            res = self.landmarks(
+                Roi(res.next_roi.cx, res.next_roi.cy, res.next_roi.side, res.next_roi.rotation)
+            )
+        t = time.perf_counter()
+        mask_small = res.mask_image(self.image_size, self.mask_scale)
+        box = res.box(0.5) * self.mask_scale
+        desc = hsv_descriptor(self.hsv_small, mask_small, box)
+        self.post_ms += (time.perf_counter() - t) * 1000.0
+        return Candidate(
+            keypoints=res.keypoints[:, :2].copy(),
+            visibility=res.visibility,
+            flag=res.flag,
+            roi=res.roi,
+            next_roi=res.next_roi,
+            source=source,
+            descriptor=desc,
+            payload=(res.world, mask_small),  # not the 256x256 float ROI mask: keeps memory per frame small
+        )
+
+    def detection_candidates(self, limit: int) -> list[Candidate]:
+        return [self.candidate(detection_roi(d), Source.DETECTED) for d in self.detections()[:limit]]
+
+    def grid_candidates(self, sides: Sequence[float], refine: int, params: TrackerParams) -> list[Candidate]:
+        w, h = self.image_size
+        long_side = max(w, h)
+        found: list[Candidate] = []
+        for frac in sides:
+            side = frac * long_side
+            nx, ny = max(1, math.ceil(w / (0.5 * side)) - 1), max(1, math.ceil(h / (0.5 * side)) - 1)
+            for j in range(ny):
+                for i in range(nx):
+                    roi = Roi((i + 1) * w / (nx + 1), (j + 1) * h / (ny + 1), side, 0.0)
+                    res = self.landmarks(roi)
+                    if res.flag < params.min_flag:
+                        continue
+                    c = self.candidate(res.next_roi, Source.PROPOSAL, refine=max(0, refine - 1))
+                    if check_plausible(c, params).ok:
+                        found.append(c)
+        return dedupe(found)
+
+
+def dedupe(cands: Sequence[Candidate], max_distance: float = 0.25) -> list[Candidate]:
+    """Drop candidates whose keypoints lie within ``max_distance`` body sizes of a better one.
+
+    Args:
+        cands: candidates of one frame.
+        max_distance: mean keypoint distance, body sizes, under which two candidates are the same person.
+
+    Returns:
+        The best of each group (highest flag x mean visibility), best first.
+    """
+    ordered = sorted(cands, key=lambda c: -c.flag * c.mean_visibility)
+    out: list[Candidate] = []
+    for c in ordered:
+        if all(
+            keypoint_distance(c.keypoints, c.visibility, o.keypoints, o.visibility, min(c.size, o.size))
+            > max_distance
+            for o in out
+        ):
+            out.append(c)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------
+# The job
+
+
+@dataclass
+class _FrameRecord:
+    candidate: Candidate | None
+    status: StepStatus
+    detector_ms: float = 0.0
+    landmark_ms: float = 0.0
+    post_ms: float = 0.0
+    landmark_calls: int = 0
+
+
+class PoseVideoJob:
+    """Pose estimation + one-person tracking over a clip, as a generator of steps.
+
+    Args:
+        frames: iterable of (H, W, 3) uint8 BGR frames, all the same size.
+        model: the BlazePose sessions (:meth:`solvers.source.blazepose.BlazePose.from_models`).
+        fps: frames per second of the clip.
+        cache_key: stored on the result (see :func:`load_pose_track`).
+        pin: the person to follow, or None for the most persistent large person. ``pin.frame`` must lie
+            within the first ``options.max_buffer`` frames.
+        options: settings.
+    """
+
+    def __init__(
+        self,
+        frames: Iterable[npt.NDArray[np.uint8]],
+        model: BlazePose,
+        *,
+        fps: float,
+        cache_key: str = "",
+        pin: Pin | None = None,
+        options: PoseVideoOptions | None = None,
+    ) -> None:
+        if not fps > 0.0:
+            raise SolverInputError(f"fps must be positive, got {fps}")
+        self.options = options if options is not None else PoseVideoOptions()
+        if pin is not None and not 0 <= pin.frame < self.options.max_buffer:
+            raise SolverInputError(
+                f"pin.frame must be in [0, {self.options.max_buffer}) (options.max_buffer), got {pin.frame}"
+            )
+        self._frames = iter(frames)
+        self.model = model
+        self.fps = float(fps)
+        self.cache_key = cache_key
+        self.pin = pin
+        self._records: dict[int, _FrameRecord] = {}
+        self._n_read = 0
+        self._image_size: tuple[int, int] | None = None
+        self._mask_scale = 1.0
+        self.target: TargetChoice | None = None
+        self._done = False
+
+    # -- frame input ------------------------------------------------------------------------------
+
+    def _read(self) -> UInt8Array | None:
+        try:
+            raw = next(self._frames)
+        except StopIteration:
+            return None
+        img = check_image(raw)
+        h, w = img.shape[:2]
+        if self._image_size is None:
+            self._image_size = (w, h)
+            self._mask_scale = min(1.0, self.options.mask_max_side / max(w, h))
+        elif self._image_size != (w, h):
+            raise SolverInputError(
+                f"frame {self._n_read} is {w}x{h} but the clip started at "
+                f"{self._image_size[0]}x{self._image_size[1]}; all frames must have the same size"
+            )
+        self._n_read += 1
+        return img
+
+    def _work(self, frame: UInt8Array) -> _FrameWork:
+        return _FrameWork(self.model, frame, self._mask_scale)
+
+    def _record(self, index: int, work: _FrameWork, cand: Candidate | None, status: StepStatus) -> None:
+        rec = self._records.get(index)
+        if rec is None:
+            rec = _FrameRecord(cand, status)
+            self._records[index] = rec
+        rec.candidate, rec.status = cand, status
+        rec.detector_ms += work.detector_ms
+        rec.landmark_ms += work.landmark_ms
+        rec.post_ms += work.post_ms
+        rec.landmark_calls += work.landmark_calls
+
+    # -- phases -----------------------------------------------------------------------------------
+
+    def steps(self) -> Iterator[PoseStep]:
+        """Process the clip, yielding after every frame; call :meth:`result` afterwards.
+
+        Raises:
+            TrackingError: nobody plausible in any frame (or nobody at the pin).
+            SolverInputError: bad frames.
+        """
+        opt = self.options
+        params = opt.tracker
+        buffer: list[tuple[int, UInt8Array]] = []
+        scan: list[tuple[int, list[Candidate]]] = []
+        first_found = -1
+        grid_done = False
+        # 1. start-up scan
+        while True:
+            scanned_enough = first_found >= 0 and self._n_read - first_found >= opt.init_frames
+            if scanned_enough and (self.pin is None or self._n_read > self.pin.frame):
+                break
+            frame = self._read()
+            if frame is None:
+                break
+            index = self._n_read - 1
+            if len(buffer) >= opt.max_buffer:
+                dropped, _ = buffer.pop(0)
+                scan = [s for s in scan if s[0] != dropped]
+            buffer.append((index, frame))
+            work = self._work(frame)
+            cands = work.detection_candidates(opt.max_detections)
+            if scan:
+                prev = [c for c in scan[-1][1] if check_plausible(c, params).ok]
+                cands += [work.candidate(c.next_roi, Source.TRACKED) for c in prev[:4]]
+            want_grid = opt.grid == "always" or (
+                opt.grid == "if_needed" and not any(check_plausible(c, params).ok for c in cands)
+            )
+            if want_grid and not grid_done:
+                cands += work.grid_candidates(opt.grid_sides, opt.grid_refine, params)
+                grid_done = True
+            if self.pin is not None and index == self.pin.frame:
+                cands += self._pin_candidates(work, self.pin)
+            cands = dedupe([c for c in cands if check_plausible(c, params).ok])
+            scan.append((index, cands))
+            if cands and first_found < 0:
+                first_found = index
+            self._record(index, work, None, StepStatus.LOST)
+            yield PoseStep("scan", index, self._n_read, "SCAN")
+        n_total_scanned = self._n_read
+        if first_found < 0:
+            raise TrackingError(
+                f"no person found in any of {n_total_scanned} frames; check that a whole person is visible "
+                f"(most of the body, not cut off by the image edge), or pin the person with a point or box"
+            )
+        target = select_target([s for s in scan if s[0] >= first_found], params, pin=self.pin)
+        self.target = target
+        log.info(
+            "following the person seen in %.0f%% of the start-up frames (seed frame %d, %d people)",
+            100 * target.persistence,
+            target.frame,
+            target.n_people,
+        )
+        self._records[target.frame].candidate = target.candidate
+        self._records[target.frame].status = StepStatus.DETECTED
+        # 2a. backward through the buffer
+        by_index = dict(buffer)
+        tracker = PersonTracker(params)
+        tracker.start(target.frame, target.candidate)
+        for index in range(target.frame - 1, buffer[0][0] - 1, -1):
+            step = self._track_frame(tracker, index, by_index[index])
+            yield PoseStep("backward", index, self._n_read, step.status.value)
+        # 2b. forward through the buffer, then the rest of the stream
+        tracker = PersonTracker(params)
+        tracker.start(target.frame, target.candidate)
+        for index, frame in buffer:
+            if index > target.frame:
+                step = self._track_frame(tracker, index, frame)
+                yield PoseStep("forward", index, self._n_read, step.status.value)
+        buffer.clear()
+        by_index.clear()
+        while True:
+            frame = self._read()
+            if frame is None:
+                break
+            index = self._n_read - 1
+            step = self._track_frame(tracker, index, frame)
+            yield PoseStep("forward", index, self._n_read, step.status.value)
+        self._done = True
+
+    def _pin_candidates(self, work: _FrameWork, pin: Pin) -> list[Candidate]:
+        w, h = work.image_size
+        rois: list[Roi] = []
+        if pin.point is not None:
+            x, y = pin.point
+            rois = [Roi(float(x), float(y), f * max(w, h), 0.0) for f in self.options.grid_sides]
+        if pin.box is not None:
+            x0, y0, x1, y1 = pin.box
+            rois = [Roi(0.5 * (x0 + x1), 0.5 * (y0 + y1), 1.4 * max(x1 - x0, y1 - y0), 0.0)]
+        return [work.candidate(r, Source.PROPOSAL, refine=self.options.grid_refine) for r in rois]
+
+    def _track_frame(self, tracker: PersonTracker, index: int, frame: UInt8Array) -> TrackStep:
+        work = self._work(frame)
+        cands: list[Candidate] = []
+        roi = tracker.tracking_roi()
+        if roi is not None:
+            cands.append(work.candidate(roi, Source.TRACKED))
+        cands += [work.candidate(r, Source.RECOVERY) for r in tracker.recovery_rois()]
+        for r in tracker.search_rois(work.image_size):
+            res = work.landmarks(r)
+            if res.flag >= self.options.tracker.min_flag:
+                cands.append(work.candidate(res.next_roi, Source.RECOVERY))
+        if tracker.needs_detection() or not any(tracker.score(c).accepted for c in cands):
+            # Landmarks only for detections that could pass the identity gates (saves runs on bystanders).
+            hip, reach = tracker.predicted_hip(), tracker.reach()
+            for det in work.detections()[: self.options.max_detections]:
+                if float(np.hypot(*(det.keypoints[0] - hip))) <= reach:
+                    cands.append(work.candidate(detection_roi(det), Source.DETECTED))
+        step = tracker.update(index, cands)
+        if step.status is StepStatus.LOST:
+            why = "; ".join(f"{c.source.value}: {s.reason}" for c, s in zip(cands, step.scores, strict=True))
+            log.debug("frame %d lost: %s", index, why)
+        self._record(index, work, step.chosen, step.status)
+        return step
+
+    # -- result -----------------------------------------------------------------------------------
+
+    def result(self) -> PoseTrack:
+        """Build the track from the processed frames (after :meth:`steps` is exhausted).
+
+        Raises:
+            TrackingError: :meth:`steps` was not run to the end, or the person was never accepted.
+        """
+        if not self._done or self._image_size is None:
+            raise TrackingError("the video pass was not run to the end: exhaust PoseVideoJob.steps() first")
+        n = self._n_read
+        w, h = self._image_size
+        mh, mw = max(1, round(h * self._mask_scale)), max(1, round(w * self._mask_scale))
+        kp = np.zeros((n, NUM_LANDMARKS, 2))
+        vis = np.zeros((n, NUM_LANDMARKS))
+        presence = np.zeros(n)
+        world = np.zeros((n, NUM_LANDMARKS, 3))
+        masks = np.zeros((n, mh, mw), dtype=np.uint8)
+        roi = np.zeros((n, 5))
+        detected = np.zeros(n, dtype=bool)
+        tracked = np.zeros(n, dtype=bool)
+        timings = np.zeros((n, 4))
+        for i in range(n):
+            rec = self._records.get(i)
+            if rec is None:
+                continue
+            timings[i] = (rec.detector_ms, rec.landmark_ms, rec.post_ms, rec.landmark_calls)
+            c = rec.candidate
+            if c is None:
+                continue
+            world_i, mask_small = c.payload
+            kp[i] = c.keypoints
+            vis[i] = c.visibility
+            presence[i] = c.flag
+            world[i] = world_i
+            masks[i] = mask_small
+            r = c.roi
+            roi[i] = (r.cx, r.cy, r.side, r.rotation, c.flag)
+            tracked[i] = c.source is Source.TRACKED
+            detected[i] = not tracked[i]
+        observed = detected | tracked
+        if not observed.any():
+            raise TrackingError(f"no person found in any of {n} frames; pin the person with a point or box")
+        filled_kp = fill_gaps(kp, observed)
+        return PoseTrack(
+            keypoints_2d=filled_kp.values,
+            visibility=fill_gaps(vis, observed).values,
+            presence=presence,
+            world=fill_gaps(world, observed).values,
+            masks=masks,
+            roi=_fill_roi(roi, observed),
+            detected=detected,
+            tracked=tracked,
+            interpolated=filled_kp.interpolated,
+            lost=~observed,
+            fps=self.fps,
+            image_size=(w, h),
+            mask_scale=self._mask_scale,
+            cache_key=self.cache_key,
+            timings=PoseTimings(
+                timings[:, 0].copy(),
+                timings[:, 1].copy(),
+                timings[:, 2].copy(),
+                timings[:, 3].astype(np.int64),
+            ),
+        )
+
+
+def _fill_roi(roi: FloatArray, observed: BoolArray) -> FloatArray:
+    """Interpolate ROIs, the rotation through its unit vector; the score stays 0 in lost frames."""
+    vec = np.stack([roi[:, 0], roi[:, 1], roi[:, 2], np.cos(roi[:, 3]), np.sin(roi[:, 3])], axis=1)
+    f = fill_gaps(vec, observed).values
+    out = roi.copy()
+    out[:, :3] = f[:, :3]
+    out[:, 3] = np.arctan2(f[:, 4], f[:, 3])
+    out[~observed, 4] = 0.0
+    return out
+
+
+def track_video(
+    frames: Iterable[npt.NDArray[np.uint8]],
+    model: BlazePose,
+    *,
+    fps: float,
+    cache_key: str = "",
+    pin: Pin | None = None,
+    options: PoseVideoOptions | None = None,
+) -> PoseTrack:
+    """Run :class:`PoseVideoJob` to the end (the headless / test path).
+
+    Args:
+        frames: iterable of (H, W, 3) uint8 BGR frames.
+        model: the BlazePose sessions.
+        fps: frames per second.
+        cache_key: stored on the result.
+        pin: the person to follow, or None.
+        options: settings.
+
+    Returns:
+        The track.
+    """
+    job = PoseVideoJob(frames, model, fps=fps, cache_key=cache_key, pin=pin, options=options)
+    for _ in job.steps():
+        pass
+    return job.result()
+
+
+def read_video(path: str | os.PathLike[str], *, max_frames: int | None = None) -> Iterator[UInt8Array]:
+    """Yield the frames of a video file as (H, W, 3) uint8 BGR arrays (cv2.VideoCapture).
+
+    Args:
+        path: the video file.
+        max_frames: stop after this many frames.
+
+    Raises:
+        SolverInputError: the file cannot be opened.
+    """
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise SolverInputError(f"cannot open video {path!s}: check the path and that OpenCV can decode it")
+    try:
+        n = 0
+        while max_frames is None or n < max_frames:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            n += 1
+            yield np.asarray(frame, dtype=np.uint8)
+    finally:
+        cap.release()
+
+
+def prefetch(frames: Iterable[UInt8Array], depth: int = 4) -> Iterator[UInt8Array]:
+    """Read frames ahead in a worker thread, so decoding overlaps inference (both release the GIL).
+
+    Args:
+        frames: the frame source (e.g. JPEG reads); iterated in the worker thread.
+        depth: frames held ahead.
+
+    Yields:
+        The same frames, in order. Exceptions of the source are re-raised here. Closing the generator
+        early (a cancelled job) stops the worker within a fraction of a second.
+    """
+    import queue
+    import threading
+
+    q: queue.Queue[tuple[str, object]] = queue.Queue(max(1, depth))
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for f in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(("frame", f), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            item: tuple[str, object] = ("end", None)
+        except Exception as err:  # handed to the consumer, which re-raises it
+            item = ("error", err)
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    thread = threading.Thread(target=work, name="doasido-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, value = q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                assert isinstance(value, BaseException)
+                raise value
+            yield np.asarray(value, dtype=np.uint8)
+    finally:
+        stop.set()

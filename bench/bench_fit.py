@@ -25,7 +25,8 @@ from solvers.body.camera import R_CAM_FROM_BODY
 from solvers.body.kinematic_jacobian import attached_positions
 from solvers.body.kinematics import forward_kinematics
 from solvers.body.skeleton import N_JOINTS, PARENTS
-from solvers.source.motion_fit import WindowProblem, fit_window, initial_translation
+from solvers.source.motion_fit import fit_window, initial_translation
+from solvers.source.motion_problem import WindowProblem
 
 ROOT = Path(__file__).resolve().parent.parent
 CLIP = ROOT.parent / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"

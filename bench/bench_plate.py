@@ -18,7 +18,7 @@ Part 2, inpainting with known answers: person-shaped holes cut into real backgro
 the clip's plate, where every pixel was seen, with a 160 px tall person; two 600 px crops with a
 420 px person for the large-hole case) and into procedural textures; PSNR and SSIM in the hole,
 the gradient-energy ratio in the hole (result / truth: < 1 means the fill is blurred, texture lost)
-and the run time, for every :class:`solvers.plate.build.InpaintMethod` (FSR_BEST only with ``--fsr-best``:
+and the run time, for every :class:`solvers.plate.inpaint.InpaintMethod` (FSR_BEST only with ``--fsr-best``:
 tens of seconds a case).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/bench_plate.py --out DIR`` (``--skip-real`` for part 2 only).
@@ -42,7 +42,12 @@ import cv2
 import numpy as np
 
 from solvers.io import video
-from solvers.plate import build as pl
+from solvers.plate.build import BackgroundPlate, PlateOptions, build_plate
+from solvers.plate.camera import MotionEstimator
+from solvers.plate.frames import FootageFrames
+from solvers.plate.inpaint import InpaintMethod, hole_psnr, hole_ssim, inpaint
+from solvers.plate.masks import actor_masks
+from solvers.plate.sequence import write_plate_sequence
 
 #: bench/bench_common.py, taken by path (the benches load as single files).
 _COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
@@ -99,13 +104,13 @@ def _pose_track(info: video.FootageInfo, out: Path) -> Any:
     return tr, wall
 
 
-def _build(frames: Any, masks: Any, fps: float, **kw: Any) -> tuple[pl.BackgroundPlate, float]:
+def _build(frames: Any, masks: Any, fps: float, **kw: Any) -> tuple[BackgroundPlate, float]:
     t = time.perf_counter()
-    res = pl.build_plate(frames, masks, fps=fps, options=pl.PlateOptions(**kw))
+    res = build_plate(frames, masks, fps=fps, options=PlateOptions(**kw))
     return res, time.perf_counter() - t
 
 
-def _plate_report(res: pl.BackgroundPlate, wall: float, n: int) -> dict[str, Any]:
+def _plate_report(res: BackgroundPlate, wall: float, n: int) -> dict[str, Any]:
     return {
         "wall_s": round(wall, 2),
         "ms_per_frame": round(1000 * wall / n, 1),
@@ -116,7 +121,7 @@ def _plate_report(res: pl.BackgroundPlate, wall: float, n: int) -> dict[str, Any
     }
 
 
-def _residuals(frames: Any, masks: Any, res: pl.BackgroundPlate, step: int) -> dict[str, Any]:
+def _residuals(frames: Any, masks: Any, res: BackgroundPlate, step: int) -> dict[str, Any]:
     """Mean |frame - plate| and mean (frame - global plate) brightness outside the actor, per frame."""
     mae, offset = [], []
     g = res.plate.astype(np.float32).mean(axis=2)
@@ -141,11 +146,11 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
     tr, pose_wall = _pose_track(info, out)
     rep["pose_pass_s"] = None if pose_wall is None else round(pose_wall, 1)
     n = info.n_frames
-    frames = pl.FootageFrames(info)
-    masks = pl.actor_masks(tr.masks, tr.image_size)
+    frames = FootageFrames(info)
+    masks = actor_masks(tr.masks, tr.image_size)
 
     dec, msk, mot = [], [], []
-    est = pl._MotionEstimator(tr.image_size, None)
+    est = MotionEstimator(tr.image_size, None)
     coverage = []
     for t in range(n):
         t0 = time.perf_counter()
@@ -165,14 +170,12 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
     rep["camera"] = est.result().summary()
 
     info720, idx = _footage_720p(info, frames, out)
-    masks720 = pl.actor_masks(tr.masks[idx], (info720.width, info720.height))
+    masks720 = actor_masks(tr.masks[idx], (info720.width, info720.height))
     rss0 = _peak_rss_mb()
-    res720, wall720 = _build(pl.FootageFrames(info720), masks720, info.fps)
+    res720, wall720 = _build(FootageFrames(info720), masks720, info.fps)
     n720 = len(idx)
     rep["plate_720p_10s"] = _plate_report(res720, wall720, n720)
-    rep["plate_720p_10s"]["passes"] = _passes(
-        n720, info720.width, info720.height, pl.PlateOptions().memory_mb
-    )
+    rep["plate_720p_10s"]["passes"] = _passes(n720, info720.width, info720.height, PlateOptions().memory_mb)
     rep["plate_720p_10s"]["peak_rss_mb_before_after"] = [rss0, _peak_rss_mb()]
     rep["plate_720p_10s"]["note"] = (
         f"{n720} frames (the clip played forwards, then backwards) resized to 1280x720 and stored as "
@@ -181,7 +184,7 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
 
     res, wall = _build(frames, masks, info.fps)
     rep["plate_default"] = _plate_report(res, wall, n)
-    rep["plate_default"]["passes"] = _passes(n, info.width, info.height, pl.PlateOptions().memory_mb)
+    rep["plate_default"]["passes"] = _passes(n, info.width, info.height, PlateOptions().memory_mb)
     res1, wall1 = _build(frames, masks, info.fps, memory_mb=4096, detect_camera=False)
     rep["plate_one_pass_no_camera"] = _plate_report(res1, wall1, n)
     rep["plate_one_pass_no_camera"]["same_plate"] = bool(np.array_equal(res.plate, res1.plate))
@@ -221,7 +224,7 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
 
     cache = out / "cache" / "plates"
     t0 = time.perf_counter()
-    seq = pl.write_plate_sequence(info, masks, cache_root=cache)
+    seq = write_plate_sequence(info, masks, cache_root=cache)
     rep["write_sequence"] = {
         "wall_s": round(time.perf_counter() - t0, 2),
         "cached": seq.cached,
@@ -230,7 +233,7 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
         "disk_bytes_unique": _unique_bytes(seq.frames_dir),
     }
     t0 = time.perf_counter()
-    again = pl.write_plate_sequence(info, masks, cache_root=cache)
+    again = write_plate_sequence(info, masks, cache_root=cache)
     rep["write_sequence_again"] = {"wall_s": round(time.perf_counter() - t0, 3), "cached": again.cached}
     return rep, res.plate
 
@@ -339,7 +342,7 @@ def inpaint_comparison(plate: np.ndarray | None, fsr_best: bool, out: Path) -> d
     if plate is not None:
         for name, (r, c) in LARGE_CROPS.items():
             cases[name] = plate[r : r + LARGE, c : c + LARGE].copy()
-    methods = [m for m in pl.InpaintMethod if fsr_best or m is not pl.InpaintMethod.FSR_BEST]
+    methods = [m for m in InpaintMethod if fsr_best or m is not InpaintMethod.FSR_BEST]
     rows: list[dict[str, Any]] = []
     mosaic = []
     for cname, truth in cases.items():
@@ -347,14 +350,14 @@ def inpaint_comparison(plate: np.ndarray | None, fsr_best: bool, out: Path) -> d
         tiles = [truth]
         for m in methods:
             t0 = time.perf_counter()
-            res = pl.inpaint(truth, hole, m)
+            res = inpaint(truth, hole, m)
             dt = time.perf_counter() - t0
             rows.append(
                 {
                     "case": cname,
                     "method": m.value,
-                    "psnr_db": round(min(pl.hole_psnr(res, truth, hole), PSNR_CAP_DB), 2),
-                    "ssim": round(pl.hole_ssim(res, truth, hole), 4),
+                    "psnr_db": round(min(hole_psnr(res, truth, hole), PSNR_CAP_DB), 2),
+                    "ssim": round(hole_ssim(res, truth, hole), 4),
                     "grad_ratio": round(grad_ratio(res, truth, hole), 3),
                     "ms": round(1000 * dt, 1),
                 }

@@ -8,7 +8,8 @@ A representative transfer scene, built once per case:
   ``target.apply_target`` makes it), keyed with the built-in greeting plus a sideways walk across the
   middle of the frame, soles on the floor; cases ``h50`` (the body 50 % of the frame height) and ``h30``
   (30 %, like the Sports2D man);
-* a camera, the shadow catcher, the plate's :func:`composite.estimate_lighting` applied, the compositor.
+* a camera, the shadow catcher, the plate's :func:`composite_lighting.estimate_lighting` applied, the
+  compositor.
 
 Each configuration (``CONFIGS``) renders the frames with :func:`composite.render_video` to an H.264 MP4
 and PNG frames; it reports wall and process CPU seconds per frame (render + composite + encode, the
@@ -149,6 +150,8 @@ def build_scene(
 
     body = _sub(pkg, "doasido_addon.body")
     comp = _sub(pkg, "doasido_addon.composite")
+    light = _sub(pkg, "doasido_addon.composite_lighting")
+    nodes = _sub(pkg, "doasido_addon.composite_nodes")
     poses = _sub(pkg, "solvers.body.poses")
     out.mkdir(parents=True, exist_ok=True)
     plates, plate_source = _plate_frames(frames, size, video)
@@ -195,10 +198,10 @@ def build_scene(
     body.apply_motion(objs.armature, mo, frame_start=1)
 
     comp.setup_render(sc, resolution=size)
-    est = comp.estimate_lighting(np.stack([p[::4, ::4, ::-1] for p in plates]))
-    comp.add_shadow_catcher(sc)
-    comp.apply_lighting(sc, est)
-    comp.build_compositor(sc, pdir / "plate_0001.jpg", frames, lighting=est)
+    est = light.estimate_lighting(np.stack([p[::4, ::4, ::-1] for p in plates]))
+    light.add_shadow_catcher(sc)
+    light.apply_lighting(sc, est)
+    nodes.build_compositor(sc, pdir / "plate_0001.jpg", frames, lighting=est)
 
     # The body's height in the frame, measured (frame 1).
     from bpy_extras.object_utils import world_to_camera_view
@@ -234,16 +237,17 @@ def build_scene(
 
 def _apply_config(pkg: Any, sc: Any, mesh: Any, cfg: dict[str, Any], size: tuple[int, int]) -> dict[str, Any]:
     comp = _sub(pkg, "doasido_addon.composite")
+    border = _sub(pkg, "doasido_addon.composite_border")
     kw = {k: v for k, v in cfg.items() if k not in ("border", "png", "compositing")}
     comp.setup_render(sc, resolution=size, **kw)
     sc.render.use_compositing = cfg.get("compositing", True)
     mode = cfg.get("border", "per_frame")
     info: dict[str, Any] = {"border": mode}
     if mode == "none":
-        comp.clear_render_border(sc)
+        border.clear_render_border(sc)
         info["rendered_fraction"] = 1.0
     else:
-        b = comp.fit_render_border(sc, [mesh], per_frame=mode == "per_frame")
+        b = border.fit_render_border(sc, [mesh], per_frame=mode == "per_frame")
         if b is None:
             info["rendered_fraction"] = 1.0
         elif mode == "per_frame":

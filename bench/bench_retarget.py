@@ -12,7 +12,7 @@ root translation scaled by the leg-length ratio), and both are scored against th
 * ``contact_err_mm``: mean distance of constrained joints from their constraint positions over the
   constrained frames (frame-weighted over all constraints);
 * ``foot_skate_mm_per_frame``: mean horizontal (x, z) motion per frame of each floor-constrained joint
-  during its contact (``solvers.quality.measures.foot_skate``);
+  during its contact (``solvers.quality.skate.foot_skate``);
 * ``bone_len_err_mm``: largest deviation of any bone's length from the target rest's, over all frames;
 * ``angle_dev_deg``: mean rotation angle between the target's and the source's local joint rotations;
 * ``solve_fps``: frames / seconds of ``retarget_motion``; ``scaling_ratio``: time of 3000 frames over
@@ -57,15 +57,15 @@ def tile(pose: np.ndarray, trans: np.ndarray, n: int) -> tuple[np.ndarray, np.nd
     return pose[sel], trans[sel]
 
 
-def to_constraints(retarget: Any, contacts: Any, found: tuple, scaled: np.ndarray) -> list:
+def to_constraints(constraint: Any, contacts: Any, found: tuple, scaled: np.ndarray) -> list:
     """Detected contacts -> solver constraints (floor spots / hand positions from the scaled source)."""
     out = []
     for c in found:
         if c.kind == "floor":
-            out.append(retarget.Constraint("floor", c.joint, c.start, c.end))
+            out.append(constraint.Constraint("floor", c.joint, c.start, c.end))
         elif c.kind == "fixed":
             pos = scaled[c.start : c.end + 1, c.joint].mean(axis=0)
-            out.append(retarget.Constraint("fixed", c.joint, c.start, c.end, position=pos))
+            out.append(constraint.Constraint("fixed", c.joint, c.start, c.end, position=pos))
     return out
 
 
@@ -106,13 +106,14 @@ def score(
 def run(pkg: Any, args: Any) -> dict:
     """The command; returns the report (also printed by batch.py and written to DIR/report.json)."""
     errors = _sub(pkg, "solvers.errors")
-    bvh = _sub(pkg, "solvers.io.bvh")
+    bvh_retarget = _sub(pkg, "solvers.io.bvh_retarget")
     retarget = _sub(pkg, "solvers.retarget.spacetime")
+    constraint = _sub(pkg, "solvers.retarget.constraint")
     contacts = _sub(pkg, "solvers.retarget.contacts")
     kin = _sub(pkg, "solvers.body.kinematics")
     skel = _sub(pkg, "solvers.body.skeleton")
     mh = _sub(pkg, "solvers.body.makehuman")
-    quality = _sub(pkg, "solvers.quality.measures")
+    quality = _sub(pkg, "solvers.quality.skate")
 
     path = Path(args.motion)
     if not path.is_file():
@@ -135,7 +136,7 @@ def run(pkg: Any, args: Any) -> dict:
     source_rest = model.rest(model.shape_default).joints
     target_rest = model.rest(target_shape).joints
 
-    res_bvh = bvh.load_motion(path, source_rest, fps=FPS)
+    res_bvh = bvh_retarget.load_motion(path, source_rest, fps=FPS)
     motion = res_bvh.motion
     n = min(int(args.frames), motion.n_frames) if args.frames else motion.n_frames
     pose, trans = motion.pose[:n], motion.trans[:n]
@@ -145,7 +146,7 @@ def run(pkg: Any, args: Any) -> dict:
         joints = kin.forward_kinematics(skel.PARENTS, source_rest, p, t).joints
         found = contacts.detect_contacts(joints, FPS, mode="auto", up="y")
         scaled = retarget.scaled_source_joints(source_rest, p, t, s)
-        return to_constraints(retarget, contacts, found, scaled), found
+        return to_constraints(constraint, contacts, found, scaled), found
 
     t0 = time.perf_counter()
     constraints, _found = prepare(pose, trans)

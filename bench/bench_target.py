@@ -258,7 +258,9 @@ def _scores(
     ``oracle``: also bake the build's frames and masks through the true meshes (``texture_*_true_pose``).
     """
     tex = _sub(pkg, "solvers.target.texture")
-    ts = _sub(pkg, "solvers.target.shape")
+    uvl = _sub(pkg, "solvers.target.uv_layout")
+    sim = _sub(pkg, "solvers.quality.ssim")
+    tsil = _sub(pkg, "solvers.target.silhouette")
     raster = _sub(pkg, "solvers.body.raster")
     body = _sub(pkg, "doasido_addon.body")
     model = body.get_model()
@@ -274,7 +276,7 @@ def _scores(
     cam = posed @ vf.T_cam_from_fit[:3, :3].T + vf.T_cam_from_fit[:3, 3]
     size = (masks.shape[2], masks.shape[1])
     ious = [
-        ts.silhouette_iou(ts.render_silhouette(cam[i], model.faces, k, size), masks[f])
+        tsil.silhouette_iou(tsil.render_silhouette(cam[i], model.faces, k, size), masks[f])
         for i, f in enumerate(vf.frames)
     ]
     out["silhouette_iou"] = round(float(np.mean(ious)), 4)
@@ -291,13 +293,13 @@ def _scores(
 
         cv2.imwrite(str(save), cv2.cvtColor(build.texture.image, cv2.COLOR_RGB2BGR))
     obs = build.texture.observed
-    out["texture_ssim"] = round(float(tex.ssim(build.texture.image, true_tex, obs)), 4)
-    out["texture_psnr"] = round(float(tex.psnr(build.texture.image, true_tex, obs)), 2)
+    out["texture_ssim"] = round(float(sim.ssim(build.texture.image, true_tex, obs)), 4)
+    out["texture_psnr"] = round(float(sim.psnr(build.texture.image, true_tex, obs)), 2)
     out["texture_observed_fraction"] = round(float(obs.mean() / max(build.texture.covered.mean(), 1e-9)), 4)
     if oracle:
         target = _sub(pkg, "doasido_addon.target")
         t0 = time.perf_counter()
-        layout = tex.makehuman_uv_layout(model, model.rest(truth["shape"]), size=build.texture.image.shape[0])
+        layout = uvl.makehuman_uv_layout(model, model.rest(truth["shape"]), size=build.texture.image.shape[0])
         frames = target.footage_frames(build.footage[0], vf.frames)
         views = [
             tex.Observation(true_cam[f], k, img, build.tracks[0].masks[f])
@@ -305,12 +307,12 @@ def _scores(
         ]
         best = np.zeros(layout.triangles.shape[0])
         for o in views:
-            best = np.maximum(best, tex.sampling_density(layout, o.vertices_cam, k))
+            best = np.maximum(best, uvl.sampling_density(layout, o.vertices_cam, k))
         ref = tex.bake_texture(layout, views)
         both = ref.observed & obs
-        out["texture_ssim_true_pose"] = round(float(tex.ssim(ref.image, true_tex, ref.observed)), 4)
-        out["texture_psnr_true_pose"] = round(float(tex.psnr(ref.image, true_tex, ref.observed)), 2)
-        out["texture_ssim_vs_true_pose"] = round(float(tex.ssim(build.texture.image, ref.image, both)), 4)
+        out["texture_ssim_true_pose"] = round(float(sim.ssim(ref.image, true_tex, ref.observed)), 4)
+        out["texture_psnr_true_pose"] = round(float(sim.psnr(ref.image, true_tex, ref.observed)), 2)
+        out["texture_ssim_vs_true_pose"] = round(float(sim.ssim(build.texture.image, ref.image, both)), 4)
         seen = ref.observed.reshape(-1)[layout.texel]
         out["texture_px_per_texel"] = round(float(np.median(best[layout.texel_triangle[seen]])), 3)
         out["true_pose_bake_s"] = round(time.perf_counter() - t0, 2)
@@ -322,10 +324,10 @@ def _scores(
             )
     if build.face is not None:
         region = build.face.region & obs
-        out["face_ssim_before"] = round(float(tex.ssim(build.face.fused, true_tex, region)), 4)
-        out["face_ssim_after"] = round(float(tex.ssim(build.face.enhanced, true_tex, region)), 4)
-        out["face_ssim_unregistered"] = round(float(tex.ssim(build.face.unregistered, true_tex, region)), 4)
-        out["face_ssim_bake"] = round(float(tex.ssim(build.texture.image, true_tex, region)), 4)
+        out["face_ssim_before"] = round(float(sim.ssim(build.face.fused, true_tex, region)), 4)
+        out["face_ssim_after"] = round(float(sim.ssim(build.face.enhanced, true_tex, region)), 4)
+        out["face_ssim_unregistered"] = round(float(sim.ssim(build.face.unregistered, true_tex, region)), 4)
+        out["face_ssim_bake"] = round(float(sim.ssim(build.texture.image, true_tex, region)), 4)
     out["timings_s"] = {kk: round(v, 3) for kk, v in build.timings.items()}
     return out
 

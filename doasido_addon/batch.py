@@ -31,7 +31,6 @@ import importlib.util
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
@@ -215,6 +214,15 @@ def build_parser():
     """The command-line interface."""
     ap = _Parser(prog="batch.py", description="doasido batch commands")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _scene_parsers(sub)
+    _estimate_bench_parsers(sub)
+    _pipeline_parsers(sub)
+    _target_bench_parsers(sub)
+    return ap
+
+
+def _scene_parsers(sub):
+    """body, demo, bvh."""
     b = sub.add_parser("body", help="build a body in a new scene and save it")
     _shape_args(b)
     b.add_argument("--out", required=True, type=_path, help="output .blend")
@@ -237,6 +245,10 @@ def build_parser():
     m.add_argument("--export-bvh", type=_path, default=None, help="also write the body's motion as BVH")
     m.add_argument("--export-fbx", type=_path, default=None, help="also write the body and motion as FBX")
     m.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _estimate_bench_parsers(sub):
+    """bench-motion, bench-multiview, bench-contacts."""
     bm = sub.add_parser("bench-motion", help="render a BVH on a textured body, estimate it back, score it")
     bm.add_argument("--motion", required=True, type=_path, help="input .bvh (resampled to 30 fps)")
     bm.add_argument("--out", required=True, type=_path, help="folder for clip.avi, report.json, arrays.npz")
@@ -270,6 +282,10 @@ def build_parser():
     bc.add_argument("--grf", required=True, type=_path, help="ground reaction forces .mot (+ .xml beside it)")
     bc.add_argument("--out", required=True, type=_path, help="output folder for report.json")
     bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+
+
+def _pipeline_parsers(sub):
+    """build-target, retarget, transfer."""
     bt = sub.add_parser("build-target", help="fit a textured target body to videos of the person")
     bt.add_argument("--video", required=True, type=_path, action="append", help="a video (repeat for views)")
     bt.add_argument("--height", type=float, default=None, help="the person's standing height, m")
@@ -330,6 +346,10 @@ def build_parser():
     tr.add_argument("--report", required=True, type=_path, help="output report.json")
     tr.add_argument("--blend", type=_path, default=None, help="also save the scene as this .blend")
     tr.add_argument("--overwrite", action="store_true", help="replace existing output files")
+
+
+def _target_bench_parsers(sub):
+    """bench-target, bench-retarget."""
     bg = sub.add_parser(
         "bench-target", help="synthetic turnaround: build the target back, score shape/texture"
     )
@@ -353,191 +373,11 @@ def build_parser():
     br.add_argument("--compare-fd", action="store_true", help="also time one window with dense FD Jacobians")
     br.add_argument("--out", required=True, type=_path, help="output folder for report.json")
     br.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
-    return ap
-
-
-def _resolution(pkg, text):
-    SolverInputError = sub(pkg, "solvers.errors").SolverInputError  # noqa: N806
-
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise SolverInputError(f"resolution '{text}' must look like 640x480") from None
-    if not (16 <= w <= 8192 and 16 <= h <= 8192):
-        raise SolverInputError(f"resolution {w}x{h} must be between 16 and 8192 pixels per side")
-    return w, h
 
 
 def sub(pkg, name):
     """Import a submodule of the loaded package, e.g. ``sub(pkg, "doasido_addon.render")``."""
     return importlib.import_module(f"{pkg.__name__}.{name}")
-
-
-def _new_scene():
-    """An empty scene from factory startup, keeping preferences (and so the enabled extension)."""
-    import bpy
-
-    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
-
-
-def _shape(pkg, args):
-    model = sub(pkg, "doasido_addon.body").get_model()
-    shape = model.check_shape([args.gender, args.age, args.muscle, args.weight, 0.5, args.proportions])
-    if args.height is not None:
-        shape = model.solve_height(args.height, shape).shape
-    return shape
-
-
-def cmd_body(pkg, args):
-    """Build one body in a new empty scene; save; optionally render."""
-    import bpy
-
-    render = sub(pkg, "doasido_addon.render")
-    body = sub(pkg, "doasido_addon.body")
-    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
-    if args.render is not None:
-        render.check_output(args.render, overwrite=args.overwrite, suffixes=(".png",))
-    size = _resolution(pkg, args.resolution)
-    shape = _shape(pkg, args)
-    _new_scene()
-    t0 = time.perf_counter()
-    objs = body.add_body(bpy.context, shape, name="Body")
-    report = {
-        "command": "body",
-        "blend": str(args.out.resolve()),
-        "standing_height_m": round(objs.armature.doasido.standing_height, 5),
-        "shape": dict(
-            zip(
-                sub(pkg, "solvers.body.makehuman").SHAPE_NAMES,
-                (round(float(x), 5) for x in shape),
-                strict=True,
-            )
-        ),
-        "vertices": len(objs.mesh.data.vertices),
-        "bones": len(objs.armature.data.bones),
-        "build_s": round(time.perf_counter() - t0, 3),
-    }
-    if args.render is not None:
-        render.setup_stage(bpy.context.scene, [objs.mesh], resolution=size, samples=args.samples)
-        t1 = time.perf_counter()
-        render.render_still(bpy.context.scene, args.render)
-        report.update(png=str(args.render.resolve()), render_s=round(time.perf_counter() - t1, 2))
-    render.save_blend(args.out)
-    return report
-
-
-def cmd_demo(pkg, args):
-    """Two bodies of clearly different shape, posed by the built-in motion, rendered at mid-motion."""
-    import bpy
-    import numpy as np
-
-    render = sub(pkg, "doasido_addon.render")
-    body = sub(pkg, "doasido_addon.body")
-    poses = sub(pkg, "solvers.body.poses")
-    out_blend, out_png = args.out_dir / "demo.blend", args.out_dir / "demo.png"
-    render.check_output(out_blend, overwrite=args.overwrite, suffixes=(".blend",))
-    render.check_output(out_png, overwrite=args.overwrite, suffixes=(".png",))
-    size = _resolution(pkg, args.resolution)
-    motion = poses.demo_motion(args.frames)
-    _new_scene()
-    scene = bpy.context.scene
-    scene.render.fps = int(motion.fps)
-    scene.frame_start, scene.frame_end = 1, motion.n_frames
-    model = body.get_model()
-    specs = (
-        ("Slim", [0.0, 0.5, 0.3, 0.2, 0.5, 0.8], 1.58, (-0.45, 0.0, 0.0), (0.85, 0.62, 0.5), 0),
-        (
-            "Broad",
-            [1.0, 0.6, 0.8, 0.9, 0.5, 0.5],
-            1.92,
-            (0.5, 0.0, 0.0),
-            (0.55, 0.38, 0.28),
-            motion.n_frames // 6,
-        ),
-    )
-    t0 = time.perf_counter()
-    bodies = []
-    for name, shape, height, loc, color, lag in specs:
-        sol = model.solve_height(height, shape)
-        objs = body.add_body(bpy.context, sol.shape, name=name, location=loc, color=color)
-        # The second body runs the same motion a little later, so the still shows two poses.
-        lagged = poses.Motion(
-            np.roll(motion.pose, lag, axis=0), np.roll(motion.trans, lag, axis=0), motion.fps
-        )
-        body.apply_motion(objs.armature, lagged, frame_start=1)
-        bodies.append((objs, sol))
-    build_s = time.perf_counter() - t0
-    still = motion.n_frames // 3
-    scene.frame_set(still)
-    render.setup_stage(scene, [o.mesh for o, _ in bodies], resolution=size, samples=args.samples)
-    t1 = time.perf_counter()
-    render.render_still(scene, out_png)
-    render_s = time.perf_counter() - t1
-    scene.frame_set(1)
-    render.save_blend(out_blend)
-    return {
-        "command": "demo",
-        "blend": str(out_blend.resolve()),
-        "png": str(out_png.resolve()),
-        "frames": motion.n_frames,
-        "still_frame": still,
-        "bodies": {
-            o.armature.name: {
-                "height_m": round(s.height_m, 4),
-                "shape": [round(float(x), 4) for x in s.shape],
-            }
-            for o, s in bodies
-        },
-        "build_and_key_s": round(build_s, 3),
-        "render_s": round(render_s, 2),
-    }
-
-
-def cmd_bvh(pkg, args):
-    """Retarget a BVH onto a new body in an empty scene; save; optionally export BVH and FBX."""
-    import bpy
-
-    render = sub(pkg, "doasido_addon.render")
-    mocap = sub(pkg, "doasido_addon.mocap")
-    joint_map = Path(args.joint_map) if args.joint_map and Path(args.joint_map).is_file() else None
-    render.check_not_inputs(
-        {"--out": args.out, "--export-bvh": args.export_bvh, "--export-fbx": args.export_fbx},
-        {"--motion": args.motion, "--joint-map": joint_map},
-    )
-    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
-    for path, ext in ((args.export_bvh, ".bvh"), (args.export_fbx, ".fbx")):
-        if path is not None:
-            render.check_output(path, overwrite=args.overwrite, suffixes=(ext,))
-    shape = _shape(pkg, args)
-    _new_scene()
-    done = mocap.import_bvh(bpy.context, args.motion, joint_map=args.joint_map, fps=args.fps, shape=shape)
-    res, arm = done.retarget, done.armature
-    report = {
-        "command": "bvh",
-        "motion": str(args.motion.resolve()),
-        "blend": str(args.out.resolve()),
-        "frames": done.frames,
-        "fps": round(done.fps, 4),
-        "duration_s": round(done.frames / done.fps, 4),
-        "root_travel_m": round(done.root_travel_m, 4),
-        "root_path_m": round(done.root_path_m, 4),
-        "name_table": res.mapping.table,
-        "joints_mapped": len(res.mapping.names),
-        "unit": res.unit,
-        "metres_per_unit": round(res.scale, 7),
-        "bvh_skeleton_height_m": round(res.bvh_height_m, 4),
-        "root_scale": round(res.root_scale, 4),
-        "body_height_m": round(arm.doasido.standing_height, 4),
-        "import_s": round(done.seconds, 3),
-    }
-    if args.export_bvh is not None:
-        path, _n = mocap.export_bvh(bpy.context, arm, args.export_bvh, overwrite=args.overwrite)
-        report["bvh"] = str(path.resolve())
-    if args.export_fbx is not None:
-        path, _n = mocap.export_fbx(bpy.context, arm, args.export_fbx, overwrite=args.overwrite)
-        report["fbx"] = str(path.resolve())
-    render.save_blend(args.out)
-    return report
 
 
 def _bench_module(pkg, name):
@@ -556,7 +396,9 @@ def _bench_module(pkg, name):
 
 def cmd_bench_motion(pkg, args):
     """Render a BVH on a textured body, estimate the motion from the clip, score it (bench/bench_motion)."""
-    return _bench_module(pkg, "bench_motion").run(pkg, args, _resolution(pkg, args.size))
+    return _bench_module(pkg, "bench_motion").run(
+        pkg, args, sub(pkg, "doasido_addon.batch_commands").resolution(args.size)
+    )
 
 
 def cmd_bench_multiview(pkg, args):
@@ -606,7 +448,7 @@ def cmd_build_target(pkg, args):
         )
     for w in build.warnings:
         sys.stderr.write(f"doasido: warning: {w}\n")
-    _new_scene()
+    sub(pkg, "doasido_addon.batch_commands").new_scene()
     tex_existed = tex_path.exists()
     try:
         arm, summary = target.apply_target(bpy.context, job, tex_path)
@@ -649,99 +491,6 @@ def cmd_build_target(pkg, args):
     }
 
 
-def cmd_retarget(pkg, args):
-    """Open a scene, retarget its source motion onto a target body (new or existing), save."""
-    import bpy
-
-    render = sub(pkg, "doasido_addon.render")
-    body = sub(pkg, "doasido_addon.body")
-    rt = sub(pkg, "doasido_addon.retarget")
-    errors = sub(pkg, "solvers.errors")
-    solver = sub(pkg, "solvers.retarget.spacetime")
-    render.check_not_inputs(
-        {"--out": args.out},
-        {
-            "--scene": args.scene,
-            "--contacts": None if args.contacts in ("auto", "none", "scene") else args.contacts,
-        },
-    )
-    render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
-    scene_path = Path(args.scene)
-    if not scene_path.is_file() or scene_path.suffix.lower() != ".blend":
-        raise errors.SceneError(f"--scene {scene_path}: not an existing .blend file")
-    contacts_file = None
-    if args.contacts not in ("auto", "none", "scene"):
-        contacts_file = Path(args.contacts)
-        if not contacts_file.is_file():
-            raise errors.SolverInputError(
-                f"--contacts {contacts_file}: no such file (or use auto, none, scene)"
-            )
-    settings = solver.RetargetSettings(window_s=args.window)
-    try:
-        bpy.ops.wm.open_mainfile(filepath=str(scene_path))
-    except RuntimeError as err:
-        raise errors.SceneError(f"cannot open {scene_path}: {str(err).splitlines()[0]}") from None
-    ctx = bpy.context
-    name = args.source_body or "Source"
-    src = bpy.data.objects.get(name)
-    if src is None or body.body_of(src) is not src:
-        raise errors.SceneError(f"{scene_path} has no doasido body named '{name}' (pass --source-body)")
-    if args.target_body is not None:
-        tgt = bpy.data.objects.get(args.target_body)
-        if tgt is None or body.body_of(tgt) is not tgt:
-            raise errors.SceneError(f"{scene_path} has no doasido body named '{args.target_body}'")
-    else:
-        tgt = body.add_body(ctx, _shape(pkg, args), name="Target").armature
-    if args.contacts == "auto":
-        rt.detect_contacts(ctx, src, tgt, mode=args.foot_lock)
-    elif args.contacts == "none":
-        rt.remove_contacts(rt.contacts_of(ctx.scene, tgt))
-    elif contacts_file is not None:
-        rt.remove_contacts(rt.contacts_of(ctx.scene, tgt))
-        rt.contacts_from_json(ctx.scene, tgt, contacts_file)
-    run = rt.retarget(ctx, src, tgt, settings=settings, grounding=args.foot_lock == "grounding")
-    res = run.result
-    missed = rt.missed_contacts(run)
-    for line in missed:
-        sys.stderr.write(f"doasido: warning: {line}\n")
-    render.save_blend(args.out)
-    n = int(res.pose.shape[0])
-    return {
-        "command": "retarget",
-        "scene": str(scene_path.resolve()),
-        "blend": str(args.out.resolve()),
-        "source": src.name,
-        "target": tgt.name,
-        "target_height_m": round(tgt.doasido.standing_height, 4),
-        "frames": n,
-        "windows": [
-            {
-                "start": w.start,
-                "stop": w.stop,
-                "status": w.status.value,
-                "iterations": w.iterations,
-                "energy": round(w.final_cost, 6),
-            }
-            for w in res.windows
-        ],
-        "contacts": [
-            {
-                "name": ob.name,
-                "joint": ob.doasido.contact.joint,
-                "kind": ob.doasido.contact.kind,
-                "frames": [ob.doasido.contact.frame_start, ob.doasido.contact.frame_end],
-                "residual_mean_mm": round(1000 * r.mean_m, 3),
-                "residual_max_mm": round(1000 * r.max_m, 3),
-            }
-            for ob, r in zip(run.contacts, res.constraint_residuals, strict=True)
-        ],
-        "solve_s": round(res.timings_s.total_s, 3),
-        "solve_fps": round(n / max(res.timings_s.total_s, 1e-9), 1),
-        "seconds": round(run.seconds, 3),
-        "warnings": missed,
-    }
-
-
 def cmd_transfer(pkg, args):
     """Run the end-to-end transfer on a new scene; the report is written and returned."""
     import bpy
@@ -762,7 +511,7 @@ def cmd_transfer(pkg, args):
     )
     job = tf.TransferJob(args.source, args.target, settings, outputs)
     INTERRUPT.watch(job.cancelled)
-    _new_scene()
+    sub(pkg, "doasido_addon.batch_commands").new_scene()
     last = [None]
 
     def progress(j):
@@ -792,15 +541,24 @@ def cmd_bench_retarget(pkg, args):
     return _bench_module(pkg, "bench_retarget").run(pkg, args)
 
 
+def _scene_command(name):
+    """A command of ``doasido_addon/batch_commands.py`` (it takes the parsed arguments only)."""
+
+    def run(pkg, args):
+        return getattr(sub(pkg, "doasido_addon.batch_commands"), name)(args)
+
+    return run
+
+
 COMMANDS = {
-    "body": cmd_body,
-    "demo": cmd_demo,
-    "bvh": cmd_bvh,
+    "body": _scene_command("cmd_body"),
+    "demo": _scene_command("cmd_demo"),
+    "bvh": _scene_command("cmd_bvh"),
     "bench-motion": cmd_bench_motion,
     "bench-multiview": cmd_bench_multiview,
     "bench-contacts": cmd_bench_contacts,
     "build-target": cmd_build_target,
-    "retarget": cmd_retarget,
+    "retarget": _scene_command("cmd_retarget"),
     "bench-target": cmd_bench_target,
     "bench-retarget": cmd_bench_retarget,
     "transfer": cmd_transfer,

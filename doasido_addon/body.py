@@ -19,11 +19,19 @@ from mathutils import Vector
 from ..solvers.body.skeleton import JOINT_NAMES, PARENTS
 from ..solvers.errors import SceneError
 from . import bridge, prefs
-from .props import SHAPE_SLIDERS
 
 # scipy-backed solvers are imported inside the functions that use them, so that enabling the add-on
 # (Blender start-up) stays fast; see BENCHMARKS.md "import to registered".
 
+#: (name, label, description) of each shape slider; order = solvers.body.makehuman.SHAPE_NAMES.
+SHAPE_SLIDERS = (
+    ("gender", "Gender", "0 female … 1 male"),
+    ("age", "Age", "0 = 1 year, 0.1875 = 10, 0.5 = 25, 1 = 90 years"),
+    ("muscle", "Muscle", "0 minimum … 0.5 average … 1 maximum muscle tone"),
+    ("weight", "Weight", "0 minimum … 0.5 average … 1 maximum body mass"),
+    ("height", "Height", "MakeHuman's height macro: 0 shortest … 1 tallest (see Standing Height)"),
+    ("proportions", "Proportions", "0 uncommon … 0.5 regular … 1 ideal proportions"),
+)
 #: Slider names, in the order of solvers.body.makehuman.SHAPE_NAMES (a test checks they agree).
 SHAPE_NAMES = tuple(name for name, _label, _desc in SHAPE_SLIDERS)
 #: Mesh attribute (POINT, FLOAT_VECTOR; metres, body space) holding a body's kept free-form offsets (the

@@ -1,8 +1,9 @@
 """Mocap in and out: BVH import onto a doasido body, BVH and FBX export through Blender's exporters.
 
-Import reads and retargets the whole file first (solvers.io.bvh), and only then touches the scene, so a bad
-file leaves nothing behind. The motion is keyed with body.apply_motion: rotations into the 24 pose bones,
-the root path (metres, body space) into the pelvis location, so root motion is part of the Action.
+Import reads and retargets the whole file first (solvers.io.bvh_retarget), and only then touches the
+scene, so a bad file leaves nothing behind. The motion is keyed with body.apply_motion: rotations into
+the 24 pose bones, the root path (metres, body space) into the pelvis location, so root motion is part
+of the Action.
 
 Export writes the body's armature with Blender's own exporters. Blender's BVH exporter writes armature
 space, which is body space here (Y up, facing +Z, metres): a standard BVH. The FBX exporter writes world
@@ -34,7 +35,7 @@ class BvhImport:
         armature: the body armature that holds the motion.
         action: the new Action.
         created_body: True when a new body was added.
-        retarget: the solvers.io.bvh.BvhRetarget (motion, mapping, unit, scale …).
+        retarget: the solvers.io.bvh_retarget.BvhRetarget (motion, mapping, unit, scale …).
         frames: number of keyed frames.
         fps: the motion's frame rate.
         root_travel_m: horizontal distance from the first to the last pelvis position, metres.
@@ -81,7 +82,7 @@ def import_bvh(context, filepath, *, arm=None, joint_map=None, fps=None, shape=N
     Raises:
         DoAsIDoError subclasses (bad file, unmapped joints, bad joint map) before anything is created.
     """
-    from ..solvers.io import bvh
+    from ..solvers.io import bvh_retarget
 
     t0 = time.perf_counter()
     if not str(filepath).strip() or str(filepath).strip() in (".", "//"):
@@ -98,7 +99,7 @@ def import_bvh(context, filepath, *, arm=None, joint_map=None, fps=None, shape=N
         rest_joints = bridge.read_rest_joints(arm, JOINT_NAMES)
     else:
         rest_joints = body.get_model(context).rest(shape).joints
-    res = bvh.load_motion(path, rest_joints, joint_map=joint_map or None, fps=fps or None)
+    res = bvh_retarget.load_motion(path, rest_joints, joint_map=joint_map or None, fps=fps or None)
     motion = res.motion
     created = arm is None
     if created:

@@ -4,7 +4,8 @@ import bpy
 
 from .. import ids
 from . import body
-from .props import SHAPE_SLIDERS, STAGE_ICONS
+from .body import SHAPE_SLIDERS
+from .props import STAGE_ICONS
 
 
 class _Sidebar:
@@ -188,7 +189,8 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
 
     def draw(self, context):
         """Stage rows (state icon, seconds, summary), settings, Run All, the last run's quality numbers."""
-        from .transfer import LPIPS_UNAVAILABLE, STAGE_LABELS, STAGES
+        from ..solvers.pipeline.report import LPIPS_UNAVAILABLE
+        from .transfer import STAGE_LABELS, STAGES
 
         layout = self.layout
         d = context.scene.doasido

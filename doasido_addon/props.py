@@ -17,6 +17,8 @@ from bpy.props import (
     StringProperty,
 )
 
+from .body import SHAPE_SLIDERS
+
 log = logging.getLogger(__name__)
 
 ROLE_ITEMS = (
@@ -52,16 +54,6 @@ TRANSFER_BLEND_MODES = (
     ("poisson", "Poisson", "The paper's Poisson blending post-pass (slower)"),
 )
 MODEL_ITEMS = (("MAKEHUMAN", "MakeHuman", "MakeHuman hm08 (CC0) with macro shape parameters"),)
-
-#: (name, label, description) of each shape slider; order = solvers.body.makehuman.SHAPE_NAMES.
-SHAPE_SLIDERS = (
-    ("gender", "Gender", "0 female … 1 male"),
-    ("age", "Age", "0 = 1 year, 0.1875 = 10, 0.5 = 25, 1 = 90 years"),
-    ("muscle", "Muscle", "0 minimum … 0.5 average … 1 maximum muscle tone"),
-    ("weight", "Weight", "0 minimum … 0.5 average … 1 maximum body mass"),
-    ("height", "Height", "MakeHuman's height macro: 0 shortest … 1 tallest (see Standing Height)"),
-    ("proportions", "Proportions", "0 uncommon … 0.5 regular … 1 ideal proportions"),
-)
 
 
 def _on_shape_change(self, context):

@@ -14,6 +14,7 @@ import numpy as np
 from mathutils import Vector
 
 from ..solvers.errors import OutputError
+from ..solvers.io import atomic
 
 
 def world_bounds(objects, depsgraph=None):
@@ -163,22 +164,20 @@ def write_atomically(path, write):
     """Call ``write(tmp_path)``, then move the temporary file (same folder) onto ``path``.
 
     ``write`` is a Blender operator call (or anything returning its result set); nothing is left at
-    ``path`` or beside it when it fails.
+    ``path`` or beside it when it fails (``solvers.io.atomic.write_atomically``).
 
     Raises:
         OutputError: the writer reported no FINISHED or wrote no file.
     """
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.stem}.part{p.suffix}")
-    try:
+
+    def checked(tmp):
+        tmp.unlink()  # Blender's writers make the file (an existing .blend is kept as a .blend1 backup)
         result = write(tmp)
         if "FINISHED" not in result or not tmp.exists():
             raise OutputError(f"Blender wrote nothing for {p}")
-        os.replace(tmp, p)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+    atomic.write_atomically(p, checked)
     return p
 
 

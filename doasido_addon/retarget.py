@@ -147,7 +147,7 @@ def constraints_from_empties(scene, source, target, frame_start, frame_end, *, c
         SceneError: naming the empty: no joint, frames outside the motion, or two contacts holding one joint
             at one frame more than ``conflict_m`` apart.
     """
-    from ..solvers.retarget.spacetime import Constraint
+    from ..solvers.retarget.constraint import Constraint
 
     bpy.context.view_layer.update()  # new or moved empties: bring matrix_world up to date
     inv = np.linalg.inv(np.array(source.matrix_world))

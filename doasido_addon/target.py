@@ -34,7 +34,7 @@ class TargetBuild:
     """What :class:`BuildTargetJob` produced.
 
     Attributes:
-        fit: solvers.target.shape.TargetFit.
+        fit: solvers.target.data.TargetFit.
         texture: solvers.target.texture.TextureResult (the body texture, face fused in).
         face: the face fusion result (before / after enhancement), or None.
         footage: the decoded videos (solvers.io.video.FootageInfo), one per view.
@@ -113,7 +113,7 @@ class BuildTargetJob:
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
             )
         if self.face_model is not None:  # a broken model fails now, not after the fit and the bake
-            from ..solvers.target.texture import check_face_model
+            from ..solvers.target.face import check_face_model
 
             check_face_model(self.face_model)
         self.pins = [None] * len(self.videos) if pins is None else list(pins)
@@ -326,8 +326,9 @@ class BuildTargetJob:
     def _fit(self, infos, tracks):
         from dataclasses import replace
 
+        from ..solvers.target.data import TargetSettings, TargetView
         from ..solvers.target.multiview import undistort_pixels
-        from ..solvers.target.shape import TargetSettings, TargetView, fit_target_shape
+        from ..solvers.target.shape import fit_target_shape
 
         self._cams = self._cameras(infos)
         views = []
@@ -345,7 +346,9 @@ class BuildTargetJob:
         import cv2
 
         from ..solvers.target.checks import unseen_warning
-        from ..solvers.target.texture import Observation, bake_texture, fuse_face, makehuman_uv_layout
+        from ..solvers.target.face import fuse_face
+        from ..solvers.target.texture import Observation, bake_texture
+        from ..solvers.target.uv_layout import makehuman_uv_layout
 
         model = body.get_model()
         rest = body.offset_rest(model.rest(fit.shape), fit.offsets)  # the free-form offsets, when fitted

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import bpy
 
 from ..solvers.errors import OutputError
+from ..solvers.io.atomic import temporary_folder_beside
 
 
 def texture_path_beside(blend):
@@ -49,18 +49,15 @@ def _copy_sequence(first_frame, dest, *, overwrite):
         raise OutputError(f"{dest} exists: pass --overwrite to replace it")
     stem = first.stem.rstrip("0123456789")
     frames = sorted(p for p in first.parent.glob(f"{stem}*{first.suffix}") if p.stem[len(stem) :].isdigit())
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
     try:
-        for f in frames:
-            link_or_copy(f, tmp / f.name)
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.replace(tmp, dest)
+        with temporary_folder_beside(dest) as tmp:
+            for f in frames:
+                link_or_copy(f, tmp / f.name)
+            if dest.exists():
+                shutil.rmtree(dest)
+            os.replace(tmp, dest)
     except OSError as err:
         raise OutputError(f"cannot write {dest}: {err.strerror or err}") from None
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return dest / first.name
 
 

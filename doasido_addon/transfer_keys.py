@@ -4,6 +4,10 @@ A key is :func:`solvers.io.cache_key.stable_digest` of its parts: never a float'
 are quantised to integers first (:func:`levels_key`, :func:`lighting_key`, :func:`scene_objects_key`),
 so last-bit differences between machines and −0.0 against 0.0 do not change it; and it covers the code
 (each stage's modules and all they import), the model and body files and the library versions.
+
+The cached stages' keys: :func:`estimate_key` (the Source's motion), :func:`target_key` (the Target's
+shape and texture) and :func:`render_keys` (one per output frame); the plate's is the mask digest of
+``solvers.plate``.
 """
 
 from __future__ import annotations
@@ -16,17 +20,26 @@ from . import body
 
 #: The code each cached stage's result depends on: these modules and, through ``solvers.io.cache_key``,
 #: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
-#: stale estimate). The render also hashes ``transfer.py`` alone (its stage code lives there).
+#: stale estimate). The render also hashes ``transfer_render.py`` alone (its stage code lives there).
 STAGE_CODE = {
     "estimate": ("doasido_addon/motion.py",),
     "target": ("doasido_addon/target.py",),
     "render": ("doasido_addon/composite.py", "doasido_addon/render.py", "doasido_addon/body.py"),
 }
+#: Files the render key hashes by content alone (their imports not followed).
+RENDER_SHALLOW = ("doasido_addon/transfer_render.py",)
 #: Libraries whose version changes a stage's numbers (decoding, the pose model, the solvers, Cycles).
 KEY_LIBRARIES = ("numpy", "scipy", "opencv-contrib-python-headless", "onnxruntime")
 _CODE_DIGESTS: dict = {}
 #: Custom property of the shadow catchers on raised surfaces (their own key part: the levels).
 SUPPORT_KEY = "doasido_transfer_support"
+#: Bump when a stage's cached output would differ for the same inputs.
+CACHE_VERSION = 1
+#: Quantisation of a frame's target pose (radians) and root (metres) in its render key: changes below
+#: these are invisible (0.006°, 0.1 mm), and a re-solve after moving one empty moves the other windows'
+#: frames by less, so they keep their cached renders.
+KEY_RAD = 1e-4
+KEY_M = 1e-4
 
 
 def key_digest(*parts):
@@ -41,7 +54,7 @@ def stage_code_digest(stage):
     from ..solvers.io.cache_key import code_digest, library_versions
 
     if stage not in _CODE_DIGESTS:
-        shallow = ("doasido_addon/transfer.py",) if stage == "render" else ()
+        shallow = RENDER_SHALLOW if stage == "render" else ()
         _CODE_DIGESTS[stage] = key_digest(
             code_digest(*STAGE_CODE[stage], shallow=shallow), library_versions(*KEY_LIBRARIES)
         )[:24]
@@ -85,7 +98,7 @@ def scene_objects_key(scene):
     support catchers are keyed elsewhere or hidden.
     """
     from ..solvers.io.cache_key import quantised
-    from .composite import OWNER_KEY
+    from .composite_lighting import OWNER_KEY
 
     parts = []
     for ob in sorted(scene.objects, key=lambda o: o.name):
@@ -105,7 +118,7 @@ def scene_objects_key(scene):
 
 
 def lighting_key(est):
-    """A :class:`~.composite.LightingEstimate` as integer key parts (1e-6 steps), or None."""
+    """A :class:`~.composite_lighting.LightingEstimate` as integer key parts (1e-6 steps), or None."""
     from ..solvers.io.cache_key import quantised
 
     if est is None:
@@ -114,3 +127,90 @@ def lighting_key(est):
         [np.ravel(np.asarray(getattr(est, f.name), dtype=np.float64)) for f in fields(est)]
     )
     return quantised(values, 1e-6)
+
+
+def estimate_key(ref, settings):
+    """The Source motion's key: the footage, its focal length, the pose model and pin, code and models.
+
+    Args:
+        ref: the source's ``motion.FootageRef``.
+        settings: the ``transfer.TransferSettings``.
+    """
+    from ..solvers.io.cache_key import quantised
+    from ..solvers.source.tracking import pin_tag
+
+    return key_digest(
+        "estimate", CACHE_VERSION, ref.hash, int(quantised(ref.focal_mm, 1e-4)), settings.pose_model,
+        pin_tag(settings.source_pin), stage_code_digest("estimate"), model_files_digest(settings.pose_model),
+    )  # fmt: skip
+
+
+def target_key(targets, settings):
+    """The Target's key: the videos' bytes, height, calibration, texture size, pose model, pins, code.
+
+    Args:
+        targets: the target videos.
+        settings: the ``transfer.TransferSettings``.
+    """
+    from ..solvers.io.cache_key import file_digest, quantised
+    from ..solvers.source.tracking import pin_tag
+
+    s = settings
+    calib = None if s.calibration is None else file_digest(s.calibration)
+    pins = [pin_tag(p) for p in (s.target_pins or [None] * len(targets))]
+    height = None if s.target_height_m is None else int(quantised(s.target_height_m, 1e-4))
+    return key_digest(
+        "target", CACHE_VERSION, [file_digest(v) for v in targets], height, calib,
+        s.texture_size, s.pose_model, pins, stage_code_digest("target"), model_files_digest(s.pose_model),
+    )  # fmt: skip
+
+
+def render_keys(scene, state, frames):
+    """Per scene frame: a digest of everything that changes its picture.
+
+    The shared part covers the render settings, the plate, the Target's texture, shape and placement,
+    the camera, the lighting, the support levels, the artist's own objects, the code and Blender; each
+    frame adds the Target's pose and root there (:data:`KEY_RAD`, :data:`KEY_M`).
+
+    Args:
+        scene: the set-up scene (camera, compositor, resolution).
+        state: the run's ``TransferState`` (Target, plate, lighting, levels, retarget run).
+        frames: the scene frames.
+
+    Returns:
+        (the shared part's first 24 hex digits: the render cache's folder, {frame: 24 hex digits}).
+    """
+    import bpy
+
+    from ..solvers.io.cache_key import quantised
+
+    tgt = state.target_arm
+    mesh = tgt.doasido.mesh
+    img = None
+    for slot in mesh.material_slots:
+        if slot.material and slot.material.node_tree is not None:
+            for n in slot.material.node_tree.nodes:
+                if n.bl_idname == "ShaderNodeTexImage" and n.image is not None:
+                    img = n.image
+    tex = "none"
+    if img is not None:
+        px = np.empty(img.size[0] * img.size[1] * 4, np.float32)
+        img.pixels.foreach_get(px)
+        tex = key_digest(px)
+    cam = scene.camera
+    glob = key_digest(
+        "render", CACHE_VERSION, state.settings.tag(), state.plate.key, tex,
+        quantised(body.shape_of(tgt), 1e-6),
+        quantised(np.array(tgt.matrix_world), 1e-6), quantised(np.array(cam.matrix_world), 1e-6),
+        quantised([cam.data.lens, cam.data.sensor_width, cam.data.shift_x, cam.data.shift_y], 1e-6),
+        cam.data.sensor_fit, lighting_key(state.lighting), scene.render.resolution_x,
+        scene.render.resolution_y, levels_key(state.levels), scene_objects_key(scene),
+        stage_code_digest("render"), bpy.app.version_string,
+    )  # fmt: skip
+    res = state.run.result
+    lo = state.run_first_frame
+    keys = {}
+    for f in frames:
+        i = min(max(f - lo, 0), res.pose.shape[0] - 1)
+        keys[f] = key_digest(glob, quantised(res.pose[i], KEY_RAD), quantised(res.trans[i], KEY_M))[:24]
+    return glob[:24], keys

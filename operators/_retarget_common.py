@@ -3,6 +3,7 @@
 import bpy
 
 from ..doasido_addon import body
+from ._common import poll_object_mode
 
 
 def source_body(context):
@@ -31,7 +32,4 @@ def poll_bodies(cls, context):
     if target_body(context) is None:
         cls.poll_message_set("Pick a Target body (another body than the source)")
         return False
-    if context.mode != "OBJECT":
-        cls.poll_message_set("Switch to Object Mode")
-        return False
-    return True
+    return poll_object_mode(cls, context)

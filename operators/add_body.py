@@ -8,6 +8,7 @@ from bpy.props import FloatProperty, StringProperty
 from .. import ids
 from ..doasido_addon import body
 from ..solvers.errors import DoAsIDoError
+from ._common import poll_object_mode, select_only
 
 
 class DOASIDO_OT_add_body(bpy.types.Operator):
@@ -33,10 +34,7 @@ class DOASIDO_OT_add_body(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         """Needs Object Mode and a scene."""
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode to add a body")
-            return False
-        return True
+        return poll_object_mode(cls, context, "Switch to Object Mode to add a body")
 
     def execute(self, context):
         """Build the body, solve its height, report the numbers."""
@@ -54,10 +52,7 @@ class DOASIDO_OT_add_body(bpy.types.Operator):
         except DoAsIDoError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        for ob in context.view_layer.objects.selected:
-            ob.select_set(False)
-        objs.armature.select_set(True)
-        context.view_layer.objects.active = objs.armature
+        select_only(context, objs.armature)
         self.report(
             {"INFO"},
             f"Added '{objs.armature.name}': {objs.armature.doasido.standing_height:.3f} m, "

@@ -10,7 +10,8 @@ from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
 from ..doasido_addon import target
-from ._worker import WorkerModal
+from ..doasido_addon.modal_job import WorkerModal
+from ._common import poll_object_mode, select_only
 
 
 class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
@@ -60,10 +61,7 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
     @classmethod
     def poll(cls, context):
         """Object Mode only."""
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode")
-            return False
-        return True
+        return poll_object_mode(cls, context)
 
     def _videos(self):
         if self.files and self.directory:
@@ -83,10 +81,7 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
 
     def _finish(self, context):
         arm, summary = target.apply_target(context, self.job)
-        for ob in context.view_layer.objects.selected:
-            ob.select_set(False)
-        arm.select_set(True)
-        context.view_layer.objects.active = arm
+        select_only(context, arm)
         d = context.scene.doasido
         d.retarget_target = arm
         d.target_videos = json.dumps([str(v) for v in self._videos()])

@@ -7,8 +7,9 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from .. import ids
 from ..doasido_addon import body, motion
+from ..doasido_addon.modal_job import WorkerModal
 from ..solvers.errors import SolverInputError
-from ._worker import WorkerModal
+from ._common import poll_object_mode, select_only
 
 #: The tracker can start from a pick only within its start-up buffer (PoseVideoOptions.max_buffer).
 PICK_FRAMES = 48
@@ -67,10 +68,7 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
         if context.scene is None or context.scene.doasido.source_frames < 2:
             cls.poll_message_set("Import a source video first")
             return False
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode")
-            return False
-        return True
+        return poll_object_mode(cls, context)
 
     def _job(self, context):
         footage = motion.FootageRef.from_scene(context.scene)
@@ -91,10 +89,7 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
 
     def _finish(self, context):
         arm, summary = motion.apply_estimate(context, self.job)
-        for ob in context.view_layer.objects.selected:
-            ob.select_set(False)
-        arm.select_set(True)
-        context.view_layer.objects.active = arm
+        select_only(context, arm)
         self.report({"INFO"}, f"{summary} ({time.perf_counter() - self.t0:.1f} s)")
         lost = motion.lost_frame_ranges(self.job.result[0].lost)
         if lost:

@@ -7,6 +7,7 @@ from bpy_extras.io_utils import ExportHelper
 from .. import ids
 from ..doasido_addon import body, mocap
 from ..solvers.errors import DoAsIDoError
+from ._common import poll_object_mode
 
 
 def _poll(cls, context):
@@ -17,10 +18,7 @@ def _poll(cls, context):
     if arm.animation_data is None or arm.animation_data.action is None:
         cls.poll_message_set("The body has no motion: import a BVH or apply a motion first")
         return False
-    if context.mode != "OBJECT":
-        cls.poll_message_set("Switch to Object Mode to export")
-        return False
-    return True
+    return poll_object_mode(cls, context, "Switch to Object Mode to export")
 
 
 class _ExportBase(ExportHelper):
@@ -41,8 +39,15 @@ class _ExportBase(ExportHelper):
         self.overwrite = True
         return ExportHelper.invoke(self, context, event)
 
-    def _done(self, path, n_frames, what):
-        self.report({"INFO"}, f"Exported {n_frames} frames of {what} to {path}")
+    def execute(self, context):
+        """Export through Blender's exporter (``_export``); report the frames written."""
+        arm = body.body_of(context.active_object)
+        try:
+            path, n_frames = self._export(context, arm)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Exported {n_frames} frames of '{arm.name}' to {path}")
         return {"FINISHED"}
 
 
@@ -56,15 +61,8 @@ class DOASIDO_OT_export_bvh(_ExportBase, bpy.types.Operator):
     filename_ext = ".bvh"
     filter_glob: StringProperty(default="*.bvh", options={"HIDDEN"})
 
-    def execute(self, context):
-        """Export through Blender's BVH exporter"""
-        arm = body.body_of(context.active_object)
-        try:
-            path, n = mocap.export_bvh(context, arm, self.filepath, overwrite=self.overwrite)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        return self._done(path, n, f"'{arm.name}'")
+    def _export(self, context, arm):
+        return mocap.export_bvh(context, arm, self.filepath, overwrite=self.overwrite)
 
 
 class DOASIDO_OT_export_fbx(_ExportBase, bpy.types.Operator):
@@ -80,17 +78,10 @@ class DOASIDO_OT_export_fbx(_ExportBase, bpy.types.Operator):
         name="Include Mesh", description="Also write the skinned body mesh", default=True
     )
 
-    def execute(self, context):
-        """Export through Blender's FBX exporter"""
-        arm = body.body_of(context.active_object)
-        try:
-            path, n = mocap.export_fbx(
-                context, arm, self.filepath, overwrite=self.overwrite, include_mesh=self.include_mesh
-            )
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        return self._done(path, n, f"'{arm.name}'")
+    def _export(self, context, arm):
+        return mocap.export_fbx(
+            context, arm, self.filepath, overwrite=self.overwrite, include_mesh=self.include_mesh
+        )
 
 
 CLASSES = (DOASIDO_OT_export_bvh, DOASIDO_OT_export_fbx)

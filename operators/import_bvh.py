@@ -7,6 +7,7 @@ from bpy_extras.io_utils import ImportHelper
 from .. import ids
 from ..doasido_addon import body, mocap
 from ..solvers.errors import DoAsIDoError
+from ._common import poll_object_mode, select_only
 
 
 class DOASIDO_OT_import_bvh(bpy.types.Operator, ImportHelper):
@@ -41,10 +42,7 @@ class DOASIDO_OT_import_bvh(bpy.types.Operator, ImportHelper):
     @classmethod
     def poll(cls, context):
         """Needs Object Mode."""
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode to import a motion")
-            return False
-        return True
+        return poll_object_mode(cls, context, "Switch to Object Mode to import a motion")
 
     def execute(self, context):
         """Read, retarget, key; report the numbers"""
@@ -61,10 +59,7 @@ class DOASIDO_OT_import_bvh(bpy.types.Operator, ImportHelper):
         except DoAsIDoError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        for ob in context.view_layer.objects.selected:
-            ob.select_set(False)
-        out.armature.select_set(True)
-        context.view_layer.objects.active = out.armature
+        select_only(context, out.armature)
         res = out.retarget
         self.report(
             {"INFO"},

@@ -8,17 +8,12 @@ from bpy.props import FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
-from ..doasido_addon import footage
+from ..doasido_addon import footage, modal_job
 from ..solvers.errors import DoAsIDoError, FootageError
 from ..solvers.io import video
 
 #: Work done per timer tick in the UI (seconds), so the interface stays responsive.
 _TICK_BUDGET_S = 0.05
-
-
-def _interactive(context):
-    """True where a modal operator gets timer events (a UI session with a window)."""
-    return not bpy.app.background and context.window is not None
 
 
 class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
@@ -55,7 +50,7 @@ class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
         except DoAsIDoError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        if not _interactive(context):
+        if not modal_job.interactive(context):
             try:
                 info = self._job.run()
             except DoAsIDoError as err:
@@ -65,11 +60,8 @@ class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
         # Interactive: one chunk of steps per timer tick (modal operators never tick headless).
         self._scene_name = context.scene.name
         self._steps = self._job.steps()
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        self._timer = wm.event_timer_add(0.01, window=context.window)
-        wm.modal_handler_add(self)
-        self._status(context, "Hashing …")
+        self._timer = modal_job.begin(self, context, 0.01, progress_max=1000)
+        modal_job.status(context, "Hashing …")
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
@@ -81,14 +73,13 @@ class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
             return {"CANCELLED"}
         if event.type != "TIMER" or event.timer is not self._timer:
             return {"PASS_THROUGH"}
-        deadline = time.perf_counter() + _TICK_BUDGET_S
         try:
-            for step in self._steps:
-                if time.perf_counter() > deadline:
-                    context.window_manager.progress_update(int(step.fraction * 1000))
-                    what = "Hashing" if step.phase == "hash" else f"Decoding frame {step.done}/{step.total}"
-                    self._status(context, f"{what} of '{Path(self.filepath).name}' (ESC to cancel)")
-                    return {"RUNNING_MODAL"}
+            step, done = modal_job.advance(self._steps, _TICK_BUDGET_S)
+            if not done:
+                what = "Hashing" if step.phase == "hash" else f"Decoding frame {step.done}/{step.total}"
+                text = f"{what} of '{Path(self.filepath).name}' (ESC to cancel)"
+                modal_job.show_progress(context, step.fraction * 1000, text)
+                return {"RUNNING_MODAL"}
             info = self._job.result
             scene = bpy.data.scenes.get(self._scene_name)
             if scene is None:
@@ -107,17 +98,8 @@ class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
         self._end_modal(context)
 
     def _end_modal(self, context):
-        wm = context.window_manager
-        if getattr(self, "_timer", None) is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        self._status(context, None)
-
-    @staticmethod
-    def _status(context, text):
-        if context.workspace is not None:
-            context.workspace.status_text_set(text)
+        modal_job.end(context, getattr(self, "_timer", None))
+        self._timer = None
 
     def _finish(self, scene, info):
         try:

@@ -22,7 +22,8 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
 
     def execute(self, context):
         """Read, solve, write; report the numbers."""
-        from ..solvers.retarget.spacetime import RetargetSettings, RetargetWeights
+        from ..solvers.retarget.spacetime import RetargetSettings
+        from ..solvers.retarget.spacetime_window import RetargetWeights
 
         d = context.scene.doasido
         try:

@@ -17,7 +17,7 @@ from pathlib import Path
 import bpy
 
 from .. import ids
-from ..doasido_addon import body, transfer
+from ..doasido_addon import body, modal_job, transfer
 from ..doasido_addon.target import TARGET_NAME
 from ..solvers.errors import DoAsIDoError, OutputError, SceneError
 
@@ -178,7 +178,7 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
             self.replaced = bool(self.job.outputs.mp4 and Path(self.job.outputs.mp4).exists())
             self.steps = self.job.steps(bpy.context)
             store_rows(scene, self.job)
-            if bpy.app.background or context.window is None:
+            if not modal_job.interactive(context):
                 try:
                     for _ in self.steps:
                         pass
@@ -188,10 +188,7 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
         except DoAsIDoError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        wm = context.window_manager
-        self.timer = wm.event_timer_add(TICK_S, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
+        self.timer = modal_job.begin(self, context, TICK_S)
         _ACTIVE.append(self)
         return {"RUNNING_MODAL"}
 
@@ -205,13 +202,8 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
-        done = False
-        deadline = time.perf_counter() + STEP_BUDGET_S
         try:
-            while time.perf_counter() < deadline:
-                next(self.steps)
-        except StopIteration:
-            done = True
+            _step, done = modal_job.advance(self.steps, STEP_BUDGET_S)
         except DoAsIDoError as err:
             self._end(context)
             store_rows(scene, self.job)
@@ -223,10 +215,8 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
             raise
         store_rows(scene, self.job)
         if not done:
-            context.window_manager.progress_update(int(100 * self.job.progress))
-            context.workspace.status_text_set(
-                f"doasido: {self.job.stage} {100 * self.job.progress:.0f}% (Esc stops)"
-            )
+            pct = 100 * self.job.progress
+            modal_job.show_progress(context, pct, f"doasido: {self.job.stage} {pct:.0f}% (Esc stops)")
             for area in context.screen.areas if context.screen else ():
                 if area.type == "VIEW_3D":
                     area.tag_redraw()
@@ -256,10 +246,7 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
     def _end(self, context):
         if self in _ACTIVE:
             _ACTIVE.remove(self)
-        wm = context.window_manager
-        wm.event_timer_remove(self.timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
+        modal_job.end(context, self.timer)
 
 
 CLASSES = (DOASIDO_OT_run_all,)

@@ -6,6 +6,7 @@ from bpy.props import FloatProperty
 from .. import ids
 from ..doasido_addon import body
 from ..solvers.errors import DoAsIDoError
+from ._common import poll_active_body
 
 
 class DOASIDO_OT_set_body_height(bpy.types.Operator):
@@ -22,13 +23,7 @@ class DOASIDO_OT_set_body_height(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         """Needs a body as the active object, in Object or Pose Mode."""
-        if body.body_of(context.active_object) is None:
-            cls.poll_message_set("Select a doasido body (its armature or mesh)")
-            return False
-        if context.mode not in {"OBJECT", "POSE"}:
-            cls.poll_message_set("Switch to Object Mode")
-            return False
-        return True
+        return poll_active_body(cls, context)
 
     def execute(self, context):
         """Solve, rebuild, report the reached height."""

@@ -23,7 +23,6 @@ import logging
 import os
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -34,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import ModelFileError
+from ..io.atomic import write_atomically
 from .skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 
 log = logging.getLogger(__name__)
@@ -343,38 +343,35 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
         raise ModelFileError(f"expected the ~348 MakeHuman macro targets in {macro_dir}, found {len(names)}")
 
     dest.parent.mkdir(parents=True, exist_ok=True)
-    # The suffix must end in .npz, or numpy appends one and the rename moves an empty file.
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=".part-", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez_compressed(
-            tmp,
-            format_version=np.int64(FORMAT_VERSION),
-            source=np.str_(
-                f"anny=={ANNY_VERSION} data/mpfb2: MakeHuman hm08 base mesh, macro targets, game_engine rig"
-            ),
-            base_vertices=obj_v[kept] * 0.1,
-            n_body=np.int64(n_body),
-            kept_vertex_ids=kept.astype(np.int32),
-            quads=quads,
-            quad_uv_ids=quad_uv,
-            uvs=obj_uv.astype(np.float32),
-            cube_names=np.asarray(cube_names),
-            cube_vertices=np.stack([remap[cube_ids[g]] for g in cube_names]).astype(np.int32),
-            joint_regressor=regressor,
-            skin_indices=order.astype(np.int32),
-            skin_weights=skin_w,
-            mirror=mirror.astype(np.int32),
-            target_names=np.asarray(names),
-            target_ptr=np.asarray(ptr, dtype=np.int64),
-            target_vertex=np.concatenate(tv),
-            target_delta=np.concatenate(td),
-        )
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, dest)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file object: numpy appends no .npz to the name
+            np.savez_compressed(
+                fh,
+                format_version=np.int64(FORMAT_VERSION),
+                source=np.str_(
+                    f"anny=={ANNY_VERSION} data/mpfb2: MakeHuman hm08 base mesh, macro targets, "
+                    "game_engine rig"
+                ),
+                base_vertices=obj_v[kept] * 0.1,
+                n_body=np.int64(n_body),
+                kept_vertex_ids=kept.astype(np.int32),
+                quads=quads,
+                quad_uv_ids=quad_uv,
+                uvs=obj_uv.astype(np.float32),
+                cube_names=np.asarray(cube_names),
+                cube_vertices=np.stack([remap[cube_ids[g]] for g in cube_names]).astype(np.int32),
+                joint_regressor=regressor,
+                skin_indices=order.astype(np.int32),
+                skin_weights=skin_w,
+                mirror=mirror.astype(np.int32),
+                target_names=np.asarray(names),
+                target_ptr=np.asarray(ptr, dtype=np.int64),
+                target_vertex=np.concatenate(tv),
+                target_delta=np.concatenate(td),
+            )
+
+    write_atomically(dest, write)
     lic = src / "LICENSE.md"
     if lic.is_file():
         shutil.copyfile(lic, dest.parent / LICENSE_FILE_NAME)

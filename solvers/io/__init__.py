@@ -1,5 +1,8 @@
 """Reading and writing: footage and its cache, BVH, cache keys.
 
 :mod:`.video` decodes footage into the frame cache, :mod:`.bvh` reads and writes BVH motion,
-:mod:`.cache_key` builds machine-independent keys (quantised numbers, code digests).
+:mod:`.bvh_retarget` retargets it onto our SMPL-24 skeleton, :mod:`.cache_key` builds
+machine-independent keys (quantised numbers, code digests), :mod:`.cache_job` is the step-job base
+and the temporary folder a cache folder is built in, :mod:`.atomic` writes an output file (or fills a
+temporary folder beside it) so that it appears whole or not at all.
 """

@@ -10,6 +10,9 @@ shape and little-endian bytes, likewise normalised. Quantise a measured float be
 :func:`code_digest` hashes the source files a stage's result depends on: the given modules of this
 package and, transitively, every module of the package they import (relative imports, function-level
 ones included), so an edit in ``solvers/body/landmarks.py`` changes the key of every stage that uses it.
+A solver subpackage counts as a whole (:data:`WHOLE_PACKAGES`): importing one module of ``solvers/body/``
+brings every module of ``solvers/body/`` in, so a dependency the import scan cannot see (a name looked
+up at run time, a module handed in as an argument) still changes the key.
 :func:`file_digest` hashes data files (models, body assets) by content.
 """
 
@@ -33,6 +36,9 @@ from ..errors import SolverInputError
 
 #: The package root (the folder holding ``solvers/``, ``doasido_addon/``, ``__init__.py``).
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+#: Folders (relative to the root) whose subpackages :func:`module_closure` takes whole: any module of
+#: ``solvers/<pkg>/`` imported brings every ``.py`` under ``solvers/<pkg>/``.
+WHOLE_PACKAGES = ("solvers",)
 
 
 def _float_bytes(x: float) -> bytes:
@@ -190,21 +196,38 @@ def _imports_of(root: Path, path: Path) -> set[Path]:
     return found
 
 
-def module_closure(entries: Iterable[str], *, root: Path | None = None) -> tuple[str, ...]:
+def _subpackage_files(root: Path, path: Path, whole: tuple[str, ...]) -> list[Path]:
+    """Every ``.py`` of the subpackage ``path`` lies in when that is ``<w>/<pkg>/`` for ``w`` in ``whole``."""
+    parts = path.relative_to(root).parts
+    for w in whole:
+        top = PurePath(w).parts
+        if len(parts) > len(top) + 1 and parts[: len(top)] == top:
+            return sorted(q.resolve() for q in root.joinpath(*parts[: len(top) + 1]).rglob("*.py"))
+    return []
+
+
+def module_closure(
+    entries: Iterable[str], *, root: Path | None = None, whole: Iterable[str] = WHOLE_PACKAGES
+) -> tuple[str, ...]:
     """The package files that ``entries`` need: themselves and every module they import, transitively.
 
     Args:
         entries: files relative to the package root, e.g. ``"doasido_addon/motion.py"``.
         root: the package root (default: this package's).
+        whole: folders whose subpackages count as a whole (default :data:`WHOLE_PACKAGES`): a module
+            of ``<folder>/<pkg>/`` reached brings every ``.py`` under ``<folder>/<pkg>/`` (and what
+            those import).
 
     Returns:
         Sorted relative POSIX paths, the entries included. A package's ``__init__.py`` counts as a
-        module only when it is imported as one (``from .solvers import x`` does).
+        module only when it is imported as one (``from .solvers import x`` does) or belongs to a
+        subpackage taken whole.
 
     Raises:
         SolverInputError: an entry does not exist.
     """
-    root = PACKAGE_ROOT if root is None else Path(root)
+    root = (PACKAGE_ROOT if root is None else Path(root)).resolve()
+    whole = tuple(whole)
     todo: list[Path] = []
     for e in entries:
         p = root / e
@@ -217,8 +240,9 @@ def module_closure(entries: Iterable[str], *, root: Path | None = None) -> tuple
         if p in seen:
             continue
         seen.add(p)
-        todo.extend(q.resolve() for q in _imports_of(root.resolve(), p) if q.resolve() not in seen)
-    return tuple(sorted(p.relative_to(root.resolve()).as_posix() for p in seen))
+        found = [q.resolve() for q in _imports_of(root, p)] + _subpackage_files(root, p, whole)
+        todo.extend(q for q in found if q not in seen)
+    return tuple(sorted(p.relative_to(root).as_posix() for p in seen))
 
 
 _FILE_DIGESTS: dict[tuple[str, int, int], str] = {}
@@ -249,7 +273,8 @@ def code_digest(*entries: str, shallow: Iterable[str] = (), root: Path | None = 
     """Digest of the source of ``entries`` and everything they import, plus ``shallow`` files alone.
 
     Args:
-        entries: module files relative to the package root, followed through their imports.
+        entries: module files relative to the package root, followed through their imports (a solver
+            subpackage reached counts as a whole: :func:`module_closure`).
         shallow: files hashed by content only, their imports not followed (a driver module that
             lazily imports the whole pipeline, of which only its own code matters for the result).
         root: the package root (default: this package's).
@@ -277,6 +302,7 @@ def library_versions(*names: str) -> dict[str, str]:
 
 __all__ = [
     "PACKAGE_ROOT",
+    "WHOLE_PACKAGES",
     "code_digest",
     "file_digest",
     "fmt_float",

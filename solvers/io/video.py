@@ -30,7 +30,6 @@ import math
 import os
 import shutil
 import tempfile
-import time
 from collections.abc import Generator, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -41,6 +40,7 @@ import numpy.typing as npt
 
 from ..body.assets import cache_dir
 from ..errors import FootageError, SolverInputError
+from .cache_job import StepJob, part_folder
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,6 @@ VFR_IRREGULAR_FRACTION = 0.02
 MANIFEST_NAME = "footage.json"
 FRAME_PREFIX = "frame_"
 _HASH_CHUNK = 8 << 20
-_STALE_PART_S = 3600.0
 
 
 @functools.cache
@@ -448,17 +447,6 @@ def _read_manifest(folder: Path, path: Path) -> FootageInfo | None:
         return None
 
 
-def _remove_stale_parts(root: Path) -> None:
-    """Delete temporary folders that interrupted imports (a crash, a killed Blender) left behind."""
-    now = time.time()
-    for p in root.glob(".part-*"):
-        try:
-            if now - p.stat().st_mtime > _STALE_PART_S:
-                shutil.rmtree(p, ignore_errors=True)
-        except OSError:
-            pass
-
-
 def validate_video_path(path: str | os.PathLike[str]) -> Path:
     """Check that ``path`` names a non-empty file; return it absolute.
 
@@ -477,7 +465,7 @@ def validate_video_path(path: str | os.PathLike[str]) -> Path:
     return p.absolute()
 
 
-class FootageImport:
+class FootageImport(StepJob[FootageInfo]):
     """One import, as a generator of steps so that a UI can show progress and cancel.
 
     Usage::
@@ -489,6 +477,8 @@ class FootageImport:
 
     Cancelling, or an error, removes the temporary folder: the cache only ever holds complete footage.
     """
+
+    unfinished = "the footage import has not finished"
 
     def __init__(
         self,
@@ -503,21 +493,8 @@ class FootageImport:
         self.options = options or DecodeOptions()
         if not 1 <= self.options.jpeg_quality <= 100:
             raise SolverInputError(f"jpeg_quality must be 1-100, got {self.options.jpeg_quality}")
-        self._result: FootageInfo | None = None
+        self._result = None
         self._gen: Generator[ImportProgress, None, None] | None = None
-
-    @property
-    def result(self) -> FootageInfo:
-        """The imported footage; only after :meth:`steps` has been exhausted."""
-        if self._result is None:
-            raise SolverInputError("the footage import has not finished: exhaust steps() first")
-        return self._result
-
-    def run(self) -> FootageInfo:
-        """Drain :meth:`steps` synchronously and return :attr:`result`."""
-        for _ in self.steps():
-            pass
-        return self.result
 
     def cancel(self) -> None:
         """Stop a running import and remove its temporary folder."""
@@ -551,19 +528,8 @@ class FootageImport:
             self._result = hit
             yield ImportProgress("done", hit.n_frames, hit.n_frames, 1.0)
             return
-        try:
-            self.cache_root.mkdir(parents=True, exist_ok=True)
-            _remove_stale_parts(self.cache_root)
-            tmp = Path(tempfile.mkdtemp(prefix=f".part-{sha[:16]}-", dir=self.cache_root))
-        except OSError as err:
-            raise FootageError(
-                f"cannot write the footage cache {self.cache_root}: {err.strerror or err}"
-            ) from err
-        try:
+        with part_folder(self.cache_root, sha[:16], "footage cache") as tmp:
             yield from self._decode(sha, tmp, final)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
 
     def _decode(self, sha: str, tmp: Path, final: Path) -> Generator[ImportProgress, None, None]:
         import cv2

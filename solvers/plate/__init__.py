@@ -1,4 +1,9 @@
 """Removing the source actor (paper §3.5): the clean background plate behind the character.
 
-:mod:`.build`: actor masks, the masked temporal median, exemplar inpainting, camera motion, the plate cache.
+:mod:`.frames`: the frame and mask sequences, the footage read at the plate's size, input checks.
+:mod:`.masks`: actor masks from the person segmentation and the projected source body.
+:mod:`.build`: the masked temporal median (global or windowed), never-seen pixels inpainted.
+:mod:`.inpaint`: exemplar (and OpenCV) inpainting, and scores of a fill.
+:mod:`.camera`: camera motion measured on the background (a moving camera smears the plate).
+:mod:`.sequence`: the plate image sequence in the cache, its key, the footage kept outside the actor.
 """

@@ -27,15 +27,9 @@ from ..body.landmarks import LANDMARK_NAMES, Correspondence
 from ..body.poses import relaxed_pose
 from ..body.skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds
 from ..errors import SolverInputError, TrackingError
-from .motion_fit import (
-    FitWeights,
-    LMSettings,
-    WindowProblem,
-    WindowResult,
-    fit_frames,
-    fit_window,
-    initial_translation,
-)
+from ..optim.windows import stitch
+from .motion_fit import LMSettings, WindowResult, fit_frames, fit_window, initial_translation
+from .motion_problem import FitWeights, WindowProblem
 
 
 @dataclass(frozen=True)
@@ -453,37 +447,6 @@ def iter_estimate(
         s += step
 
 
-def stitch(windows: list[WindowResult], n_frames: int) -> tuple[FloatArray, FloatArray]:
-    """Blend overlapping windows with linear cross-fades (rotations blended as quaternions).
-
-    Returns:
-        pose (F, 24, 3) radians and trans (F, 3) metres.
-    """
-    pose = np.zeros((n_frames, N_JOINTS, 3))
-    trans = np.zeros((n_frames, 3))
-    filled = np.zeros(n_frames, dtype=bool)
-    for w in windows:
-        f = w.pose.shape[0]
-        idx = np.arange(w.start, w.start + f)
-        over = filled[idx]
-        if over.any():
-            m = int(over.sum())
-            a = (np.arange(1, m + 1) / (m + 1))[:, None]
-            o = idx[:m]
-            trans[o] = (1 - a) * trans[o] + a * w.trans[:m]
-            q_old = Rotation.from_rotvec(pose[o].reshape(-1, 3)).as_quat().reshape(m, N_JOINTS, 4)
-            q_new = Rotation.from_rotvec(w.pose[:m].reshape(-1, 3)).as_quat().reshape(m, N_JOINTS, 4)
-            q_new *= np.sign(np.sum(q_old * q_new, axis=-1, keepdims=True) + 1e-12)
-            q = (1 - a[..., None]) * q_old + a[..., None] * q_new
-            pose[o] = Rotation.from_quat(q.reshape(-1, 4)).as_rotvec().reshape(m, N_JOINTS, 3)
-            pose[idx[m:]] = w.pose[m:]
-            trans[idx[m:]] = w.trans[m:]
-        else:
-            pose[idx], trans[idx] = w.pose, w.trans
-        filled[idx] = True
-    return pose, trans
-
-
 def fit_floor(
     points_fit: npt.ArrayLike,
     fps: float,
@@ -686,7 +649,9 @@ def estimate_motion(
         obs = unswap_labels(obs, swaps)
     windows = list(iter_estimate(obs, corr, rest, k_matrix, st))
     t1 = time.perf_counter()
-    raw_pose, raw_trans = stitch(windows, obs.n_frames)
+    raw_pose, raw_trans = stitch(
+        [(w.start, (w.pose, w.trans)) for w in windows], obs.n_frames, "linear", rotations=(True, False)
+    )
     pose, trans = smooth_motion(
         rest, raw_pose, raw_trans, sigma_frames=st.smoothing_sigma_frames, gamma=st.gamma
     )

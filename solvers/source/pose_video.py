@@ -30,7 +30,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import tempfile
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -41,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import SolverInputError, TrackingError
+from ..io.atomic import write_atomically
 from .blazepose import (
     NUM_LANDMARKS,
     BlazePose,
@@ -261,14 +261,12 @@ class PoseTrack:
             "timing_post_ms": self.timings.post_ms,
             "timing_landmark_calls": self.timings.landmark_calls,
         }
-        fd, tmp = tempfile.mkstemp(prefix=dest.name + ".", suffix=".part", dir=dest.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
+
+        def write(tmp: Path) -> None:
+            with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **arrays)
-            os.replace(tmp, dest)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+
+        write_atomically(dest, write, mode=None)
         return dest
 
 

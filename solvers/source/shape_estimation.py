@@ -8,7 +8,7 @@ MakeHuman macros that change them (height, gender, proportions) are fitted to th
 A monocular clip fixes the size only through the pose network's metric guess: a tall person far away and a
 short one nearby project alike. An entered height is better when known (the Estimate Motion operator's
 Actor Height); this estimate is for when it is not. Build Target takes its height from the same estimate
-for views that cannot measure the size (:attr:`solvers.target.shape.TargetSettings.world_height`): the
+for views that cannot measure the size (:attr:`solvers.target.data.TargetSettings.world_height`): the
 network reads the metric size from a fixed-size crop of the person, so it does not change with the
 person's size in the image.
 """

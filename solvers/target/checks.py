@@ -12,8 +12,8 @@ Thresholds (:class:`CheckSettings`) and what they were measured on:
 * Person height: the median vertical extent of the visible keypoints (eyes to heels, about 0.9 of the
   standing height). On MakeHuman's UV layout at 1024² a standing body seen from the front samples its
   median texel at about 0.00068 image pixels per texel per pixel of person height
-  (:func:`solvers.target.texture.sampling_density`): 0.52 px/texel at 700 px, 0.14 at 200 px, 0.07 at 100 px.
-  Below ``sharp_person_px`` = 200 px one video pixel is spread over more than 7 × 7 texels (the
+  (:func:`solvers.target.uv_layout.sampling_density`): 0.52 px/texel at 700 px, 0.14 at 200 px, 0.07 at 100
+  px. Below ``sharp_person_px`` = 200 px one video pixel is spread over more than 7 × 7 texels (the
   texture holds the detail of a 140² image of the body, the face is about 25 px tall): a warning. Below
   ``min_person_px`` = 100 px (15 × 15 texels per pixel, a 12 px face, and a 25 px tall mask at the ¼
   mask scale of 1080p footage, so one mask pixel is 4 % of the height and the silhouettes cannot

@@ -38,19 +38,9 @@ of size N per trial). The data rows each touch one vertex, so their normal matri
 regularisers give the couplings. At the end the offsets are kept only if the mean silhouette IoU over
 all (frame, view) masks did not drop (:attr:`OffsetFit.accepted`); otherwise they are all zero.
 
-Measured (2 shared cores, defaults; synthetic: 360 × 480 images, masks at scale 0.5, true shape and
-poses held, a 4 cm skirt round the hips and thighs):
-    * skirt, one camera, 4 / 8 headings: IoU 0.941 → 0.980 / 0.946 → 0.985, correlation with the true
-      offsets 0.967 / 0.971, 3.0 / 3.2 cm of the 4 recovered on average, 2-6 s;
-    * the plain body's own masks: the raw fit stays within 2 mm (0.4 mm RMS; IoU 1.0 → 0.995, so the
-      IoU check drops it and returns zeros);
-    * through :func:`solvers.target.shape.fit_target_shape` on the skirt (8 headings, the test
-      settings): the shape stage absorbs part of the skirt (weight macro 0.7 → 1.0), IoU 0.927 → 0.947
-      with the offsets, +2.8 s;
-    * Pose2Sim cam01 (real BlazePose masks, 24 fitted frames, height given): IoU 0.904 → 0.913 on the
-      fitted frames, largest offset 3.5 cm; fitted on half of the frames and scored on the other half
-      +0.005 and +0.006 (two splits) — a real but small gain, most of the in-sample gain is each frame's
-      mask and pose error.
+On a synthetic skirt the offsets raise the IoU and correlate well with the true ones; on the plain
+body's own masks the IoU check drops them; on real BlazePose masks the gain is real but small, most of
+the in-sample gain being each frame's mask and pose error.
 Not done: the shape is not re-fitted with the offsets (the shape stage may already have grown the
 body into loose clothing); the keypoints' mesh landmarks do not follow the offsets.
 """
@@ -75,15 +65,14 @@ from ..body.kinematics import FloatArray, forward_kinematics, linear_blend_skinn
 from ..body.makehuman import MakeHumanBody
 from ..body.skeleton import JOINT_NAMES, PARENTS, joint_index
 from ..errors import SolverInputError
-from .shape import (
+from .data import TargetView, ViewFit
+from .silhouette import (
     MASK_THRESHOLD,
     MIN_MASK_PIXELS,
-    TargetView,
-    ViewFit,
-    _bilinear,
-    _facing,
-    _observed_contour,
+    bilinear,
+    front_facing,
     mesh_edges,
+    observed_contour,
     render_silhouette,
     signed_distance,
     silhouette_iou,
@@ -403,7 +392,7 @@ def _contour_rows(x: FloatArray, problem: OffsetProblem, jac: bool) -> tuple[Flo
         s = pr.mask_scale[pr.a_unit]
         for u in np.unique(pr.a_unit):
             rows = np.flatnonzero(pr.a_unit == u)
-            val, grad = _bilinear(pr.sdf[u], uv[rows] * s[rows, None] - 0.5)
+            val, grad = bilinear(pr.sdf[u], uv[rows] * s[rows, None] - 0.5)
             ra[rows] = pr.a_scale[rows] * (val / s[rows] - pr.a_offset[rows])
             if jac:
                 dq = np.einsum("na,nab,nb->n", grad, duv[rows], pr.mq[u, pr.a_vertex[rows]])
@@ -550,7 +539,7 @@ def _setup(
             if np.count_nonzero(observed) < MIN_MASK_PIXELS:
                 continue
             sdf = signed_distance(observed)
-            contour, cnormal = _observed_contour(sdf, st.contour_points)
+            contour, cnormal = observed_contour(sdf, st.contour_points)
             units.append(
                 _OffsetUnit(
                     view=vi,
@@ -608,7 +597,7 @@ def _build_problem(d: FloatArray, setup: _Setup, st: OffsetSettings) -> OffsetPr
         v_cam = _posed(un, d)
         s = un.mask_scale
         k_mask = np.diag([s, s, 1.0]) @ un.k_matrix
-        facing = _facing(v_cam, setup.faces)
+        facing = front_facing(v_cam, setup.faces)
         model_mask = render_silhouette(v_cam, setup.faces[facing], k_mask, un.mask_size)
         sil = (ef[:, 1] < 0) | (facing[ef[:, 0]] != facing[np.maximum(ef[:, 1], 0)])
         cand = np.unique(setup.edge_vertices[sil])
@@ -616,7 +605,7 @@ def _build_problem(d: FloatArray, setup: _Setup, st: OffsetSettings) -> OffsetPr
         if cand.size == 0:
             continue
         xy = project(k_mask, v_cam[cand]) - 0.5
-        val, _ = _bilinear(signed_distance(model_mask), xy)
+        val, _ = bilinear(signed_distance(model_mask), xy)
         on = val > -1.5
         cand, xy, off = cand[on], xy[on], val[on]
         if cand.size == 0:

@@ -14,38 +14,32 @@ No bpy. Conventions:
   reduced scale (e.g. the segmentation network's): any (h, w) with the image's aspect ratio, within one
   pixel of rounding, is resized bilinearly to the image size.
 
-Pipeline (:func:`bake_texture`): a :class:`UVLayout` rasterises the UV map once (texel → triangle,
-barycentrics), finds each texel's mirror image and the face region. Per observation the posed mesh is
-rasterised into an exact z-buffer (:mod:`solvers.body.raster`); every texel's surface point is projected,
-kept when it is in front (depth within a tolerance of the z-buffer), inside the image and in the mask,
-and weighted by viewing angle × mask confidence × a fall-off near silhouettes and depth edges. The
-best-weighted samples per texel (at most ``max_samples``) are fused by a weighted median per channel.
+Pipeline (:func:`bake_texture`): a :class:`solvers.target.uv_layout.UVLayout` rasterises the UV map once
+(texel → triangle, barycentrics), finds each texel's mirror image and the face region. Per observation the
+posed mesh is rasterised into an exact z-buffer (:mod:`solvers.body.raster`); every texel's surface point
+is projected, kept when it is in front (depth within a tolerance of the z-buffer), inside the image and in
+the mask, and weighted by viewing angle × mask confidence × a fall-off near silhouettes and depth edges.
+The best-weighted samples per texel (at most ``max_samples``) are fused by a weighted median per channel.
 Then, a few times, the fused texture is rendered back into every frame and the optical flow from that
 render to the frame re-reads each frame's colours where the surface really is (the fit is a few pixels
 off), and the samples are fused again.
 Unseen texels are filled from their mirror texel, then by Telea inpainting in UV space, and the islands
 get a gutter of their own colours so bilinear sampling across seams does not bleed background.
-:func:`fuse_face` re-fuses the face region with sub-pixel registration and detail enhancement.
-
-Measured (2 shared CPU cores under load, 1920×1080 views, mask at half scale, S = 1024 unless noted):
-layout 1.2–2.8 s (6–13 s at 2048²), built once per body; bake of 4 views 1.7–3.7 s, of 30 frames
-10–22 s (0.3–0.6 s per frame: its z-buffer, then the texel projection); 4 views at 2048² 14 s.
+:func:`solvers.target.face.fuse_face` re-fuses the face region with sub-pixel registration and detail
+enhancement.
 """
 
 from __future__ import annotations
 
-import importlib
 import logging
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from ..body.kinematics import FloatArray
 from ..body.raster import (
@@ -53,338 +47,22 @@ from ..body.raster import (
     UInt8Array,
     check_k_matrix,
     check_texture,
-    check_triangle_uvs,
     rasterize,
-    rasterize_2d,
     sample_bilinear,
     uv_to_texel,
 )
-from ..body.skeleton import joint_index
-from ..errors import ModelFileError, SolverInputError
-
-if TYPE_CHECKING:
-    from ..body.body_model import RestBody
-    from ..body.makehuman import MakeHumanBody
+from ..errors import SolverInputError
+from .uv_layout import UVLayout, vertex_normals
 
 log = logging.getLogger(__name__)
 
 BoolArray = npt.NDArray[np.bool_]
-Int64Array = npt.NDArray[np.int64]
+
 Fusion = Literal["median", "trimmed_mean", "mean"]
-Motion = Literal["none", "translation", "euclidean", "affine"]
-Enhance = Literal["none", "guided", "detail_enhance"]
 
-TEXTURE_SIZES: tuple[int, ...] = (256, 512, 1024, 2048, 4096)
 FUSIONS: tuple[str, ...] = ("median", "trimmed_mean", "mean")
-MOTIONS: dict[str, int] = {
-    "none": -1,
-    "translation": cv2.MOTION_TRANSLATION,
-    "euclidean": cv2.MOTION_EUCLIDEAN,
-    "affine": cv2.MOTION_AFFINE,
-}
-ENHANCERS: tuple[str, ...] = ("none", "guided", "detail_enhance")
 
 
-# ---------------------------------------------------------------------------------------------- geometry
-def triangle_uvs_from_quads(quad_uvs: npt.ArrayLike) -> FloatArray:
-    """Per-triangle corner UVs for quads split along their 0-2 diagonal (as ``MakeHumanBody.faces``).
-
-    Triangle q is quad q's corners (0, 1, 2); triangle Q + q is its corners (0, 2, 3).
-
-    Args:
-        quad_uvs: (Q, 4, 2) float, UV of each quad corner (u right, v up).
-
-    Returns:
-        (2Q, 3, 2) float64 UVs, row t matching ``faces[t]``.
-    """
-    q = np.asarray(quad_uvs, dtype=np.float64)
-    if q.ndim != 3 or q.shape[1:] != (4, 2):
-        raise SolverInputError(f"quad UVs must be (Q, 4, 2), got shape {q.shape}")
-    return np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
-
-
-def vertex_normals(vertices: npt.ArrayLike, triangles: npt.ArrayLike) -> FloatArray:
-    """Area-weighted unit vertex normals (outward for counter-clockwise triangles seen from outside).
-
-    Args:
-        vertices: (V, 3) float, any right-handed frame.
-        triangles: (T, 3) int.
-
-    Returns:
-        (V, 3) float64 unit normals in the same frame (zero for unused vertices).
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    t = np.asarray(triangles, dtype=np.int64)
-    fn = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
-    n = np.zeros_like(v)
-    for c in range(3):
-        n[:, c] = np.bincount(t.reshape(-1), weights=np.repeat(fn[:, c], 3), minlength=v.shape[0])
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    out: FloatArray = n / np.maximum(norm, 1e-20)
-    return out
-
-
-def _closest_barycentric(points: FloatArray, tri_vertices: FloatArray) -> FloatArray:
-    """Barycentrics of each point's projection onto its triangle's plane, clamped into the triangle.
-
-    Args:
-        points: (N, 3) float64.
-        tri_vertices: (N, 3, 3) float64, the triangle of each point.
-
-    Returns:
-        (N, 3) float64, non-negative, summing to 1.
-    """
-    a, b, c = tri_vertices[:, 0], tri_vertices[:, 1], tri_vertices[:, 2]
-    e1, e2, d = b - a, c - a, points - a
-    d11, d12, d22 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
-    d1, d2 = (d * e1).sum(1), (d * e2).sum(1)
-    den = np.maximum(d11 * d22 - d12 * d12, 1e-30)
-    l1 = (d22 * d1 - d12 * d2) / den
-    l2 = (d11 * d2 - d12 * d1) / den
-    bary = np.clip(np.stack([1.0 - l1 - l2, l1, l2], axis=1), 0.0, None)
-    out: FloatArray = bary / np.maximum(bary.sum(1, keepdims=True), 1e-30)
-    return out
-
-
-@dataclass(frozen=True)
-class UVLayout:
-    """The UV map rasterised once at a texture size, with its mirror map and face region.
-
-    N is the number of covered texels (texel centres inside some UV triangle).
-
-    Attributes:
-        size: S, texture width and height, texels.
-        triangles: (T, 3) int32 vertex indices of the mesh the textures are baked through.
-        triangle_uvs: (T, 3, 2) float64 UV per triangle corner (u right, v up).
-        n_vertices: V, vertex count the observations' meshes must have.
-        texel: (N,) int64 flat texel index ``row * S + column`` of each covered texel.
-        texel_triangle: (N,) int32 triangle owning each covered texel.
-        texel_barycentric: (N, 3) float32 barycentrics of the texel centre in that triangle (UV space,
-            which are also the weights of the 3D surface point).
-        mirror_uv: (N, 2) float32 UV of the surface point mirrored through the body's x = 0 plane (rest
-            pose); NaN where no mirror point lies within the tolerance.
-        face: (N,) bool, texels of the face region (see :func:`build_uv_layout`).
-    """
-
-    size: int
-    triangles: npt.NDArray[np.int32]
-    triangle_uvs: FloatArray
-    n_vertices: int
-    texel: Int64Array
-    texel_triangle: npt.NDArray[np.int32]
-    texel_barycentric: Float32Array
-    mirror_uv: Float32Array
-    face: BoolArray
-
-    @property
-    def covered(self) -> BoolArray:
-        """(S, S) bool, texels inside the UV islands (top row first)."""
-        out = np.zeros(self.size * self.size, dtype=bool)
-        out[self.texel] = True
-        return out.reshape(self.size, self.size)
-
-    @property
-    def face_mask(self) -> BoolArray:
-        """(S, S) bool, the face region (top row first)."""
-        out = np.zeros(self.size * self.size, dtype=bool)
-        out[self.texel[self.face]] = True
-        return out.reshape(self.size, self.size)
-
-
-def build_uv_layout(
-    triangles: npt.ArrayLike,
-    triangle_uvs: npt.ArrayLike,
-    rest_vertices: npt.ArrayLike,
-    *,
-    size: int = 1024,
-    head_weight: npt.ArrayLike | None = None,
-    mirror_tolerance_m: float = 0.01,
-    face_min_head_weight: float = 0.5,
-    face_min_normal_z: float = 0.3,
-) -> UVLayout:
-    """Rasterise the UV map and precompute the mirror map and the face region.
-
-    Covered texels are those whose centre lies inside a UV triangle; a triangle too small to contain
-    any texel centre claims the texel under its UV centroid when that texel is still free, so every
-    triangle is represented.
-
-    Mirror map: each texel's rest-pose surface point p is mirrored to (−x, y, z); among the four texels
-    whose surface points are nearest to it (k-d tree), the first within ``mirror_tolerance_m`` whose normal
-    agrees with the mirrored normal (cosine > 0.3) gives the triangle; the mirrored point is projected
-    onto that triangle (barycentrics clamped into it) and its UV interpolated.
-
-    Face region: texels whose interpolated skinning weight to the SMPL 'head' joint is at least
-    ``face_min_head_weight`` and whose rest-pose normal points forward (normal z ≥ ``face_min_normal_z``;
-    the rest body faces +Z), keeping the largest UV-connected piece. On MakeHuman this is the face from
-    the forehead to the chin, the ears, the front of the neck and the mouth cavity excluded.
-
-    Args:
-        triangles: (T, 3) int vertex indices.
-        triangle_uvs: (T, 3, 2) float UV per triangle corner (u right, v up, [0, 1]).
-        rest_vertices: (V, 3) float, metres, body space (Y up, facing +Z, left +X), the rest pose.
-        size: texture size S (one of 256, 512, 1024, 2048, 4096).
-        head_weight: (V,) float in [0, 1], each vertex's skinning weight to the head joint; None leaves
-            the face region empty.
-        mirror_tolerance_m: largest distance from the mirrored point to the surface, metres.
-        face_min_head_weight: head weight threshold of the face region.
-        face_min_normal_z: forward-facing threshold of the face region (cosine).
-
-    Returns:
-        UVLayout.
-
-    Raises:
-        SolverInputError: bad size or shapes.
-    """
-    if int(size) not in TEXTURE_SIZES:
-        raise SolverInputError(f"texture size must be one of {TEXTURE_SIZES}, got {size}")
-    s = int(size)
-    rest = np.asarray(rest_vertices, dtype=np.float64)
-    if rest.ndim != 2 or rest.shape[1] != 3:
-        raise SolverInputError(f"rest vertices must be (V, 3) metres, got shape {rest.shape}")
-    tris = np.asarray(triangles)
-    if tris.ndim != 2 or tris.shape[1] != 3 or not np.issubdtype(tris.dtype, np.integer):
-        raise SolverInputError(f"triangles must be a (T, 3) integer array, got {tris.dtype} {tris.shape}")
-    if tris.size and (tris.min() < 0 or tris.max() >= rest.shape[0]):
-        raise SolverInputError(
-            f"triangle indices must be in [0, {rest.shape[0] - 1}] (the rest vertex count)"
-        )
-    tris = tris.astype(np.int32)
-    uvs = check_triangle_uvs(triangle_uvs, tris.shape[0])
-    n_tri = tris.shape[0]
-
-    corners = uvs.reshape(-1, 2) * [s, -s] + [0.0, s]  # pixel coordinates, v down
-    r = rasterize_2d(corners, np.zeros(corners.shape[0]), np.arange(3 * n_tri).reshape(n_tri, 3), (s, s))
-    tid = r.triangle_id.reshape(-1).copy()
-    bary = r.barycentric.reshape(-1, 3).copy()
-    missing = np.setdiff1d(np.arange(n_tri), tid[tid >= 0])
-    if missing.size:
-        cen = uvs[missing].mean(axis=1) * [s, -s] + [0.0, s]
-        col = np.clip(np.floor(cen[:, 0]), 0, s - 1).astype(np.int64)
-        row = np.clip(np.floor(cen[:, 1]), 0, s - 1).astype(np.int64)
-        flat = row * s + col
-        flat, first = np.unique(flat, return_index=True)
-        free = tid[flat] < 0
-        tid[flat[free]] = missing[first[free]]
-        bary[flat[free]] = 1.0 / 3.0
-    texel = np.flatnonzero(tid >= 0)
-    t_tri = tid[texel].astype(np.int32)
-    t_bary = bary[texel].astype(np.float32)
-
-    b64 = t_bary.astype(np.float64)
-    points = np.einsum("nk,nkc->nc", b64, rest[tris[t_tri]])
-    vn = vertex_normals(rest, tris)
-    normals = np.einsum("nk,nkc->nc", b64, vn[tris[t_tri]])
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-20)
-
-    flip = np.array([-1.0, 1.0, 1.0])
-    tree = cKDTree(points)
-    dist, nbr = tree.query(points * flip, k=4, workers=-1)
-    agree = (dist <= mirror_tolerance_m) & (np.einsum("nkc,nc->nk", normals[nbr], normals * flip) > 0.3)
-    has = agree.any(axis=1)
-    pick = nbr[np.arange(nbr.shape[0]), np.argmax(agree, axis=1)]
-    mirror_uv = np.full((texel.size, 2), np.nan, dtype=np.float32)
-    idx = np.flatnonzero(has)
-    mt = t_tri[pick[idx]]
-    mb = _closest_barycentric((points * flip)[idx], rest[tris[mt]])
-    mirror_uv[idx] = np.einsum("nk,nkc->nc", mb, uvs[mt]).astype(np.float32)
-
-    face = np.zeros(texel.size, dtype=bool)
-    if head_weight is not None:
-        hw = np.asarray(head_weight, dtype=np.float64).reshape(-1)
-        if hw.shape[0] != rest.shape[0]:
-            raise SolverInputError(
-                f"head weights need one value per vertex ({rest.shape[0]}), got {hw.shape[0]}"
-            )
-        t_hw = np.einsum("nk,nk->n", b64, hw[tris[t_tri]])
-        face = (t_hw >= face_min_head_weight) & (normals[:, 2] >= face_min_normal_z)
-        if face.any():
-            # Keep the largest UV-connected piece: the face proper, without bits of ears, neck or mouth.
-            fm = np.zeros(s * s, dtype=np.uint8)
-            fm[texel[face]] = 1
-            _, labels, stats, _ = cv2.connectedComponentsWithStats(fm.reshape(s, s), connectivity=8)
-            biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            face &= np.asarray(labels).reshape(-1)[texel] == biggest
-    return UVLayout(
-        size=s,
-        triangles=tris,
-        triangle_uvs=uvs,
-        n_vertices=int(rest.shape[0]),
-        texel=texel.astype(np.int64),
-        texel_triangle=t_tri,
-        texel_barycentric=t_bary,
-        mirror_uv=mirror_uv,
-        face=face,
-    )
-
-
-def makehuman_uv_layout(model: MakeHumanBody, rest: RestBody | None = None, *, size: int = 1024) -> UVLayout:
-    """The UV layout of the MakeHuman body: its triangles, standard UVs, head weights and rest mesh.
-
-    Args:
-        model: the MakeHuman body model.
-        rest: rest body for the mirror map; None uses the default shape (the mesh is symmetric either way).
-        size: texture size S.
-
-    Returns:
-        UVLayout whose triangles are ``model.faces``.
-    """
-    rest_body = rest if rest is not None else model.rest()
-    head = np.asarray(model.weights[:, joint_index("head")].toarray()).reshape(-1)
-    return build_uv_layout(
-        model.faces, triangle_uvs_from_quads(model.quad_uvs), rest_body.vertices, size=size, head_weight=head
-    )
-
-
-def sampling_density(layout: UVLayout, vertices_cam: npt.ArrayLike, k_matrix: npt.ArrayLike) -> FloatArray:
-    """Image pixels per texel (linear) of every triangle seen by one camera: √(image area / UV area).
-
-    Below 1 the footage minifies the texture: detail finer than about 1 / density texels is not in the
-    images, so no bake can recover it (a 540×960 turnaround of a standing body on a 1024² texture samples
-    its median texel at about 0.4 px). Occlusion is ignored: this is the density where the triangle is seen.
-
-    Args:
-        layout: the UV layout (its triangles index ``vertices_cam``).
-        vertices_cam: (V, 3) float, metres, camera frame (x right, y down, z forward), the posed mesh.
-        k_matrix: (3, 3) float intrinsics, pixels.
-
-    Returns:
-        (T,) float64 ≥ 0, one per layout triangle; 0 where the triangle faces away from the camera, has a
-        vertex at z ≤ 1 mm or no UV area.
-
-    Raises:
-        SolverInputError: bad shapes or K.
-    """
-    v = np.asarray(vertices_cam, dtype=np.float64)
-    if v.shape != (layout.n_vertices, 3):
-        raise SolverInputError(
-            f"vertices must be ({layout.n_vertices}, 3) metres in the camera frame, got {v.shape}"
-        )
-    k = check_k_matrix(k_matrix)
-    tri = v[layout.triangles]  # (T, 3, 3)
-    ok = np.all(tri[..., 2] > 1e-3, axis=1)
-    z = np.where(ok[:, None], tri[..., 2], 1.0)
-    px = np.stack(
-        [
-            k[0, 0] * tri[..., 0] / z + k[0, 1] * tri[..., 1] / z + k[0, 2],
-            k[1, 1] * tri[..., 1] / z + k[1, 2],
-        ],
-        axis=-1,
-    )
-
-    def area(p: FloatArray) -> FloatArray:
-        a, b = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-        out: FloatArray = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-        return out
-
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ok &= np.einsum("tc,tc->t", normal, -tri.mean(axis=1)) > 0
-    uv_area = area(layout.triangle_uvs * layout.size)
-    ok &= uv_area > 0
-    out: FloatArray = np.where(ok, np.sqrt(area(px) / np.where(ok, uv_area, 1.0)), 0.0)
-    return out
-
-
-# ---------------------------------------------------------------------------------------------- observations
 @dataclass(frozen=True)
 class Observation:
     """One frame of one view: the fitted, posed mesh in that camera, the image and the person mask.
@@ -711,7 +389,6 @@ def observation_flow(
     return flow
 
 
-# ---------------------------------------------------------------------------------------------- fusion
 def fuse_samples(
     colour: npt.ArrayLike, weight: npt.ArrayLike, *, method: Fusion = "median", trim: float = 0.25
 ) -> Float32Array:
@@ -883,7 +560,12 @@ def fill_texture(
     return np.clip(np.rint(out), 0, 255).astype(np.uint8), mirrored, inpainted, timings
 
 
-def _check_observations(observations: Sequence[Observation]) -> None:
+def check_observations(observations: Sequence[Observation]) -> None:
+    """Check that there is at least one observation and that each is an :class:`Observation`.
+
+    Raises:
+        SolverInputError: no observation, or one of another type.
+    """
     if len(observations) == 0:
         raise SolverInputError("bake_texture needs at least one observation (a frame of a view)")
     for i, o in enumerate(observations):
@@ -919,7 +601,7 @@ def bake_texture(
     """
     st = settings if settings is not None else BakeSettings()
     st.check()
-    _check_observations(observations)
+    check_observations(observations)
     t_all = time.perf_counter()
     result = _bake_once(layout, observations, st)
     t_align = 0.0
@@ -1001,438 +683,5 @@ def _bake_once(
         covered=covered,
         unseen_fraction=unseen,
         unfilled_after_mirror_fraction=unfilled,
-        timings=timings,
-    )
-
-
-# ---------------------------------------------------------------------------------------------- metrics
-def _gray(image: npt.NDArray[np.generic]) -> Float32Array:
-    a = np.asarray(image, dtype=np.float32)
-    if a.ndim == 3:
-        a = a @ np.asarray([0.299, 0.587, 0.114], dtype=np.float32)
-    return np.asarray(a, dtype=np.float32)
-
-
-def _check_pair(
-    a: npt.ArrayLike, b: npt.ArrayLike, mask: npt.ArrayLike | None
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    x = np.asarray(a, dtype=np.float64)
-    y = np.asarray(b, dtype=np.float64)
-    if x.shape != y.shape or x.ndim not in (2, 3):
-        raise SolverInputError(
-            f"images must have the same (H, W) or (H, W, C) shape, got {x.shape} and {y.shape}"
-        )
-    if x.ndim == 2:
-        x, y = x[..., None], y[..., None]
-    m = np.ones(x.shape[:2]) if mask is None else np.asarray(mask, dtype=np.float64)
-    if m.shape != x.shape[:2]:
-        raise SolverInputError(f"mask must be (H, W) = {x.shape[:2]}, got {m.shape}")
-    if m.sum() <= 0:
-        raise SolverInputError("the comparison mask is empty")
-    return x, y, m
-
-
-def ssim(
-    a: npt.ArrayLike, b: npt.ArrayLike, mask: npt.ArrayLike | None = None, *, sigma: float = 1.5
-) -> float:
-    """Mean structural similarity (Wang et al. 2004) with a Gaussian window, optionally masked.
-
-    Local means, variances and covariance are mask-weighted (normalised convolution), so pixels outside
-    the mask never enter a window; the SSIM map is averaged over the mask and over channels.
-    Constants: K1 = 0.01, K2 = 0.03, data range 255.
-
-    Args:
-        a: (H, W) or (H, W, C) image, 0..255 (uint8 or float).
-        b: same shape as a.
-        mask: (H, W) bool or weights in [0, 1]; None for the whole image.
-        sigma: Gaussian window standard deviation, pixels (window 11×11 at 1.5).
-
-    Returns:
-        SSIM in [−1, 1], 1 for identical images.
-    """
-    x, y, m = _check_pair(a, b, mask)
-    ksize = int(2 * round(3.5 * sigma) + 1)
-
-    def blur(img: FloatArray) -> FloatArray:
-        return np.asarray(
-            cv2.GaussianBlur(img, (ksize, ksize), sigma, borderType=cv2.BORDER_CONSTANT), dtype=np.float64
-        )
-
-    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
-    gm = np.maximum(blur(m), 1e-12)
-    vals = []
-    for ch in range(x.shape[2]):
-        xa, ya = x[..., ch] * m, y[..., ch] * m
-        mx, my = blur(xa) / gm, blur(ya) / gm
-        sxx = blur(xa * x[..., ch]) / gm - mx * mx
-        syy = blur(ya * y[..., ch]) / gm - my * my
-        sxy = blur(xa * y[..., ch]) / gm - mx * my
-        smap = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-        vals.append(float((smap * m).sum() / m.sum()))
-    return float(np.mean(vals))
-
-
-def psnr(a: npt.ArrayLike, b: npt.ArrayLike, mask: npt.ArrayLike | None = None) -> float:
-    """Peak signal-to-noise ratio, dB, data range 255, over the masked pixels and all channels.
-
-    Args:
-        a: (H, W) or (H, W, C) image, 0..255.
-        b: same shape as a.
-        mask: (H, W) bool or weights; None for the whole image.
-
-    Returns:
-        PSNR in dB (inf for identical images).
-    """
-    x, y, m = _check_pair(a, b, mask)
-    mse = float((((x - y) ** 2) * m[..., None]).sum() / (m.sum() * x.shape[2]))
-    return float("inf") if mse == 0 else float(10.0 * np.log10(255.0**2 / mse))
-
-
-# ---------------------------------------------------------------------------------------------- face
-@dataclass(frozen=True)
-class FaceSettings:
-    """Options of :func:`fuse_face`.
-
-    Attributes:
-        motion: registration model per observation in UV space: "translation", "euclidean", "affine" or
-            "none" (fusion without registration).
-        iterations: register-then-fuse rounds; each registers to the previous round's fusion.
-        fusion: per-texel fusion of the registered patches ("median", "trimmed_mean", "mean"). Once the
-            patches are registered the mean is as sharp as the median and less noisy (measured on jittered,
-            blurred close-ups: face SSIM 0.868 both, 0.906 vs 0.895 after enhancement), so it is the default.
-        min_coverage: an observation must see this fraction of the face texels to be used.
-        enhance: "guided" (guided-filter unsharp masking), "detail_enhance" (``cv2.detailEnhance``) or
-            "none".
-        enhance_amount: gain on the detail layer (guided): out = I + amount · (I − guidedFilter(I)).
-        guided_radius: guided-filter radius, texels.
-        guided_eps: guided-filter regularisation, for intensities in [0, 1].
-        margin_px: covered texels around the face region that are registered with it and blended over.
-        ecc_iterations: ECC iteration limit per observation.
-    """
-
-    motion: Motion = "translation"
-    iterations: int = 2
-    fusion: Fusion = "mean"
-    min_coverage: float = 0.3
-    enhance: Enhance = "guided"
-    enhance_amount: float = 1.0
-    guided_radius: int = 2
-    guided_eps: float = 1e-3
-    margin_px: int = 6
-    ecc_iterations: int = 100
-
-    def check(self) -> None:
-        """Raise SolverInputError when a setting is out of range."""
-        if self.motion not in MOTIONS:
-            raise SolverInputError(f"motion must be one of {tuple(MOTIONS)}, got {self.motion!r}")
-        if self.fusion not in FUSIONS:
-            raise SolverInputError(f"fusion must be one of {FUSIONS}, got {self.fusion!r}")
-        if self.enhance not in ENHANCERS:
-            raise SolverInputError(f"enhance must be one of {ENHANCERS}, got {self.enhance!r}")
-        if self.iterations < 1 or not 0.0 < self.min_coverage <= 1.0 or self.margin_px < 0:
-            raise SolverInputError("iterations must be >= 1, min_coverage in (0, 1], margin_px >= 0")
-
-
-@dataclass(frozen=True)
-class FaceResult:
-    """The face region re-fused; all images are the full texture with only the face region changed.
-
-    Attributes:
-        unregistered: (S, S, 3) uint8 RGB, face texels fused without registration.
-        fused: (S, S, 3) uint8 RGB, face texels fused after sub-pixel registration ("fusion only").
-        enhanced: (S, S, 3) uint8 RGB, ``fused`` plus edge-preserving detail enhancement.
-        restored: (S, S, 3) uint8 RGB, ``enhanced`` passed through the user's ONNX model; None without one.
-        region: (S, S) bool, the face region (``layout.face_mask``).
-        patch_box: (row0, row1, col0, col1), the texel rectangle the face patch was cut from.
-        warps: (O, 2, 3) float64, per observation, the affine warp that maps patch texel coordinates
-            (x = column − col0, y = row − row0) of the fused face onto the observation's patch (ECC's
-            convention: observation(W x) ≈ fused(x)); identity where unused.
-        used: (O,) bool, observations that saw enough of the face.
-        correlation: (O,) float64, ECC correlation after registration (NaN where not registered).
-        timings: seconds per stage.
-    """
-
-    unregistered: UInt8Array
-    fused: UInt8Array
-    enhanced: UInt8Array
-    restored: UInt8Array | None
-    region: BoolArray
-    patch_box: tuple[int, int, int, int]
-    warps: FloatArray
-    used: BoolArray
-    correlation: FloatArray
-    timings: Mapping[str, float] = field(default_factory=dict)
-
-
-def enhance_detail(patch: npt.ArrayLike, *, settings: FaceSettings | None = None) -> UInt8Array:
-    """Edge-preserving detail enhancement of an RGB patch.
-
-    Args:
-        patch: (h, w, 3) uint8 RGB.
-        settings: the ``enhance`` method and its parameters; None for the defaults.
-
-    Returns:
-        (h, w, 3) uint8 RGB.
-    """
-    st = settings if settings is not None else FaceSettings()
-    img = check_texture(patch, "patch")
-    if st.enhance == "none":
-        return img.copy()
-    if st.enhance == "detail_enhance":
-        return np.asarray(cv2.detailEnhance(img, sigma_s=10.0, sigma_r=0.15), dtype=np.uint8)
-    f = img.astype(np.float32) / 255.0
-    base = cv2.ximgproc.guidedFilter(f, f, st.guided_radius, st.guided_eps)
-    out = f + st.enhance_amount * (f - np.asarray(base, dtype=np.float32))
-    res: UInt8Array = np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8)
-    return res
-
-
-def restore_face_onnx(patch: npt.ArrayLike, model_path: str | Path) -> UInt8Array:
-    """Run a user-supplied ONNX image-restoration model on a face patch.
-
-    None is bundled and none is downloaded: this is a hook for a model the user provides (e.g. a face
-    restoration network exported to ONNX).
-
-    Model contract:
-        * exactly one input, float32, NCHW (1, 3, H, W), RGB, values in [0, 1];
-        * its first output float32 (1, 3, H, W), RGB, values in [0, 1] (clipped), the same H and W;
-        * if the input's H and W are fixed numbers the patch is resized to them (area / cubic) and the
-          output resized back; symbolic (dynamic) H and W take the patch as it is.
-
-    Args:
-        patch: (h, w, 3) uint8 RGB.
-        model_path: path of the .onnx file.
-
-    Returns:
-        (h, w, 3) uint8 RGB, the restored patch.
-
-    Raises:
-        ModelFileError: the file is missing, onnxruntime is not installed, the model cannot be loaded, or
-            it breaks the contract.
-    """
-    img = check_texture(patch, "face patch")
-    path = Path(model_path)
-    if not path.is_file():
-        raise ModelFileError(f"face restoration model '{path}' not found; give the path of an .onnx file")
-    try:
-        ort = importlib.import_module("onnxruntime")
-    except ImportError:
-        raise ModelFileError(
-            "onnxruntime is not installed; install it to use a face restoration model"
-        ) from None
-    try:
-        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    except Exception as err:  # onnxruntime raises its own, unexported exception types
-        raise ModelFileError(f"cannot load face restoration model '{path}': {err}") from None
-    inputs = sess.get_inputs()
-    if len(inputs) != 1 or len(inputs[0].shape) != 4:
-        raise ModelFileError(
-            f"face restoration model '{path}' must take one (1, 3, H, W) input, got {len(inputs)}"
-        )
-    h, w = img.shape[:2]
-    dims = inputs[0].shape
-    fixed = isinstance(dims[2], int) and isinstance(dims[3], int)
-    src = img
-    if fixed:
-        mh, mw = int(dims[2]), int(dims[3])
-        interp = cv2.INTER_AREA if mh * mw < h * w else cv2.INTER_CUBIC
-        src = np.asarray(cv2.resize(img, (mw, mh), interpolation=interp), dtype=np.uint8)
-    x = (src.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
-    try:
-        y = np.asarray(sess.run(None, {inputs[0].name: x})[0], dtype=np.float32)
-    except Exception as err:  # onnxruntime's errors are not exported
-        raise ModelFileError(f"face restoration model '{path}' failed on a {w}x{h} patch: {err}") from None
-    if y.ndim != 4 or y.shape[:2] != (1, 3) or y.shape[2:] != x.shape[2:]:
-        raise ModelFileError(
-            f"face restoration model '{path}' must return (1, 3, H, W) like its input {x.shape}, "
-            f"got {y.shape}"
-        )
-    out = np.clip(y[0].transpose(1, 2, 0), 0.0, 1.0) * 255.0
-    if fixed:
-        out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_CUBIC), dtype=np.float32)
-    res: UInt8Array = np.clip(np.rint(out), 0, 255).astype(np.uint8)
-    return res
-
-
-def check_face_model(model_path: str | Path) -> None:
-    """Load a face restoration model and run it once on a grey patch: its contract, before any work.
-
-    Args:
-        model_path: the .onnx file (see :func:`restore_face_onnx` for the contract).
-
-    Raises:
-        ModelFileError: one line saying what is wrong (missing, not ONNX, wrong inputs or outputs).
-    """
-    try:
-        restore_face_onnx(np.full((64, 64, 3), 128, np.uint8), model_path)
-    except ModelFileError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else "it does not load"
-        raise ModelFileError(f"{first} (see the README's face restoration hook)") from None
-
-
-def _register(
-    template: Float32Array, moving: Float32Array, mask: npt.NDArray[np.uint8], st: FaceSettings
-) -> tuple[FloatArray, float]:
-    """ECC warp with moving(W(x)) ≈ template(x); identity and NaN when ECC fails."""
-    if st.motion == "none":
-        return np.eye(2, 3), float("nan")
-    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, st.ecc_iterations, 1e-5)
-    try:
-        cc, warp = cv2.findTransformECC(
-            template, moving, np.eye(2, 3, dtype=np.float32), MOTIONS[st.motion], crit, mask, 1
-        )
-    except cv2.error:
-        return np.eye(2, 3), float("nan")
-    return np.asarray(warp, dtype=np.float64), float(cc)
-
-
-def fuse_face(
-    layout: UVLayout,
-    observations: Sequence[Observation],
-    base: TextureResult,
-    *,
-    bake_settings: BakeSettings | None = None,
-    settings: FaceSettings | None = None,
-    restore_model_path: str | Path | None = None,
-) -> FaceResult:
-    """Re-fuse the face region of a baked texture with sub-pixel registration and detail enhancement.
-
-    The face texels (``layout.face`` plus ``margin_px`` covered texels around them) are sampled from
-    every observation as a UV patch with weights. Round 0 fuses them unregistered; each further round
-    registers every observation's patch (grey levels, holes filled from the current estimate, the
-    observation's weights as ECC input mask) to the current fused estimate with ``cv2.findTransformECC``
-    and fuses the warped patches and weights again. The result is blended into ``base.image`` with a
-    ramp over the margin, then enhanced (:func:`enhance_detail`) and, with a model path, restored
-    (:func:`restore_face_onnx`).
-
-    Args:
-        layout: the UV layout used for ``base`` (its face region must be non-empty).
-        observations: the observations ``base`` was baked from (or any subset).
-        base: the baked texture.
-        bake_settings: visibility and weights for sampling; None for the defaults.
-        settings: registration, fusion and enhancement options; None for the defaults.
-        restore_model_path: a user-supplied ONNX restoration model; None skips restoration.
-
-    Returns:
-        FaceResult.
-
-    Raises:
-        SolverInputError: empty face region, bad observations, or no observation sees the face.
-        ModelFileError: the restoration model is missing or breaks its contract.
-    """
-    st = settings if settings is not None else FaceSettings()
-    st.check()
-    bst = bake_settings if bake_settings is not None else BakeSettings()
-    bst.check()
-    _check_observations(observations)
-    s = layout.size
-    if base.image.shape != (s, s, 3):
-        raise SolverInputError(f"base texture must be ({s}, {s}, 3) like the layout, got {base.image.shape}")
-    region = layout.face_mask
-    if not region.any():
-        raise SolverInputError(
-            "the layout has no face region: build it with head weights (makehuman_uv_layout)"
-        )
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    covered = layout.covered
-    near = cv2.dilate(region.astype(np.uint8), np.ones((2 * st.margin_px + 1,) * 2, np.uint8)) > 0
-    work = near & covered
-    rows, cols_ = np.nonzero(near)
-    r0, r1 = int(rows.min()), int(rows.max()) + 1
-    c0, c1 = int(cols_.min()), int(cols_.max()) + 1
-    ph, pw = r1 - r0, c1 - c0
-    pos = np.full(s * s, -1, dtype=np.int64)
-    pos[layout.texel] = np.arange(layout.texel.size)
-    work_flat = np.flatnonzero(work.reshape(-1))
-    sel = pos[work_flat]
-    wr, wc = work_flat // s - r0, work_flat % s - c0
-    region_sel = region.reshape(-1)[work_flat]
-
-    patches: list[Float32Array] = []
-    weights: list[Float32Array] = []
-    used = np.zeros(len(observations), dtype=bool)
-    for i, obs in enumerate(observations):
-        smp = project_observation(layout, obs, settings=bst, texels=sel, index=i)
-        p = np.zeros((ph, pw, 3), dtype=np.float32)
-        w = np.zeros((ph, pw), dtype=np.float32)
-        p[wr, wc] = smp.colour
-        w[wr, wc] = smp.weight
-        patches.append(p)
-        weights.append(w)
-        used[i] = np.mean(smp.weight[region_sel] > 0) >= st.min_coverage
-    timings["sample"] = time.perf_counter() - t0
-    if not used.any():
-        raise SolverInputError(
-            f"no observation sees {st.min_coverage:.0%} of the face region; "
-            "add frontal views or lower min_coverage"
-        )
-    idx = np.flatnonzero(used)
-    work_patch = work[r0:r1, c0:c1]
-
-    def fuse(ps: list[Float32Array], ws: list[Float32Array]) -> Float32Array:
-        c = np.stack([ps[j].reshape(-1, 3) for j in range(len(ps))])
-        w = np.stack([ws[j].reshape(-1) for j in range(len(ws))])
-        f = fuse_samples(c, w, method=st.fusion, trim=bst.trim).reshape(ph, pw, 3)
-        known = w.sum(axis=0).reshape(ph, pw) > 0
-        basep = base.image[r0:r1, c0:c1].astype(np.float32)
-        return np.where(known[..., None], f, basep)
-
-    t0 = time.perf_counter()
-    sub_p = [patches[j] for j in idx]
-    sub_w = [weights[j] for j in idx]
-    estimate0 = fuse(sub_p, sub_w)
-    estimate = estimate0
-    warps = np.tile(np.eye(2, 3), (len(observations), 1, 1))
-    corr = np.full(len(observations), np.nan)
-    if st.motion != "none":
-        for _ in range(st.iterations):
-            template = _gray(estimate)
-            reg_p, reg_w = [], []
-            for j in idx:
-                moving = np.where(weights[j][..., None] > 0, patches[j], estimate)
-                mask = ((weights[j] > 0) & work_patch).astype(np.uint8)
-                warp, cc = _register(template, _gray(moving), mask, st)
-                warps[j], corr[j] = warp, cc
-                flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-                m32 = warp.astype(np.float32)
-                reg_p.append(np.asarray(cv2.warpAffine(moving, m32, (pw, ph), flags=flags), dtype=np.float32))
-                wt = np.asarray(cv2.warpAffine(weights[j], m32, (pw, ph), flags=flags), dtype=np.float32)
-                reg_w.append(wt * work_patch)
-            estimate = fuse(reg_p, reg_w)
-    timings["register_and_fuse"] = time.perf_counter() - t0
-
-    # Blend the patch over the base: 1 inside the face region, ramping to 0 across the margin.
-    dist = cv2.distanceTransform((~region[r0:r1, c0:c1]).astype(np.uint8), cv2.DIST_L2, 3)
-    alpha = np.clip(1.0 - np.asarray(dist, dtype=np.float32) / max(st.margin_px, 1), 0.0, 1.0) * work_patch
-
-    def paste(patch: Float32Array) -> UInt8Array:
-        out = base.image.copy()
-        cur = out[r0:r1, c0:c1].astype(np.float32)
-        mixed = alpha[..., None] * patch + (1.0 - alpha[..., None]) * cur
-        out[r0:r1, c0:c1] = np.clip(np.rint(mixed), 0, 255).astype(np.uint8)
-        return out
-
-    t0 = time.perf_counter()
-    fused_patch = np.clip(np.rint(estimate), 0, 255).astype(np.uint8)
-    enhanced_patch = enhance_detail(fused_patch, settings=st).astype(np.float32)
-    timings["enhance"] = time.perf_counter() - t0
-    restored = None
-    if restore_model_path is not None:
-        t0 = time.perf_counter()
-        restored = paste(
-            restore_face_onnx(enhanced_patch.astype(np.uint8), restore_model_path).astype(np.float32)
-        )
-        timings["restore"] = time.perf_counter() - t0
-    return FaceResult(
-        unregistered=paste(estimate0),
-        fused=paste(estimate),
-        enhanced=paste(enhanced_patch),
-        restored=restored,
-        region=region,
-        patch_box=(r0, r1, c0, c1),
-        warps=warps,
-        used=used,
-        correlation=corr,
         timings=timings,
     )

@@ -32,6 +32,27 @@ def composite(doasido):
     return composite
 
 
+@pytest.fixture()
+def composite_lighting(doasido):
+    from doasido.doasido_addon import composite_lighting
+
+    return composite_lighting
+
+
+@pytest.fixture()
+def composite_nodes(doasido):
+    from doasido.doasido_addon import composite_nodes
+
+    return composite_nodes
+
+
+@pytest.fixture()
+def composite_border(doasido):
+    from doasido.doasido_addon import composite_border
+
+    return composite_border
+
+
 # ------------------------------------------------------------------ estimate_lighting (numpy only)
 
 
@@ -40,17 +61,17 @@ def _encode_srgb(lin):
     return np.where(lin <= 0.0031308, lin * 12.92, 1.055 * lin ** (1 / 2.4) - 0.055)
 
 
-def test_uniform_grey_plate_is_neutral_ambient_light(composite):
+def test_uniform_grey_plate_is_neutral_ambient_light(composite_lighting):
     plate = np.full((48, 64, 3), GREY, np.uint8)
-    est = composite.estimate_lighting(plate)
+    est = composite_lighting.estimate_lighting(plate)
     np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
     assert est.sun_strength == pytest.approx(0.0, abs=1e-9)
-    y = float(composite.srgb_to_linear(GREY / 255))
+    y = float(composite_lighting.srgb_to_linear(GREY / 255))
     assert est.mean_luminance == pytest.approx(y)
     assert est.ambient == pytest.approx(y / 0.18)
     assert est.fit_r2 == pytest.approx(1.0)
     # No gradient: the default key, above and in front of the camera.
-    np.testing.assert_allclose(est.sun_direction_cam, composite.DEFAULT_LIGHT_DIR_CAM)
+    np.testing.assert_allclose(est.sun_direction_cam, composite_lighting.DEFAULT_LIGHT_DIR_CAM)
 
 
 @pytest.mark.parametrize(
@@ -58,20 +79,20 @@ def test_uniform_grey_plate_is_neutral_ambient_light(composite):
     [(1, True, (-1, 0)), (1, False, (1, 0)), (0, True, (0, 1)), (0, False, (0, -1))],
     ids=["left", "right", "top", "bottom"],
 )
-def test_brightness_gradient_gives_the_light_side(composite, axis, bright_first, expect):
+def test_brightness_gradient_gives_the_light_side(composite_lighting, axis, bright_first, expect):
     ramp = np.linspace(200, 60, (48, 64)[axis])
     if not bright_first:
         ramp = ramp[::-1]
     img = np.broadcast_to(ramp[:, None] if axis == 0 else ramp[None, :], (48, 64))
     plate = np.repeat(img[..., None], 3, axis=2).astype(np.uint8)
-    est = composite.estimate_lighting(plate)
+    est = composite_lighting.estimate_lighting(plate)
     d = est.sun_direction_cam
     assert d[0] * expect[0] + d[1] * expect[1] > 0.9, d
     assert est.sun_strength > 0.1
     np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
 
 
-def test_known_answer_from_the_shading_model(composite):
+def test_known_answer_from_the_shading_model(composite_lighting):
     """A float plate made by the order-1 model itself gives its ambient, sun and direction back."""
     h, w, albedo, ambient, sun = 48, 64, 0.3, 0.4, 1.5
     light = np.array([-0.5, 0.6, 0.62])
@@ -82,9 +103,9 @@ def test_known_answer_from_the_shading_model(composite):
     uu, vv = np.meshgrid(u, v)
     n = np.stack([uu, vv, np.ones_like(uu)], -1) / np.sqrt(uu**2 + vv**2 + 1)[..., None]
     y = albedo * (ambient + sun / math.pi * (0.25 + 0.5 * n @ light))
-    warm = np.array([1.2, 1.0, 0.7]) / (np.array([1.2, 1.0, 0.7]) @ composite.LUMA)
+    warm = np.array([1.2, 1.0, 0.7]) / (np.array([1.2, 1.0, 0.7]) @ composite_lighting.LUMA)
     plate = _encode_srgb(y[..., None] * warm)
-    est = composite.estimate_lighting(plate, mean_albedo=albedo, minkowski_p=1.0)
+    est = composite_lighting.estimate_lighting(plate, mean_albedo=albedo, minkowski_p=1.0)
     assert est.ambient == pytest.approx(ambient, rel=1e-6)
     assert est.sun_strength == pytest.approx(sun, rel=1e-6)
     np.testing.assert_allclose(est.sun_direction_cam, light, atol=1e-6)
@@ -92,15 +113,15 @@ def test_known_answer_from_the_shading_model(composite):
     np.testing.assert_allclose(est.illuminant_rgb, warm, rtol=1e-6)  # grey world on a grey world
 
 
-def test_estimate_lighting_rejects_bad_plates(composite):
+def test_estimate_lighting_rejects_bad_plates(composite_lighting):
     from doasido.solvers.errors import SolverInputError
 
     with pytest.raises(SolverInputError, match=r"\(H, W, 3\)"):
-        composite.estimate_lighting(np.zeros((10, 10)))
+        composite_lighting.estimate_lighting(np.zeros((10, 10)))
     with pytest.raises(SolverInputError, match="black"):
-        composite.estimate_lighting(np.zeros((10, 10, 3), np.uint8))
+        composite_lighting.estimate_lighting(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(SolverInputError, match="dtype"):
-        composite.estimate_lighting(np.zeros((10, 10, 3), np.int32))
+        composite_lighting.estimate_lighting(np.zeros((10, 10, 3), np.int32))
 
 
 # ------------------------------------------------------------------ poisson_blend (numpy/cv2 only)
@@ -165,8 +186,8 @@ def _pixel(scene, cam, xyz):
     return row, col
 
 
-def _scene_with_body(doasido, composite, tmp_path):
-    from doasido.doasido_addon import body
+def _scene_with_body(doasido, tmp_path):
+    from doasido.doasido_addon import body, composite, composite_lighting, composite_nodes
 
     first, plates = _write_plate(tmp_path)
     body.add_body(bpy.context)  # T-pose, soles at z = 0, facing −Y
@@ -179,25 +200,25 @@ def _scene_with_body(doasido, composite, tmp_path):
     sc.frame_start, sc.frame_end = 1, 3
     composite.setup_render(sc, resolution=(W, H), samples=2, denoise=False)
     bpy.context.view_layer.update()
-    est = composite.estimate_lighting(plates[0][STRIP_ROWS:, :, ::-1])
+    est = composite_lighting.estimate_lighting(plates[0][STRIP_ROWS:, :, ::-1])
     # A sun 30° high behind the body: its shadow falls towards the camera, onto open floor.
     to_light_world = np.array(SUN_TO_LIGHT_WORLD) / np.linalg.norm(SUN_TO_LIGHT_WORLD)
     rot_world_from_cam = np.array(cam.matrix_world.to_3x3())
     est = dataclasses.replace(
         est, sun_strength=6.0, sun_direction_cam=rot_world_from_cam.T @ to_light_world, ambient=0.3
     )
-    floor = composite.add_shadow_catcher(sc)
-    lights = composite.apply_lighting(sc, est)
-    tree = composite.build_compositor(sc, first, 3, lighting=est)
+    floor = composite_lighting.add_shadow_catcher(sc)
+    lights = composite_lighting.apply_lighting(sc, est)
+    tree = composite_nodes.build_compositor(sc, first, 3, lighting=est)
     return sc, cam, plates, floor, lights, tree
 
 
-def test_render_composite_over_plate_to_mp4_and_pngs(doasido, composite, tmp_path):
+def test_render_composite_over_plate_to_mp4_and_pngs(doasido, composite, composite_lighting, tmp_path):
     from doasido.solvers.errors import OutputError
 
-    sc, cam, plates, floor, lights, _tree = _scene_with_body(doasido, composite, tmp_path)
+    sc, cam, plates, floor, lights, _tree = _scene_with_body(doasido, tmp_path)
     assert floor.is_shadow_catcher and abs(floor.matrix_world.translation.z) < 1e-9
-    lo, hi = composite.camera_floor_rect(sc)
+    lo, hi = composite_lighting.camera_floor_rect(sc)
     assert lo[0] < -2.0 and hi[0] > 2.0 and lo[1] < -6.5 and hi[1] > 10.0
     assert 29.0 < lights.sun_elevation_deg < 31.0
     mp4, pngs = tmp_path / "out.mp4", tmp_path / "png"
@@ -248,7 +269,7 @@ def test_render_composite_over_plate_to_mp4_and_pngs(doasido, composite, tmp_pat
     assert again.n_frames == 1 and mp4.read_bytes() != before[0]
 
 
-def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composite, tmp_path):
+def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composite, composite_nodes, tmp_path):
     from doasido.solvers.errors import FootageError, SolverInputError
 
     first, plates = _write_plate(tmp_path, n=2)
@@ -256,11 +277,11 @@ def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composit
     composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
     mine = bpy.data.node_groups.new("user comp", "CompositorNodeTree")
     mine.nodes.new("CompositorNodeRLayers")
-    t1 = composite.build_compositor(sc, first, 2)
+    t1 = composite_nodes.build_compositor(sc, first, 2)
     n_nodes = len(t1.nodes)
-    t2 = composite.build_compositor(sc, first, 2, shadow="alpha")
+    t2 = composite_nodes.build_compositor(sc, first, 2, shadow="alpha")
     assert t1 == t2 and sc.compositing_node_group == t2
-    assert sorted(g.name for g in bpy.data.node_groups) == sorted([composite.TREE_NAME, "user comp"])
+    assert sorted(g.name for g in bpy.data.node_groups) == sorted([composite_nodes.TREE_NAME, "user comp"])
     assert len(mine.nodes) == 1 and len(t2.nodes) == n_nodes - 3  # no shadow clamp, multiply, region mask
     assert not sc.view_layers[0].cycles.use_pass_shadow_catcher
     assert len([i for i in bpy.data.images if i.filepath.endswith("plate_0001.png")]) == 1
@@ -269,19 +290,19 @@ def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composit
     assert plate.image.source == "SEQUENCE"
     later = tmp_path / "plate_000005.jpg"  # a sequence numbered from 5, as JPEG with 6 digits
     cv2.imwrite(str(later), plates[0])
-    t3 = composite.build_compositor(sc, later, 2)
+    t3 = composite_nodes.build_compositor(sc, later, 2)
     assert t3 == t1 and (t3.nodes["Plate"].frame_start, t3.nodes["Plate"].frame_offset) == (1, 4)
     with pytest.raises(FootageError, match="not found"):
-        composite.build_compositor(sc, tmp_path / "nope_0001.png", 2)
+        composite_nodes.build_compositor(sc, tmp_path / "nope_0001.png", 2)
     with pytest.raises(SolverInputError, match="shadow"):
-        composite.build_compositor(sc, first, 2, shadow="soft")
+        composite_nodes.build_compositor(sc, first, 2, shadow="soft")
 
 
-def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, composite, tmp_path):
+def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, composite_nodes, tmp_path):
     from doasido.doasido_addon import render
 
-    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
-    composite.build_compositor(sc, tmp_path / "plate_0001.png", 3, shadow="alpha")
+    sc, cam, plates, *_ = _scene_with_body(doasido, tmp_path)
+    composite_nodes.build_compositor(sc, tmp_path / "plate_0001.png", 3, shadow="alpha")
     sc.frame_set(1)
     out = render.render_still(sc, tmp_path / "still.png")
     img = cv2.imread(str(out)).astype(int)
@@ -290,13 +311,13 @@ def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, c
     assert max(shadow) < GREY - 25, shadow
 
 
-def test_failed_render_leaves_nothing(doasido, composite, tmp_path, monkeypatch):
+def test_failed_render_leaves_nothing(doasido, composite, composite_nodes, tmp_path, monkeypatch):
     first, _plates = _write_plate(tmp_path, n=1)
     sc = bpy.context.scene
     sc.camera = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
     sc.collection.objects.link(sc.camera)
     composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
-    composite.build_compositor(sc, first, 1)
+    composite_nodes.build_compositor(sc, first, 1)
     before = sorted(tmp_path.rglob("*"))
 
     class _Ops:  # a render that writes part of its output, then fails
@@ -313,12 +334,12 @@ def test_failed_render_leaves_nothing(doasido, composite, tmp_path, monkeypatch)
     assert sc.render.image_settings.media_type == "IMAGE" and len(sc.compositing_node_group.nodes) == 11
 
 
-def test_render_border_traces_only_around_body_and_shadow(doasido, composite, tmp_path):
+def test_render_border_traces_only_around_body_and_shadow(doasido, composite, composite_border, tmp_path):
     from doasido.doasido_addon import body
 
-    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    sc, cam, plates, *_ = _scene_with_body(doasido, tmp_path)
     mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
-    border = composite.fit_render_border(sc, [mesh], margin_px=2)
+    border = composite_border.fit_render_border(sc, [mesh], margin_px=2)
     assert border is not None and 0.1 < border.fraction < 0.8
     assert sc.render.use_border and not sc.render.use_crop_to_border
     for p in (*IN_SHADOW, (0.0, 0.0, 1.3)):  # the shadow and the body are inside the region
@@ -340,7 +361,7 @@ def test_render_border_traces_only_around_body_and_shadow(doasido, composite, tm
     # Bodies filling the frame: no border.
     body.add_body(bpy.context, location=(0.0, -6.0, 0.0), name="Near")
     near = next(o for o in sc.objects if o.type == "MESH" and o.name.startswith("Near"))
-    assert composite.fit_render_border(sc, [mesh, near]) is None and not sc.render.use_border
+    assert composite_border.fit_render_border(sc, [mesh, near]) is None and not sc.render.use_border
 
 
 def test_render_settings_and_checks_before_rendering(doasido, composite, tmp_path):
@@ -367,21 +388,21 @@ def test_render_settings_and_checks_before_rendering(doasido, composite, tmp_pat
     assert not list(tmp_path.iterdir())
 
 
-def test_per_frame_borders_follow_a_moving_body(doasido, composite, tmp_path):
+def test_per_frame_borders_follow_a_moving_body(doasido, composite, composite_border, tmp_path):
     """Frame by frame: each frame renders inside its own border; the plate is exact outside it."""
-    sc, cam, plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    sc, cam, plates, *_ = _scene_with_body(doasido, tmp_path)
     mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
     arm = mesh.parent
     for f, x in ((1, -0.8), (2, 0.0), (3, 0.8)):  # the body walks sideways, keyed on its armature
         arm.location.x = x
         arm.keyframe_insert("location", index=0, frame=f)
-    border = composite.fit_render_border(sc, [mesh], margin_px=2)
+    border = composite_border.fit_render_border(sc, [mesh], margin_px=2)
     assert border is not None and [f for f, _b in border.per_frame] == [1, 2, 3]
     boxes = dict(border.per_frame)
     assert all(b is not None and b.fraction < border.fraction for b in boxes.values())
     assert boxes[1].max_x < boxes[3].max_x and boxes[1].min_x < boxes[3].min_x  # it moves right
     assert border.mean_fraction < border.fraction
-    assert composite.stored_frame_borders(sc) == boxes
+    assert composite_border.stored_frame_borders(sc) == boxes
     res = composite.render_video(sc, tmp_path / "m.mp4", png_dir=tmp_path / "png")
     assert sc.render.image_settings.media_type == "IMAGE" and "doasido encode" not in bpy.data.scenes
     assert not list(tmp_path.glob(".*part*"))
@@ -414,19 +435,21 @@ def test_per_frame_borders_follow_a_moving_body(doasido, composite, tmp_path):
     assert sc.render.use_border and sc.render.border_min_x == pytest.approx(border.min_x)
     once = composite.render_video(sc, tmp_path / "u.mp4", png_dir=tmp_path / "u", frame_borders={})
     assert once.n_frames == 3
-    composite.clear_render_border(sc)
-    assert not sc.render.use_border and composite.stored_frame_borders(sc) == {}
-    static = composite.fit_render_border(sc, [mesh], margin_px=2, per_frame=False)
-    assert static is not None and static.per_frame == () and composite.stored_frame_borders(sc) == {}
+    composite_border.clear_render_border(sc)
+    assert not sc.render.use_border and composite_border.stored_frame_borders(sc) == {}
+    static = composite_border.fit_render_border(sc, [mesh], margin_px=2, per_frame=False)
+    assert static is not None and static.per_frame == () and composite_border.stored_frame_borders(sc) == {}
     assert static.fraction == pytest.approx(border.fraction)
 
 
-def test_failed_frame_by_frame_render_leaves_nothing(doasido, composite, tmp_path, monkeypatch):
+def test_failed_frame_by_frame_render_leaves_nothing(
+    doasido, composite, composite_border, tmp_path, monkeypatch
+):
     from doasido.solvers.errors import OutputError
 
-    sc, _cam, _plates, *_ = _scene_with_body(doasido, composite, tmp_path)
+    sc, _cam, _plates, *_ = _scene_with_body(doasido, tmp_path)
     mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
-    assert composite.fit_render_border(sc, [mesh], margin_px=2) is not None
+    assert composite_border.fit_render_border(sc, [mesh], margin_px=2) is not None
     keep = (sc.render.use_border, sc.render.border_min_x, sc.frame_current)
     before = sorted(tmp_path.rglob("*"))
     real = composite.bpy.ops.render

@@ -225,11 +225,12 @@ def _modal_operator(monkeypatch, filepath):
 
     Modal operators never tick in the bpy module (no event loop), so this drives ``modal()`` by hand.
     """
+    from doasido.doasido_addon import modal_job
     from doasido.operators import import_video
 
     op_cls = import_video.DOASIDO_OT_import_source_video
-    monkeypatch.setattr(import_video, "_interactive", lambda _ctx: True)
-    names = ("execute", "modal", "cancel", "_end_modal", "_status", "_finish")
+    monkeypatch.setattr(modal_job, "interactive", lambda _ctx: True)
+    names = ("execute", "modal", "cancel", "_end_modal", "_finish")
     fake_cls = type("FakeOp", (), {n: op_cls.__dict__[n] for n in names})
     op = fake_cls()
     op.filepath, op.focal_length, op.reports = str(filepath), 28.0, []

@@ -140,7 +140,7 @@ def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, t
     from doasido.doasido_addon import bridge
     from doasido.solvers.body.kinematics import rotvec_to_matrix
     from doasido.solvers.body.skeleton import JOINT_NAMES
-    from doasido.solvers.io import bvh
+    from doasido.solvers.io import bvh_retarget
 
     pose, trans = _walk(seed=2)
     write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
@@ -153,7 +153,9 @@ def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, t
     err = np.abs(joints - blender).max()
     assert err < 1e-4, f"round trip {err:.2e} m"
     # Retargeting the export gives back the keyed rotations.
-    back = bvh.retarget(clip, bridge.read_rest_joints(arm, JOINT_NAMES), ground="origin", root_scale=1.0)
+    back = bvh_retarget.retarget(
+        clip, bridge.read_rest_joints(arm, JOINT_NAMES), ground="origin", root_scale=1.0
+    )
     np.testing.assert_allclose(rotvec_to_matrix(back.motion.pose), rotvec_to_matrix(pose), atol=1e-4)
     # Never overwrite without being told.
     stamp = out.stat().st_mtime_ns

@@ -219,9 +219,9 @@ def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_ro
 
 # ------------------------------------------------------------ 5. only the Target (and the artist's) render
 def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido):
-    from doasido.doasido_addon import body
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon import body, transfer_render
     from doasido.doasido_addon import transfer_keys as tk
+    from doasido.doasido_addon.transfer_state import TransferState
 
     ctx = bpy.context
     src = body.add_body(ctx, name="Source").armature
@@ -229,12 +229,12 @@ def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido)
     extra = body.add_body(ctx, name="Body").armature
     chair = bpy.data.objects.new("Chair", bpy.data.meshes.new("Chair"))
     ctx.scene.collection.objects.link(chair)
-    job = tf.TransferJob.__new__(tf.TransferJob)
-    job.source_arm, job.target_arm, job.warnings = src, tgt, []
-    hidden = job._hide_other_bodies(ctx.scene)
+    state = TransferState(Path("/nowhere/s.mp4"), [], settings=None, outputs=None)
+    state.source_arm, state.target_arm = src, tgt
+    hidden = transfer_render.hide_other_bodies(state, ctx.scene)
     assert {ob.name for ob in hidden} >= {extra.doasido.mesh.name}
     assert extra.doasido.mesh.hide_render and not tgt.doasido.mesh.hide_render and not chair.hide_render
-    (warning,) = job.warnings
+    (warning,) = state.warnings
     assert "'Body' was hidden for the render" in warning
     # The artist's own object is part of the render key; a doasido body is not.
     key = tk.key_digest(tk.scene_objects_key(ctx.scene))

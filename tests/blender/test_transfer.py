@@ -40,7 +40,7 @@ def _settings(tf, **kw):
 
 def _check_limb_agreement(report, n_frames):
     """The report's limb agreement (#13.1): its five keys, None or a number in range, all 8 limbs."""
-    from doasido.solvers.quality.measures import LIMB_NAMES
+    from doasido.solvers.quality.limbs import LIMB_NAMES
 
     la = report["limb_agreement"]
     assert set(la) == {"visible_median_deg", "occluded_median_deg", "frames_with_limb_over_45deg",
@@ -72,6 +72,7 @@ def _decode(mp4):
 @pytest.mark.slow
 def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cache_root):
     from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.pipeline.report import LPIPS_UNAVAILABLE
 
     assert tf.transfer_cache_dir().is_relative_to(_cache_root)  # never the user's cache
     source, target = clips
@@ -94,7 +95,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert 0.0 < on_disk["ssim_consecutive_min"] <= on_disk["ssim_consecutive_mean"] <= 1.0
     assert 0.0 <= on_disk["missed_detection_rate"] <= 1.0
     _check_limb_agreement(on_disk, OUT_FRAMES)
-    assert on_disk["lpips"] == tf.LPIPS_UNAVAILABLE
+    assert on_disk["lpips"] == LPIPS_UNAVAILABLE
     assert isinstance(on_disk["constraint_residuals"], list)
     for r in on_disk["constraint_residuals"]:
         assert {"name", "joint", "kind", "frames", "mean_mm", "max_mm"} <= set(r)
@@ -567,49 +568,49 @@ def test_run_all_modal_esc_stops_and_keeps_finished_stages(doasido, two_clips):
 
 
 def test_surface_catchers_render_only_while_the_person_stands_on_them(doasido):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon import transfer_render
 
     scene = bpy.context.scene
     ob = bpy.data.objects.new("catcher", bpy.data.meshes.new("catcher"))
     scene.collection.objects.link(ob)
     frames = np.zeros(20, bool)
     frames[5:10] = True  # motion frames 5-9 = scene frames 6-10 (the motion starts at scene frame 1)
-    tf._key_visibility(ob, frames, 1, pad=1)
+    transfer_render.key_visibility(ob, frames, 1, pad=1)
     seen = []
     for f in range(1, 21):
         scene.frame_set(f)
         seen.append(not ob.hide_render)
     assert [f for f, v in zip(range(1, 21), seen, strict=True) if v] == list(range(5, 12))
-    tf._key_visibility(ob, np.ones(20, bool), 1)  # on every frame: no keys at all
+    transfer_render.key_visibility(ob, np.ones(20, bool), 1)  # on every frame: no keys at all
     assert ob.animation_data is None and not ob.hide_render
 
 
 def test_a_target_filmed_small_is_warned_about(doasido):
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import transfer as tf
+    from doasido.solvers.pipeline.report import resolution_warnings
 
     def track(height_px, frames=5):
         kp = np.zeros((frames, 33, 2))
         kp[:, :, 1] = np.linspace(100.0, 100.0 + height_px, 33)
         return SimpleNamespace(keypoints_2d=kp, visibility=np.ones((frames, 33)), lost=np.zeros(frames, bool))
 
-    job = tf.TransferJob.__new__(tf.TransferJob)
-    job.footage = SimpleNamespace(height=994)
-    job._render_numbers = {"resolution": [1280, 720]}
-    job.track = track(600.0)  # the source person: 600 px of 994, so 435 px in the 720p output
-    job.status = {"target": tf.StageStatus("target", numbers={"person_height_px": [150.0, 200.0]})}
-    (warning,) = job._resolution_warnings()
+    render = {"resolution": [1280, 720]}
+    source = track(600.0)  # the source person: 600 px of 994, so 435 px in the 720p output
+    (warning,) = resolution_warnings({"person_height_px": [150.0, 200.0]}, source, render, 994)
     assert "200 px tall in its video but 435 px in the output" in warning
-    job.status["target"].numbers["person_height_px"] = [400.0]  # 435 / 400 < 1.5: sharp enough
-    assert job._resolution_warnings() == []
+    # 435 / 400 < 1.5: sharp enough
+    assert resolution_warnings({"person_height_px": [400.0]}, source, render, 994) == []
 
 
 def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
     from types import SimpleNamespace
 
     from doasido.doasido_addon import transfer as tf
-    from doasido.solvers.plate import build as plate
+    from doasido.doasido_addon import transfer_stages
+    from doasido.doasido_addon.transfer_state import TransferState
+    from doasido.solvers.plate import masks as plate_masks
+    from doasido.solvers.plate import sequence as plate_sequence
 
     moving = "the camera moves (40 px over the clip): the background plate will smear; use a tripod"
     seq = SimpleNamespace(
@@ -624,15 +625,15 @@ def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
         def steps(self):
             yield SimpleNamespace(fraction=1.0)
 
-    monkeypatch.setattr(plate, "PlateSequenceJob", FakePlateJob)
-    monkeypatch.setattr(plate, "actor_masks", lambda *a, **k: None)
-    job = tf.TransferJob.__new__(tf.TransferJob)
-    job.footage = SimpleNamespace(width=64, height=48)
-    job.settings = tf.TransferSettings()  # the plate is built at the render's size
-    job.track = SimpleNamespace(masks=np.zeros((2, 12, 16), np.uint8))
-    job.cancelled, job.progress, job.warnings = tf.threading.Event(), 0.0, []
-    job._source_silhouettes = lambda context: None
+    monkeypatch.setattr(plate_sequence, "PlateSequenceJob", FakePlateJob)
+    monkeypatch.setattr(plate_masks, "actor_masks", lambda *a, **k: None)
+    monkeypatch.setattr(transfer_stages, "source_silhouettes", lambda state, context: None)
+    state = TransferState(
+        source=Path("/nowhere/s.mp4"), targets=[], settings=tf.TransferSettings(), outputs=None
+    )
+    state.footage = SimpleNamespace(width=64, height=48)  # the plate is built at the render's size
+    state.track = SimpleNamespace(masks=np.zeros((2, 12, 16), np.uint8))
     st = tf.StageStatus("plate")
-    list(job._plate(bpy.context, st))
-    assert job.warnings == [moving]
+    list(transfer_stages.plate(state, bpy.context, st))
+    assert state.warnings == [moving]
     assert "MOVING (the plate will smear)" in st.summary

@@ -16,7 +16,7 @@ from solvers.body.kinematics import forward_kinematics, rotvec_to_matrix
 from solvers.body.poses import Motion
 from solvers.body.skeleton import JOINT_NAMES, PARENTS
 from solvers.errors import SolverInputError
-from solvers.io import bvh
+from solvers.io import bvh, bvh_retarget
 
 SHARED_MOCAP = Path(__file__).resolve().parents[3] / "shared" / "data" / "mocap"
 
@@ -135,7 +135,7 @@ def smpl_clip(pose, trans, *, q_rest=None, names=JOINT_NAMES, **kw):
 def _roundtrip(clip, **kw):
     """Format, parse, retarget with ground='origin' and no root scaling."""
     kw = {"ground": "origin", "root_scale": 1.0, **kw}
-    return bvh.retarget(bvh.parse_bvh(bvh.format_bvh(clip, precision=10)), REST, **kw)
+    return bvh_retarget.retarget(bvh.parse_bvh(bvh.format_bvh(clip, precision=10)), REST, **kw)
 
 
 def _assert_same_motion(result, pose, trans, atol=1e-6):
@@ -363,10 +363,10 @@ def test_cmu_names_both_cgspeed_variants(variant):
     clip_cmu = bvh.BvhClip(
         **{
             **clip_cmu.__dict__,
-            "offsets": clip_cmu.offsets / bvh.CMU_UNIT_M,
-            "end_sites": clip_cmu.end_sites / bvh.CMU_UNIT_M,
+            "offsets": clip_cmu.offsets / bvh_retarget.CMU_UNIT_M,
+            "end_sites": clip_cmu.end_sites / bvh_retarget.CMU_UNIT_M,
             "values": np.concatenate(
-                [clip_cmu.values[:, :3] / bvh.CMU_UNIT_M, clip_cmu.values[:, 3:]], axis=1
+                [clip_cmu.values[:, :3] / bvh_retarget.CMU_UNIT_M, clip_cmu.values[:, 3:]], axis=1
             ),
         }
     )
@@ -397,7 +397,7 @@ def test_unmapped_chain_joints_compose_into_the_next_mapped_one():
 
 
 def test_mixamo_prefix_and_centimetres():
-    mix = bvh.NAME_TABLES["mixamo"]
+    mix = bvh_retarget.NAME_TABLES["mixamo"]
     names = ["mixamorig:" + mix[n] for n in JOINT_NAMES]
     pose, trans = _motion(seed=9)
     res = _roundtrip(smpl_clip(pose, trans, names=names, units_per_m=100.0))
@@ -415,11 +415,13 @@ def test_user_joint_map_json(tmp_path):
     assert "\n" not in str(err.value) and "J00" in str(err.value)
     path = tmp_path / "map.json"
     path.write_text(json.dumps(dict(zip(JOINT_NAMES, names, strict=True))))
-    res = _roundtrip(clip, joint_map=bvh.parse_joint_map(path))
+    res = _roundtrip(clip, joint_map=bvh_retarget.parse_joint_map(path))
     assert res.mapping.table == "user"
     _assert_same_motion(res, pose, trans)
     # JSON text works too; a null unmaps a joint (it then follows its parent).
-    jm = bvh.parse_joint_map(json.dumps({**dict(zip(JOINT_NAMES, names, strict=True)), "left_hand": None}))
+    jm = bvh_retarget.parse_joint_map(
+        json.dumps({**dict(zip(JOINT_NAMES, names, strict=True)), "left_hand": None})
+    )
     res = _roundtrip(clip, joint_map=jm)
     np.testing.assert_allclose(res.motion.pose[:, JOINT_NAMES.index("left_hand")], 0.0, atol=1e-9)
 
@@ -444,20 +446,20 @@ def test_bad_joint_maps(jm, match):
 @pytest.mark.parametrize("text", ["{bad json", "[1, 2]", '{"pelvis": 3}'])
 def test_bad_joint_map_json(text):
     with pytest.raises(SolverInputError, match="joint map"):
-        bvh.parse_joint_map(text)
+        bvh_retarget.parse_joint_map(text)
 
 
 def test_ground_feet_and_root_scale_defaults():
     pose, trans = _motion(seed=12)
     clip = smpl_clip(pose, trans)
-    res = bvh.retarget(clip, REST)
+    res = bvh_retarget.retarget(clip, REST)
     assert res.root_scale == pytest.approx(1.0)
     feet = [JOINT_NAMES.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]
     fk = forward_kinematics(PARENTS, REST, res.motion.pose, res.motion.trans)
     assert fk.joints[:, feet, 1].min() == pytest.approx(REST[feet, 1].min(), abs=1e-9)
     np.testing.assert_allclose(res.motion.trans[:, [0, 2]], trans[:, [0, 2]], atol=1e-9)
     # A skeleton with legs twice as long: the root path is halved to fit ours.
-    big = bvh.retarget(clip, REST * 0.5, ground="origin")
+    big = bvh_retarget.retarget(clip, REST * 0.5, ground="origin")
     assert big.root_scale == pytest.approx(0.5)
     np.testing.assert_allclose(big.motion.trans + REST[0] * 0.5, 0.5 * (trans + REST[0]), atol=1e-9)
 
@@ -465,10 +467,10 @@ def test_ground_feet_and_root_scale_defaults():
 def test_resample_slerps():
     pose, trans = _motion(seed=13, n=9, scale=0.3)
     m = Motion(pose=pose, trans=trans, fps=40.0)
-    down = bvh.resample(m, 10.0)
+    down = bvh_retarget.resample(m, 10.0)
     assert down.n_frames == 3 and down.fps == 10.0
     np.testing.assert_allclose(rotvec_to_matrix(down.pose), rotvec_to_matrix(pose[::4]), atol=1e-9)
-    up = bvh.resample(m, 80.0)
+    up = bvh_retarget.resample(m, 80.0)
     assert up.n_frames == 17
     mid = Rotation.from_rotvec(pose[0]) * Rotation.from_rotvec(
         (Rotation.from_rotvec(pose[0]).inv() * Rotation.from_rotvec(pose[1])).as_rotvec() * 0.5
@@ -482,7 +484,7 @@ def test_resample_slerps():
 def test_swing_handles_antiparallel():
     a = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
     b = -a
-    r = bvh.swing(a, b)
+    r = bvh_retarget.swing(a, b)
     np.testing.assert_allclose(np.einsum("kab,kb->ka", r, a), b, atol=1e-12)
 
 
@@ -498,7 +500,7 @@ def _real(name):
 def test_real_cmu_clip_stands_and_moves(name):
     t0 = time.perf_counter()
     clip = bvh.read_bvh(_real(name))
-    res = bvh.retarget(clip, REST)
+    res = bvh_retarget.retarget(clip, REST)
     assert time.perf_counter() - t0 < 10.0
     assert clip.n_joints == 31 and clip.fps == pytest.approx(120.0, rel=1e-4)
     assert res.mapping.table == "cmu_3dsmax" and res.unit == "CMU units" and len(res.mapping.names) == 24

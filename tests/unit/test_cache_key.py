@@ -133,3 +133,38 @@ def test_a_change_in_a_deep_solver_changes_the_estimate_digest(tmp_path):
     with open(root / "solvers" / "body" / "camera.py", "a") as fh:
         fh.write("\n# changed\n")
     assert code_digest("doasido_addon/motion.py", root=root) != before
+
+
+def test_a_solver_subpackage_counts_as_a_whole(tmp_path):
+    """Issue #14: one module of ``solvers/<pkg>/`` imported brings every module of that subpackage in."""
+    _write(tmp_path, "__init__.py", "")
+    _write(tmp_path, "glue/__init__.py", "")
+    _write(tmp_path, "glue/job.py", "def run():\n    from ..solvers.body.fit import fit\n")
+    _write(tmp_path, "solvers/__init__.py", "")
+    _write(tmp_path, "solvers/errors.py", "class E(Exception): ...\n")
+    _write(tmp_path, "solvers/body/__init__.py", "")
+    _write(tmp_path, "solvers/body/fit.py", "X = 1\n")
+    _write(tmp_path, "solvers/body/unimported.py", "from ..io.video import read\n")
+    _write(tmp_path, "solvers/body/deep/more.py", "Z = 1\n")
+    _write(tmp_path, "solvers/io/__init__.py", "")
+    _write(tmp_path, "solvers/io/video.py", "read = None\n")
+    _write(tmp_path, "solvers/io/unused.py", "W = 1\n")
+    _write(tmp_path, "solvers/plate/build.py", "V = 1\n")
+    closure = module_closure(["glue/job.py"], root=tmp_path)
+    assert closure == (
+        "glue/job.py",
+        "solvers/body/__init__.py",
+        "solvers/body/deep/more.py",
+        "solvers/body/fit.py",
+        "solvers/body/unimported.py",
+        "solvers/io/__init__.py",
+        "solvers/io/unused.py",
+        "solvers/io/video.py",
+    )  # what the subpackages' modules import is followed too; plate/ and errors.py are not reached
+    before = code_digest("glue/job.py", root=tmp_path)
+    _write(tmp_path, "solvers/body/unimported.py", "from ..io.video import read\nY = 2\n")
+    assert code_digest("glue/job.py", root=tmp_path) != before
+    assert "solvers/body/unimported.py" not in module_closure(["glue/job.py"], root=tmp_path, whole=())
+    assert set(module_closure(["doasido_addon/motion.py"])) >= {
+        p.relative_to(PACKAGE_ROOT).as_posix() for p in (PACKAGE_ROOT / "solvers" / "source").rglob("*.py")
+    }

@@ -6,15 +6,11 @@ import numpy as np
 import pytest
 
 from solvers.errors import SolverInputError
+from solvers.target import label_agreement as la
 from solvers.target import multiview as mv
-from solvers.target.shape import (
-    FIRST_LOWER_LANDMARK,
-    MIRROR_LANDMARKS,
-    LabelSwaps,
-    TargetSettings,
-    TargetView,
-    _fix_label_swaps,
-)
+from solvers.target.data import TargetSettings, TargetView
+from solvers.target.label_swaps import FIRST_LOWER_LANDMARK, MIRROR_LANDMARKS, LabelSwaps
+from solvers.target.prepare import fix_label_swaps
 
 LOWER = np.arange(33) >= FIRST_LOWER_LANDMARK
 
@@ -125,8 +121,8 @@ def _cells(n_frames: int, frames: list[int] | range) -> np.ndarray:
     return out
 
 
-def _resolve(cams, kp, vis, valid=None, **kw) -> mv.LabelAgreement:
-    return mv.resolve_label_agreement(cams, kp, vis, valid, mirror=MIRROR_LANDMARKS, lower=LOWER, **kw)
+def _resolve(cams, kp, vis, valid=None, **kw) -> la.LabelAgreement:
+    return la.resolve_label_agreement(cams, kp, vis, valid, mirror=MIRROR_LANDMARKS, lower=LOWER, **kw)
 
 
 @pytest.mark.parametrize("n_views", [3, 4])
@@ -205,7 +201,7 @@ def test_agreement_bad_input() -> None:
     with pytest.raises(SolverInputError, match="2 to"):
         _resolve(cams[:1], kp[:1], vis[:1])
     with pytest.raises(SolverInputError, match="involution"):
-        mv.resolve_label_agreement(cams, kp, vis, mirror=np.zeros(33, dtype=int), lower=LOWER)
+        la.resolve_label_agreement(cams, kp, vis, mirror=np.zeros(33, dtype=int), lower=LOWER)
     with pytest.raises(SolverInputError, match="view 1"):
         _resolve(cams, [kp[0], kp[1][:, :20]], vis)
 
@@ -244,7 +240,7 @@ def test_fix_label_swaps_uses_the_calibrated_views() -> None:
     kp = list(truth_kp)
     kp[1], vis[1] = _swap(kp[1], vis[1], swap, swap | legs)
     views = _target_views(cams, kp, vis)
-    fixed, found = _fix_label_swaps(views, TargetSettings())
+    fixed, found = fix_label_swaps(views, TargetSettings())
     sw = found[1]
     assert isinstance(sw, LabelSwaps)
     np.testing.assert_array_equal(sw.upper, swap)
@@ -254,5 +250,5 @@ def test_fix_label_swaps_uses_the_calibrated_views() -> None:
     assert np.all(sw.jitter < 0.5)  # the relabelled offsets are continuous again
     # off, or views that do not film the same moments: the single-view resolver alone
     for st, sync in ((TargetSettings(swap_cross_view=False), None), (TargetSettings(), False)):
-        _, single = _fix_label_swaps(views, st, sync)
+        _, single = fix_label_swaps(views, st, sync)
         assert single[1] is not None and not np.array_equal(single[1].upper, swap)

@@ -12,8 +12,8 @@ import pytest
 from test_pose_video import clip, fake_model
 
 from solvers.errors import SolverInputError
-from solvers.quality import measures as quality
-from solvers.quality.measures import LIMB_NAMES, limb_agreement, output_pose_pass, rescale_pixels
+from solvers.quality.frames import missed_detections
+from solvers.quality.limbs import LIMB_NAMES, LimbAgreement, limb_agreement, output_pose_pass, rescale_pixels
 from solvers.source import blazepose as bp
 from solvers.source.pose_video import track_video
 from solvers.source.tracking import Pin
@@ -67,7 +67,7 @@ def _turn_left_wrist(kp: np.ndarray, frames: Any, deg: float) -> np.ndarray:
     return out
 
 
-def _run(src: np.ndarray, out: np.ndarray, **kw: Any) -> quality.LimbAgreement:
+def _run(src: np.ndarray, out: np.ndarray, **kw: Any) -> LimbAgreement:
     vis = kw.pop("vis", np.full(src.shape[:2], 0.9))
     s_found = kw.pop("source_found", np.ones(src.shape[0], bool))
     o_found = kw.pop("output_found", np.ones(src.shape[0], bool))
@@ -295,7 +295,7 @@ def test_one_pass_gives_the_missed_detections_and_the_pinned_track() -> None:
     fractions: list[float] = []
     r = output_pose_pass(frames, model, pin, fps=30.0, progress=fractions.append)
     assert r is not None and r.note == "" and r.start == 0
-    alone = quality.missed_detections(frames, fake_model())
+    alone = missed_detections(frames, fake_model())
     assert alone is not None
     np.testing.assert_array_equal(r.missed.per_frame_missing, alone.per_frame_missing)
     np.testing.assert_array_equal(r.missed.person_found, alone.person_found)

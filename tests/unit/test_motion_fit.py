@@ -10,20 +10,23 @@ from solvers.body.kinematic_jacobian import AttachedPoints, attached_positions
 from solvers.body.kinematics import forward_kinematics
 from solvers.body.skeleton import JOINT_NAMES, PARENTS
 from solvers.errors import SolverInputError
+from solvers.optim.linalg import solve_schur
 from solvers.source.motion_fit import (
-    FitWeights,
-    WindowProblem,
     fit_frames,
     fit_window,
     initial_translation,
-    jacobian,
-    jacobian_sparsity,
     normal_equations,
     normal_matrix,
+    robust_cost,
+)
+from solvers.source.motion_problem import (
+    FitWeights,
+    G,
+    WindowProblem,
+    jacobian,
+    jacobian_sparsity,
     pack,
     residuals,
-    robust_cost,
-    solve_normal_equations,
 )
 
 BONES = np.array([[PARENTS[j], j] for j in range(1, 24)])
@@ -151,7 +154,7 @@ def test_schur_solve_matches_dense(n_frames):
     damp = 1e-2 * np.eye(eq.diag.shape[1])
     h = normal_matrix(eq._replace(diag=eq.diag + damp))
     rhs = np.random.default_rng(0).normal(size=h.shape[0])
-    got = solve_normal_equations(eq.diag + damp, eq.off1, eq.off2, rhs)
+    got = solve_schur(eq.diag + damp, eq.off1, eq.off2, rhs, G)
     np.testing.assert_allclose(got, np.linalg.solve(h, rhs), atol=1e-9 * np.abs(got).max())
 
 

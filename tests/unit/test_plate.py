@@ -1,4 +1,4 @@
-"""solvers.plate.build: actor masks, the masked temporal median, inpainting, camera motion, the plate cache.
+"""solvers.plate: actor masks, the masked temporal median, inpainting, camera motion, the plate cache.
 
 All inputs are synthetic (no footage, no models): known-answer tests in the house style.
 """
@@ -15,7 +15,20 @@ cv2 = pytest.importorskip("cv2")
 
 from solvers.errors import FootageError, SolverInputError  # noqa: E402
 from solvers.io import video  # noqa: E402
-from solvers.plate import build as pl  # noqa: E402
+from solvers.plate.build import PlateBuild, PlateOptions, build_plate  # noqa: E402
+from solvers.plate.camera import detect_camera_motion  # noqa: E402
+from solvers.plate.frames import FootageFrames  # noqa: E402
+from solvers.plate.inpaint import InpaintMethod, hole_psnr, hole_ssim, inpaint  # noqa: E402
+from solvers.plate.masks import MaskOptions, actor_mask, actor_masks  # noqa: E402
+from solvers.plate.sequence import (  # noqa: E402
+    PLATE_MANIFEST_NAME,
+    PlateSequenceJob,
+    keep_footage_outside,
+    plate_cache_dir,
+    plate_cache_key,
+    plate_frame_name,
+    write_plate_sequence,
+)
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -82,9 +95,9 @@ def test_masked_median_is_the_exact_lower_median(window_s, memory_mb, threads):
     frames[:, :3] = 0  # ties with the substitutes
     frames[:, 3:6] = 255
     masks = rng.random((n, h, w)) < np.linspace(0.0, 0.97, w)[None, None, :]
-    opts = pl.PlateOptions(window_s=window_s, keyframe_s=0.1, detect_camera=False, memory_mb=memory_mb,
+    opts = PlateOptions(window_s=window_s, keyframe_s=0.1, detect_camera=False, memory_mb=memory_mb,
                            threads=threads)  # fmt: skip
-    job = pl.PlateBuild(frames, masks, fps=30.0, options=opts)
+    job = PlateBuild(frames, masks, fps=30.0, options=opts)
     res = job.run()
     med, seen = lower_median_brute(frames, masks)
     np.testing.assert_array_equal(res.seen, seen)
@@ -106,7 +119,7 @@ def test_masked_median_is_the_exact_lower_median(window_s, memory_mb, threads):
 
 def test_static_scene_recovers_the_background_exactly_where_seen():
     frames, masks, bg = occluded_clip()
-    res = pl.build_plate(frames, masks, fps=30.0)
+    res = build_plate(frames, masks, fps=30.0)
     assert res.seen_fraction == 1.0 and res.inpainted_fraction == 0.0
     np.testing.assert_array_equal(res.plate, bg)
     assert res.static and res.frame(5) is not None
@@ -118,7 +131,7 @@ def test_actor_leaking_outside_its_mask_in_a_few_frames_is_voted_out():
     """The median tolerates an actor the mask misses in a minority of frames (lost poses)."""
     frames, masks, bg = occluded_clip(n=25)
     masks[3:8] = False  # five frames with no mask at all
-    res = pl.build_plate(frames, masks, fps=30.0)
+    res = build_plate(frames, masks, fps=30.0)
     np.testing.assert_array_equal(res.plate, bg)
 
 
@@ -136,15 +149,13 @@ def test_never_seen_pixels_are_inpainted(method):
     masks = np.zeros((n, h, w), bool)
     frames[:, 24:40, 40:52] = 0
     masks[:, 24:40, 40:52] = True
-    res = pl.build_plate(
-        frames, masks, fps=30.0, options=pl.PlateOptions(inpaint=method, detect_camera=False)
-    )
+    res = build_plate(frames, masks, fps=30.0, options=PlateOptions(inpaint=method, detect_camera=False))
     hole = masks[0]
     np.testing.assert_array_equal(res.inpainted, hole)
     np.testing.assert_array_equal(res.seen[hole], 0)
     np.testing.assert_array_equal(res.plate[~hole], bg[~hole])
-    assert pl.hole_psnr(res.plate, bg, hole) > bound
-    assert pl.hole_ssim(res.plate, bg, hole) > 0.5
+    assert hole_psnr(res.plate, bg, hole) > bound
+    assert hole_ssim(res.plate, bg, hole) > 0.5
 
 
 def test_windowed_plate_follows_a_lighting_ramp():
@@ -154,8 +165,8 @@ def test_windowed_plate_follows_a_lighting_ramp():
     gain = np.linspace(0.8, 1.2, n)
     frames = np.clip(np.rint(bg[None] * gain[:, None, None, None]), 0, 255).astype(np.uint8)
     masks = np.zeros((n, h, w), bool)
-    glob = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(detect_camera=False))
-    win = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(window_s=0.5, detect_camera=False))
+    glob = build_plate(frames, masks, fps=30.0, options=PlateOptions(detect_camera=False))
+    win = build_plate(frames, masks, fps=30.0, options=PlateOptions(window_s=0.5, detect_camera=False))
     err_g = np.mean([np.abs(glob.frame(t).astype(float) - frames[t]).mean() for t in range(n)])
     err_w = np.mean([np.abs(win.frame(t).astype(float) - frames[t]).mean() for t in range(n)])
     assert err_w < 0.25 * err_g
@@ -171,16 +182,16 @@ def test_actor_masks_hysteresis_margin_and_extra():
     prob[4:10, 22:28] = 80  # weak-only blob: dropped
     extra = np.zeros((h, w), bool)
     extra[30:34, 50:54] = True
-    m0 = pl.actor_mask(prob, (w, h), options=pl.MaskOptions(margin_px=0))
+    m0 = actor_mask(prob, (w, h), options=MaskOptions(margin_px=0))
     assert m0[10, 14] and m0[26, 14]  # strong and weak-attached parts (image pixels)
     assert not m0[14, 50]  # the weak-only blob
     assert not m0[31, 51]
-    m = pl.actor_mask(prob, (w, h), extra=extra, options=pl.MaskOptions(margin_px=3))
+    m = actor_mask(prob, (w, h), extra=extra, options=MaskOptions(margin_px=3))
     assert m[31, 51] and m[30 - 3, 51] and not m[30 - 5, 51]  # extra, dilated by 3 px
     assert m0.sum() < m.sum()
-    seq = pl.actor_masks(np.stack([prob, np.zeros_like(prob)]), (w, h), extra=np.stack([extra, extra]))
+    seq = actor_masks(np.stack([prob, np.zeros_like(prob)]), (w, h), extra=np.stack([extra, extra]))
     assert len(seq) == 2 and seq.array().shape == (2, h, w)
-    np.testing.assert_array_equal(seq[0], pl.actor_mask(prob, (w, h), extra=extra))
+    np.testing.assert_array_equal(seq[0], actor_mask(prob, (w, h), extra=extra))
     assert seq[1].any() and not seq[1][10, 14]  # only the extra mask
     assert seq.options.margin_for((w, h)) == round(0.01 * 64, 1)
 
@@ -188,19 +199,19 @@ def test_actor_masks_hysteresis_margin_and_extra():
 def test_actor_masks_reject_bad_input():
     prob = np.zeros((3, 20, 32), np.uint8)
     with pytest.raises(SolverInputError, match="uint8"):
-        pl.actor_masks(prob.astype(np.float32), (64, 40))
+        actor_masks(prob.astype(np.float32), (64, 40))
     with pytest.raises(SolverInputError, match="aspect ratio"):
-        pl.actor_masks(prob, (40, 64))
+        actor_masks(prob, (40, 64))
     with pytest.raises(SolverInputError, match="have 2 frames but the person masks have 3"):
-        pl.actor_masks(prob, (64, 40), extra=np.zeros((2, 40, 64), bool))
+        actor_masks(prob, (64, 40), extra=np.zeros((2, 40, 64), bool))
     with pytest.raises(SolverInputError, match=r"\(H, W\) = \(40, 64\)"):
-        pl.actor_masks(prob, (64, 40), extra=np.zeros((3, 20, 32), bool))
+        actor_masks(prob, (64, 40), extra=np.zeros((3, 20, 32), bool))
     with pytest.raises(SolverInputError, match="low <= high"):
-        pl.MaskOptions(low=0.6, high=0.5)
+        MaskOptions(low=0.6, high=0.5)
 
 
 # ------------------------------------------------------------------------------------------ inpaint
-@pytest.mark.parametrize("method", list(pl.InpaintMethod))
+@pytest.mark.parametrize("method", list(InpaintMethod))
 def test_inpaint_touches_only_the_hole(method):
     img = regular(40, 48)
     hole = np.zeros((40, 48), bool)
@@ -208,7 +219,7 @@ def test_inpaint_touches_only_the_hole(method):
     hole[2:5, 2:5] = True  # a second component at the border
     src = img.copy()
     src[hole] = 0
-    out = pl.inpaint(src, hole, method)
+    out = inpaint(src, hole, method)
     np.testing.assert_array_equal(out[~hole], img[~hole])
     assert out[hole].mean() > 40  # filled, not left black
 
@@ -219,15 +230,15 @@ def test_exemplar_continues_stripes_through_a_person_shaped_hole():
     cv2.ellipse(hole, (48, 48), (10, 28), 0, 0, 360, 1, -1)
     cv2.circle(hole, (48, 14), 7, 1, -1)
     hole = hole > 0
-    out = pl.inpaint(img, hole, "EXEMPLAR")
-    assert pl.hole_psnr(out, img, hole) > 40.0
+    out = inpaint(img, hole, "EXEMPLAR")
+    assert hole_psnr(out, img, hole) > 40.0
 
 
 def test_exemplar_falls_back_to_a_smooth_fill_without_complete_source_patches(caplog):
     img = regular(14, 14)
     hole = np.ones((14, 14), bool)
     hole[0, :] = hole[-1, :] = hole[:, 0] = hole[:, -1] = False  # a 1-px frame of known pixels
-    out = pl.inpaint(img, hole, "EXEMPLAR", patch_size=5)
+    out = inpaint(img, hole, "EXEMPLAR", patch_size=5)
     assert "smooth fill" in caplog.text
     np.testing.assert_array_equal(out[~hole], img[~hole])
     assert np.all(out[hole] > 0)
@@ -236,24 +247,24 @@ def test_exemplar_falls_back_to_a_smooth_fill_without_complete_source_patches(ca
 def test_inpaint_rejects_bad_input():
     img = regular(16, 16)
     with pytest.raises(SolverInputError, match="available: EXEMPLAR"):
-        pl.inpaint(img, np.zeros((16, 16), bool), "MAGIC")
+        inpaint(img, np.zeros((16, 16), bool), "MAGIC")
     with pytest.raises(SolverInputError, match="hole mask"):
-        pl.inpaint(img, np.zeros((8, 8), bool))
+        inpaint(img, np.zeros((8, 8), bool))
     with pytest.raises(SolverInputError, match="odd"):
-        pl.inpaint(img, np.zeros((16, 16), bool), patch_size=8)
+        inpaint(img, np.zeros((16, 16), bool), patch_size=8)
     with pytest.raises(FootageError, match="whole image"):
-        pl.inpaint(img, np.ones((16, 16), bool))
+        inpaint(img, np.ones((16, 16), bool))
 
 
 def test_hole_metrics():
     a = regular(32, 32)
     hole = np.zeros((32, 32), bool)
     hole[8:16, 8:16] = True
-    assert pl.hole_psnr(a, a, hole) == math.inf
-    assert pl.hole_ssim(a, a, hole) == pytest.approx(1.0)
+    assert hole_psnr(a, a, hole) == math.inf
+    assert hole_ssim(a, a, hole) == pytest.approx(1.0)
     b = a.copy()
     b[hole] = np.clip(b[hole].astype(int) + 10, 0, 255).astype(np.uint8)
-    assert pl.hole_psnr(b, a, hole) == pytest.approx(10 * math.log10(255**2 / 100), abs=0.3)
+    assert hole_psnr(b, a, hole) == pytest.approx(10 * math.log10(255**2 / 100), abs=0.3)
 
 
 # ------------------------------------------------------------------------------------------ camera
@@ -282,16 +293,16 @@ def test_camera_motion_detects_a_pan_and_not_a_static_camera():
         pan[t, 40:120, x : x + 30] = 255 - pan[t, 40:120, x : x + 30]
         static[t, 40:120, x : x + 30] = 255 - static[t, 40:120, x : x + 30]
         masks[t, 36:124, x - 4 : x + 34] = True
-    moving = pl.detect_camera_motion(pan, masks)
+    moving = detect_camera_motion(pan, masks)
     assert moving.moving
     assert moving.drift_px == pytest.approx(2.0 * (n - 1), rel=0.05)
     assert moving.median_px_per_frame == pytest.approx(2.0, rel=0.05)
     assert moving.per_frame_px.shape == (n - 1,) and moving.n_failed == 0
     assert moving.warning is not None and moving.warning.startswith("the camera moves (38 px over the clip)")
-    still = pl.detect_camera_motion(static, masks)
+    still = detect_camera_motion(static, masks)
     assert not still.moving and still.drift_px < 0.5 and still.warning is None
     # The plate build measures the same during its first pass.
-    res = pl.build_plate(pan, masks, fps=30.0)
+    res = build_plate(pan, masks, fps=30.0)
     assert res.camera is not None and res.camera.moving
     assert any(wm.startswith("the camera moves") for wm in res.warnings)
 
@@ -299,14 +310,14 @@ def test_camera_motion_detects_a_pan_and_not_a_static_camera():
 def test_camera_motion_rejects_bad_input():
     f = np.zeros((3, 16, 16, 3), np.uint8)
     with pytest.raises(SolverInputError, match="at least 2 frames"):
-        pl.detect_camera_motion(f[:1])
+        detect_camera_motion(f[:1])
     with pytest.raises(SolverInputError, match="2 masks for 3 frames"):
-        pl.detect_camera_motion(f, np.zeros((2, 16, 16), bool))
+        detect_camera_motion(f, np.zeros((2, 16, 16), bool))
 
 
 def test_camera_motion_on_a_textureless_clip_warns():
     f = np.full((4, 32, 32, 3), 90, np.uint8)
-    res = pl.detect_camera_motion(f)
+    res = detect_camera_motion(f)
     assert not res.moving and res.n_failed == 3
     assert res.warning is not None and "could not be measured" in res.warning
 
@@ -315,37 +326,37 @@ def test_camera_motion_on_a_textureless_clip_warns():
 def test_build_rejects_mismatched_input():
     frames, masks, _ = occluded_clip(n=6)
     with pytest.raises(SolverInputError, match="5 actor masks for 6 frames"):
-        pl.build_plate(frames, masks[:5], fps=30.0)
+        build_plate(frames, masks[:5], fps=30.0)
     with pytest.raises(SolverInputError, match="actor mask 0 is"):
-        pl.build_plate(frames, masks[:, :-1], fps=30.0)
+        build_plate(frames, masks[:, :-1], fps=30.0)
     odd = [f for f in frames]
     odd[3] = odd[3][:-2]
     with pytest.raises(SolverInputError, match="frame 3 is 80x46 but frame 0 is 80x48"):
-        pl.build_plate(odd, masks, fps=30.0)
+        build_plate(odd, masks, fps=30.0)
     with pytest.raises(SolverInputError, match="uint8"):
-        pl.build_plate(frames.astype(np.float32), masks, fps=30.0)
+        build_plate(frames.astype(np.float32), masks, fps=30.0)
     with pytest.raises(SolverInputError, match="positive"):
-        pl.build_plate(frames, masks, fps=0.0)
+        build_plate(frames, masks, fps=0.0)
     with pytest.raises(SolverInputError, match="window_s"):
-        pl.PlateOptions(window_s=-1.0)
+        PlateOptions(window_s=-1.0)
     with pytest.raises(SolverInputError, match="available: EXEMPLAR"):
-        pl.PlateOptions(inpaint="MAGIC")
+        PlateOptions(inpaint="MAGIC")
     with pytest.raises(SolverInputError, match="'jpg' or 'png'"):
-        pl.PlateOptions(image_format="tiff")
-    seq = pl.actor_masks(np.zeros((6, 24, 40), np.uint8), (160, 96))
+        PlateOptions(image_format="tiff")
+    seq = actor_masks(np.zeros((6, 24, 40), np.uint8), (160, 96))
     with pytest.raises(SolverInputError, match="actor masks are for 160x96 footage"):
-        pl.build_plate(frames, seq, fps=30.0)
+        build_plate(frames, seq, fps=30.0)
 
 
 def test_everything_masked_in_every_frame_is_a_clear_error():
     frames, masks, _ = occluded_clip(n=5)
     with pytest.raises(FootageError, match=r"covers every pixel .* no background"):
-        pl.build_plate(frames, np.ones_like(masks), fps=30.0)
+        build_plate(frames, np.ones_like(masks), fps=30.0)
 
 
 def test_a_mostly_hidden_background_warns():
     frames, masks, _ = occluded_clip(n=5, still=(0, 48, 0, 48))
-    res = pl.build_plate(frames, masks, fps=30.0, options=pl.PlateOptions(inpaint="TELEA"))
+    res = build_plate(frames, masks, fps=30.0, options=PlateOptions(inpaint="TELEA"))
     assert any("never visible" in wm for wm in res.warnings)
 
 
@@ -371,33 +382,33 @@ def test_plate_sequence_is_cached_and_reused(tmp_path):
     frames, masks, bg = occluded_clip(n=8)
     info = fake_footage(tmp_path, frames)
     root = tmp_path / "plates"
-    seq = pl.write_plate_sequence(info, masks, cache_root=root)
+    seq = write_plate_sequence(info, masks, cache_root=root)
     assert not seq.cached and seq.n_frames == 8
-    assert seq.frames_dir == pl.plate_cache_dir(info.hash, seq.key, cache_root=root)
+    assert seq.frames_dir == plate_cache_dir(info.hash, seq.key, cache_root=root)
     assert seq.frames_dir.name == f"{info.hash}-{seq.key}"
     assert sorted(p.name for p in root.iterdir()) == [seq.frames_dir.name]  # no temporary left
     names = sorted(p.name for p in seq.frames_dir.iterdir())
-    assert names == [pl.plate_frame_name(i) for i in range(1, 9)] + [pl.PLATE_MANIFEST_NAME]
+    assert names == [plate_frame_name(i) for i in range(1, 9)] + [PLATE_MANIFEST_NAME]
     assert seq.first_frame == seq.frames_dir / "frame_000001.jpg"
     plate1 = cv2.imread(str(seq.first_frame)).astype(float)
     err = np.abs(plate1 - bg).mean(axis=2)  # footage and plate are JPEG q95 of a noisy texture
     assert err.mean() < 12.0
     assert err[10:40].mean() < 1.5 * err[40:].mean() + 2.0  # no trace of the occluder's sweep
-    last = seq.frames_dir / pl.plate_frame_name(8)
+    last = seq.frames_dir / plate_frame_name(8)
     assert last.read_bytes() == seq.first_frame.read_bytes()
     before = snapshot(seq.frames_dir)
 
-    again = pl.write_plate_sequence(info, masks, cache_root=root)
+    again = write_plate_sequence(info, masks, cache_root=root)
     assert again.cached and again.key == seq.key and again.frames_dir == seq.frames_dir
     assert snapshot(seq.frames_dir) == before  # nothing rewritten
     assert again.seen_fraction == seq.seen_fraction and again.camera == seq.camera
 
-    other = pl.write_plate_sequence(info, masks, cache_root=root, options=pl.PlateOptions(image_format="png"))
+    other = write_plate_sequence(info, masks, cache_root=root, options=PlateOptions(image_format="png"))
     assert not other.cached and other.key != seq.key
     assert other.first_frame.suffix == ".png"
     moved = masks.copy()
     moved[0, 0, 0] = not moved[0, 0, 0]
-    assert pl.plate_cache_key(moved) != pl.plate_cache_key(masks)
+    assert plate_cache_key(moved) != plate_cache_key(masks)
 
 
 def test_plate_sequence_key_of_actor_masks_hashes_their_inputs(tmp_path):
@@ -405,22 +416,22 @@ def test_plate_sequence_key_of_actor_masks_hashes_their_inputs(tmp_path):
     info = fake_footage(tmp_path, frames)
     probs = np.zeros((4, 24, 40), np.uint8)
     probs[:, 5:15, 10:17] = 255
-    a = pl.actor_masks(probs, (80, 48))
-    b = pl.actor_masks(probs, (80, 48), options=pl.MaskOptions(margin_px=5))
-    assert pl.plate_cache_key(a) == pl.plate_cache_key(pl.actor_masks(probs.copy(), (80, 48)))
-    assert pl.plate_cache_key(a) != pl.plate_cache_key(b)
-    seq = pl.write_plate_sequence(info, a, cache_root=tmp_path / "plates")
+    a = actor_masks(probs, (80, 48))
+    b = actor_masks(probs, (80, 48), options=MaskOptions(margin_px=5))
+    assert plate_cache_key(a) == plate_cache_key(actor_masks(probs.copy(), (80, 48)))
+    assert plate_cache_key(a) != plate_cache_key(b)
+    seq = write_plate_sequence(info, a, cache_root=tmp_path / "plates")
     assert seq.n_frames == 4 and not seq.cached
     with pytest.raises(SolverInputError, match="3 actor masks for 4 footage frames"):
-        pl.write_plate_sequence(info, a.array()[:3], cache_root=tmp_path / "plates")
+        write_plate_sequence(info, a.array()[:3], cache_root=tmp_path / "plates")
 
 
 def test_windowed_sequence_writes_one_image_per_frame(tmp_path):
     frames, masks, _ = occluded_clip(n=10)
     frames = np.clip(frames.astype(int) + np.arange(10)[:, None, None, None] * 3, 0, 255).astype(np.uint8)
     info = fake_footage(tmp_path, frames)
-    opts = pl.PlateOptions(window_s=0.1, keyframe_s=0.1, image_format="png")
-    seq = pl.write_plate_sequence(info, masks, cache_root=tmp_path / "plates", options=opts)
+    opts = PlateOptions(window_s=0.1, keyframe_s=0.1, image_format="png")
+    seq = write_plate_sequence(info, masks, cache_root=tmp_path / "plates", options=opts)
     files = sorted(seq.frames_dir.glob("frame_*.png"))
     assert len(files) == 10 and len({os.stat(p).st_ino for p in files}) == 10
     first, last = (cv2.imread(str(p)).astype(float).mean() for p in (files[0], files[-1]))
@@ -432,13 +443,13 @@ def test_missing_footage_frame_is_a_footage_error(tmp_path):
     info = fake_footage(tmp_path, frames)
     (info.frames_dir / video.frame_name(3)).unlink()
     with pytest.raises(FootageError, match="import the footage again"):
-        pl.write_plate_sequence(info, masks, cache_root=tmp_path / "plates")
+        write_plate_sequence(info, masks, cache_root=tmp_path / "plates")
     assert not any(Path(tmp_path / "plates").glob(".part-*"))
 
 
 def test_plate_cache_dir_rejects_non_hex_names(tmp_path):
     with pytest.raises(SolverInputError, match="hex"):
-        pl.plate_cache_dir("../etc", "abc", cache_root=tmp_path)
+        plate_cache_dir("../etc", "abc", cache_root=tmp_path)
 
 
 # ------------------------------------------------------------------------------------------ keep footage
@@ -447,18 +458,18 @@ def test_keep_footage_outside_replaces_only_the_actor():
     plate = textured(60, 80, seed=2)
     mask = np.zeros((60, 80), bool)
     mask[10:50, 20:60] = True
-    out = pl.keep_footage_outside(frame, plate, mask, feather_px=2.0)
+    out = keep_footage_outside(frame, plate, mask, feather_px=2.0)
     np.testing.assert_array_equal(out[~mask], frame[~mask])  # the soft edge stays inside the mask
     np.testing.assert_array_equal(out[20:40, 30:50], plate[20:40, 30:50])  # the inside is the plate
     edge = out[10:50, 20].astype(int) - frame[10:50, 20]
     assert np.abs(edge).max() < np.abs(plate[10:50, 20].astype(int) - frame[10:50, 20]).max()
-    np.testing.assert_array_equal(pl.keep_footage_outside(frame, plate, np.zeros_like(mask)), frame)
+    np.testing.assert_array_equal(keep_footage_outside(frame, plate, np.zeros_like(mask)), frame)
     with pytest.raises(SolverInputError):
-        pl.keep_footage_outside(frame, plate[:30], mask)
+        keep_footage_outside(frame, plate[:30], mask)
 
 
 def test_keep_footage_changes_the_cache_key():
-    assert pl.PlateOptions(keep_footage=True).tag() != pl.PlateOptions().tag()
+    assert PlateOptions(keep_footage=True).tag() != PlateOptions().tag()
 
 
 # ------------------------------------------------------------------------------------------ output size
@@ -480,25 +491,25 @@ def big_clip(n=8, h=256, w=384):
 def test_actor_masks_at_a_smaller_size_scale_the_margin():
     """Masks made at an eighth of the footage cover what the footage-size masks cover (#12 point 10)."""
     _, probs, _ = big_clip()
-    full = pl.actor_masks(probs, (384, 256), options=pl.MaskOptions(margin_px=16))
-    small = pl.actor_masks(probs, (48, 32), options=pl.MaskOptions(margin_px=16), footage_size=(384, 256))
+    full = actor_masks(probs, (384, 256), options=MaskOptions(margin_px=16))
+    small = actor_masks(probs, (48, 32), options=MaskOptions(margin_px=16), footage_size=(384, 256))
     assert small.margin_px == pytest.approx(2.0) and full.margin_px == 16.0
     assert small[0].shape == (32, 48)
     down = cv2.resize(full[3].astype(np.float32), (48, 32), interpolation=cv2.INTER_AREA) > 0.5
     inter, union = (down & small[3]).sum(), (down | small[3]).sum()
     assert inter / union > 0.85, inter / union
-    auto = pl.actor_masks(probs, (48, 32), footage_size=(384, 256))
-    assert auto.margin_px == pytest.approx(pl.MaskOptions().margin_for((384, 256)) / 8)
-    assert pl.plate_cache_key(auto) != pl.plate_cache_key(pl.actor_masks(probs, (48, 32)))
+    auto = actor_masks(probs, (48, 32), footage_size=(384, 256))
+    assert auto.margin_px == pytest.approx(MaskOptions().margin_for((384, 256)) / 8)
+    assert plate_cache_key(auto) != plate_cache_key(actor_masks(probs, (48, 32)))
     with pytest.raises(SolverInputError, match="its size or smaller"):
-        pl.actor_masks(probs, (768, 512), footage_size=(384, 256))
+        actor_masks(probs, (768, 512), footage_size=(384, 256))
 
 
 def test_plate_cache_key_names_the_size():
     _, masks, _ = occluded_clip(n=4)
-    keys = {pl.plate_cache_key(masks, size=s) for s in ((80, 48), (40, 24), (40, 23))}
+    keys = {plate_cache_key(masks, size=s) for s in ((80, 48), (40, 24), (40, 23))}
     assert len(keys) == 3
-    assert pl.plate_cache_key(masks) == pl.plate_cache_key(masks, size=(80, 48))  # the masks' own size
+    assert plate_cache_key(masks) == plate_cache_key(masks, size=(80, 48))  # the masks' own size
 
 
 def test_plate_sequence_at_the_output_size(tmp_path, monkeypatch):
@@ -512,7 +523,7 @@ def test_plate_sequence_at_the_output_size(tmp_path, monkeypatch):
     frames, probs, bg = big_clip()
     info = fake_footage(tmp_path, frames)
     root = tmp_path / "plates"
-    opts = pl.PlateOptions(keep_footage=True, image_format="png")  # JPEG's 4:2:0 chroma aside
+    opts = PlateOptions(keep_footage=True, image_format="png")  # JPEG's 4:2:0 chroma aside
     decoded = []
     imdecode = cv2.imdecode
 
@@ -522,42 +533,42 @@ def test_plate_sequence_at_the_output_size(tmp_path, monkeypatch):
         return img
 
     monkeypatch.setattr(cv2, "imdecode", counting)
-    mo = pl.MaskOptions(margin_px=24)  # 3 px at 48x32, past the scaled feather's 2 px erosion
-    small_masks = pl.actor_masks(probs, (48, 32), options=mo, footage_size=(384, 256))
-    job = pl.PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32))
+    mo = MaskOptions(margin_px=24)  # 3 px at 48x32, past the scaled feather's 2 px erosion
+    small_masks = actor_masks(probs, (48, 32), options=mo, footage_size=(384, 256))
+    job = PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32))
     assert job.frames[0].shape == (32, 48, 3) and job.scale == 0.125
     decoded.clear()
     small = job.run()
     small_px = sum(decoded)
     decoded.clear()
-    full_masks = pl.actor_masks(probs, (384, 256), options=mo)
-    full = pl.write_plate_sequence(info, full_masks, options=opts, cache_root=root)
+    full_masks = actor_masks(probs, (384, 256), options=mo)
+    full = write_plate_sequence(info, full_masks, options=opts, cache_root=root)
     full_px = sum(decoded)
     assert small_px <= full_px / 4  # 1/2-scale JPEG decodes: a quarter of the pixels
     assert small.frames_dir != full.frames_dir and small.key != full.key
     assert small.frames_dir.parent == full.frames_dir.parent == root
-    manifest = json.loads((small.frames_dir / pl.PLATE_MANIFEST_NAME).read_text())
+    manifest = json.loads((small.frames_dir / PLATE_MANIFEST_NAME).read_text())
     assert (manifest["width"], manifest["height"], manifest["footage_size"]) == (48, 32, [384, 256])
     files = sorted(small.frames_dir.glob("frame_*.png"))
     assert len(files) == 8
     bg_small = cv2.resize(bg, (48, 32), interpolation=cv2.INTER_AREA).astype(float)
     for i in range(1, 9):
-        img = cv2.imread(str(small.frames_dir / pl.plate_frame_name(i, "png")))
-        ref = cv2.imread(str(full.frames_dir / pl.plate_frame_name(i, "png")))
+        img = cv2.imread(str(small.frames_dir / plate_frame_name(i, "png")))
+        ref = cv2.imread(str(full.frames_dir / plate_frame_name(i, "png")))
         assert img.shape == (32, 48, 3) and ref.shape == (256, 384, 3)
         ref = cv2.resize(ref, (48, 32), interpolation=cv2.INTER_AREA)
         assert np.abs(img.astype(float) - ref).mean() < 3.0
         err = np.abs(img.astype(float) - bg_small).max(axis=2)
         assert err.max() < 40.0, (i, err.max())  # no trace of the block (150 levels off the background)
     assert small.seen_fraction == pytest.approx(full.seen_fraction, abs=0.02)
-    again = pl.PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32)).run()
+    again = PlateSequenceJob(info, small_masks, options=opts, cache_root=root, size=(48, 32)).run()
     assert again.cached and again.frames_dir == small.frames_dir
     with pytest.raises(SolverInputError, match="make the masks at the plate's size"):
-        pl.PlateSequenceJob(info, pl.actor_masks(probs, (384, 256)), cache_root=root, size=(48, 32))
+        PlateSequenceJob(info, actor_masks(probs, (384, 256)), cache_root=root, size=(48, 32))
     with pytest.raises(SolverInputError, match="footage's size or smaller"):
-        pl.PlateSequenceJob(info, pl.actor_masks(probs, (384, 256)), cache_root=root, size=(768, 512))
+        PlateSequenceJob(info, actor_masks(probs, (384, 256)), cache_root=root, size=(768, 512))
     with pytest.raises(SolverInputError, match=r"pass footage_size=\(384, 256\)"):
-        pl.PlateSequenceJob(info, pl.actor_masks(probs, (48, 32)), cache_root=root, size=(48, 32))
+        PlateSequenceJob(info, actor_masks(probs, (48, 32)), cache_root=root, size=(48, 32))
 
 
 def test_footage_frames_at_the_footage_size_are_the_decoded_files(tmp_path):
@@ -565,8 +576,22 @@ def test_footage_frames_at_the_footage_size_are_the_decoded_files(tmp_path):
     frames, _, _ = big_clip(n=2)
     info = fake_footage(tmp_path, frames)
     raw = cv2.imread(str(info.frame_path(2)), cv2.IMREAD_COLOR)
-    np.testing.assert_array_equal(pl.FootageFrames(info, (384, 256))[1], raw)
-    np.testing.assert_array_equal(pl.FootageFrames(info)[1], raw)
-    small = pl.FootageFrames(info, (48, 32))[1]  # 1/2-scale decode (192x128), then INTER_AREA
+    np.testing.assert_array_equal(FootageFrames(info, (384, 256))[1], raw)
+    np.testing.assert_array_equal(FootageFrames(info)[1], raw)
+    small = FootageFrames(info, (48, 32))[1]  # 1/2-scale decode (192x128), then INTER_AREA
     diff = np.abs(small.astype(int) - cv2.resize(raw, (48, 32), interpolation=cv2.INTER_AREA))
     assert diff.mean() < 2.0 and diff.max() <= 12  # per-channel pixel noise: the hardest case
+
+
+def test_the_plate_key_digests_every_plate_module():
+    """The plate key's code digest follows its entry module's imports to every file of solvers/plate/."""
+    from solvers.io.cache_key import PACKAGE_ROOT, module_closure
+    from solvers.plate.sequence import PLATE_CODE_ENTRY
+
+    closure = set(module_closure([PLATE_CODE_ENTRY]))
+    modules = {
+        p.relative_to(PACKAGE_ROOT).as_posix()
+        for p in (PACKAGE_ROOT / "solvers" / "plate").glob("*.py")
+        if p.name != "__init__.py"
+    }
+    assert len(modules) >= 6 and modules <= closure

@@ -19,7 +19,8 @@ import pytest
 from scipy import ndimage
 
 from solvers.errors import ModelFileError, SolverInputError
-from solvers.quality import measures as quality
+from solvers.quality.frames import missed_detections, ssim_consecutive
+from solvers.quality.skate import FootSkate, foot_skate
 from solvers.source.blazepose import NUM_LANDMARKS, Detection, LandmarkResult, Roi
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -65,7 +66,7 @@ def _textured(h: int = 48, w: int = 64, seed: int = RNG_SEED) -> np.ndarray:
 
 def test_identical_frames_give_one() -> None:
     f = _textured()
-    r = quality.ssim_consecutive([f, f.copy(), f.copy()])
+    r = ssim_consecutive([f, f.copy(), f.copy()])
     assert r.n_frames == 3
     assert r.per_pair.shape == (2,)
     np.testing.assert_allclose(r.per_pair, 1.0, atol=1e-12)
@@ -79,7 +80,7 @@ def test_known_change_matches_reference() -> None:
     b = a.copy()
     b[10:30, 20:50] = np.clip(b[10:30, 20:50].astype(int) + 40, 0, 255).astype(np.uint8)  # brighter patch
     b[:, :8] = 0  # a dark band at the border
-    r = quality.ssim_consecutive([a, b])
+    r = ssim_consecutive([a, b])
     ref = _reference_ssim(a, b)
     assert ref < 0.95
     assert r.per_pair[0] == pytest.approx(ref, abs=1e-6)
@@ -89,7 +90,7 @@ def test_gray_frames_match_reference() -> None:
     rng = np.random.default_rng(RNG_SEED)
     a = rng.integers(0, 256, (40, 30), dtype=np.uint8)
     b = np.clip(a.astype(int) + rng.integers(-30, 30, a.shape), 0, 255).astype(np.uint8)
-    r = quality.ssim_consecutive([a, b])
+    r = ssim_consecutive([a, b])
     assert r.per_pair[0] == pytest.approx(_reference_ssim(a, b), abs=1e-6)
 
 
@@ -103,7 +104,7 @@ def test_argmin_finds_an_inserted_cut_and_streams_from_a_generator() -> None:
             # frames 0..4 slowly brighten one scene, the cut is between frame 4 and frame 5
             yield np.clip(a.astype(int) + i, 0, 255).astype(np.uint8) if i < 5 else b
 
-    r = quality.ssim_consecutive(clip())
+    r = ssim_consecutive(clip())
     assert seen == list(range(8))
     assert r.n_frames == 8
     assert r.per_pair.shape == (7,)
@@ -116,7 +117,7 @@ def test_argmin_finds_an_inserted_cut_and_streams_from_a_generator() -> None:
 def test_max_side_downscales_before_comparing() -> None:
     a = _textured(96, 128)
     b = np.roll(a, 2, axis=1)
-    r = quality.ssim_consecutive([a, b], max_side=64)
+    r = ssim_consecutive([a, b], max_side=64)
     assert r.size == (64, 48)
 
     def small(img: np.ndarray) -> np.ndarray:
@@ -125,8 +126,8 @@ def test_max_side_downscales_before_comparing() -> None:
 
     assert r.per_pair[0] == pytest.approx(_reference_ssim(small(a), small(b)), abs=1e-6)
     # a max_side above the size changes nothing
-    full = quality.ssim_consecutive([a, b])
-    assert quality.ssim_consecutive([a, b], max_side=500).per_pair[0] == full.per_pair[0]
+    full = ssim_consecutive([a, b])
+    assert ssim_consecutive([a, b], max_side=500).per_pair[0] == full.per_pair[0]
 
 
 @pytest.mark.parametrize(
@@ -143,7 +144,7 @@ def test_max_side_downscales_before_comparing() -> None:
 )
 def test_ssim_bad_inputs(frames: list[np.ndarray], kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(SolverInputError, match=match):
-        quality.ssim_consecutive(frames, **kwargs)
+        ssim_consecutive(frames, **kwargs)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -220,7 +221,7 @@ def _frames(n: int) -> list[np.ndarray]:
 def test_missed_detections_counts_exactly() -> None:
     model = FakePose(SCRIPT)
     fractions: list[float] = []
-    r = quality.missed_detections(_frames(5), model, progress=fractions.append)
+    r = missed_detections(_frames(5), model, progress=fractions.append)
     assert r is not None
     assert model.detect_calls == [0, 1, 2, 3, 4]
     assert model.landmark_calls == [0, 2, 3, 4]  # never on a frame without a detection
@@ -237,7 +238,7 @@ def test_missed_detections_counts_exactly() -> None:
 
 def test_missed_detections_thresholds() -> None:
     model = FakePose(SCRIPT)
-    r = quality.missed_detections(_frames(5), model, visibility_threshold=0.95, presence_threshold=0.25)
+    r = missed_detections(_frames(5), model, visibility_threshold=0.95, presence_threshold=0.25)
     assert r is not None
     # every landmark is below 0.95; frame 3's flag 0.30 now passes
     np.testing.assert_array_equal(r.per_frame_missing, [33, 33, 33, 33, 33])
@@ -255,12 +256,12 @@ def test_missed_detections_streams_and_cancels() -> None:
                 cancelled.set()
             yield f
 
-    r = quality.missed_detections(gen(), FakePose(SCRIPT), total=5, progress=fractions.append)
+    r = missed_detections(gen(), FakePose(SCRIPT), total=5, progress=fractions.append)
     assert r is not None and r.n_frames == 5
     assert fractions == pytest.approx([0.2, 0.4, 0.6, 0.8, 1.0])
     cancelled.clear()  # the generator sets it again before yielding frame 3
     model = FakePose(SCRIPT)
-    assert quality.missed_detections(gen(), model, cancelled=cancelled) is None
+    assert missed_detections(gen(), model, cancelled=cancelled) is None
     assert model.detect_calls == [0, 1, 2]
 
 
@@ -277,7 +278,7 @@ def test_missed_detections_streams_and_cancels() -> None:
 )
 def test_missed_detections_bad_inputs(frames: Any, kwargs: dict[str, Any], match: str) -> None:
     with pytest.raises(SolverInputError, match=match):
-        quality.missed_detections(frames, FakePose(SCRIPT), **kwargs)
+        missed_detections(frames, FakePose(SCRIPT), **kwargs)
 
 
 def _real_model() -> Any:
@@ -294,7 +295,7 @@ def _real_model() -> Any:
 def test_blank_grey_frame_has_no_person_with_the_real_model() -> None:
     model = _real_model()
     grey = np.full((360, 640, 3), 128, np.uint8)
-    r = quality.missed_detections([grey, grey], model)
+    r = missed_detections([grey, grey], model)
     assert r is not None
     assert r.frames_without_person == 2
     np.testing.assert_array_equal(r.per_frame_missing, [33, 33])
@@ -318,12 +319,12 @@ def test_sliding_foot_gives_its_speed() -> None:
     contact[2:12, 0] = True  # 10 frames: 9 samples
     contact[0:10, 2] = True  # planted, 9 samples of 0
     contact[10:20, 2] = True  # frame 9 and 10 both in contact: the 1 m jump counts
-    r = quality.foot_skate(pos, contact, up_axis="y")
+    r = foot_skate(pos, contact, up_axis="y")
     assert r.n_samples == 9 + 19
     assert r.mean_mm_per_frame == pytest.approx((9 * 3.0 + 1000.0) / 28)
     assert r.max_mm_per_frame == pytest.approx(1000.0)
     contact[:, 2] = False
-    r = quality.foot_skate(pos, contact)
+    r = foot_skate(pos, contact)
     assert (r.n_samples, r.mean_mm_per_frame, r.max_mm_per_frame) == (
         9,
         pytest.approx(3.0),
@@ -337,15 +338,15 @@ def test_foot_skate_up_axis_z() -> None:
     pos[:, 0, 2] = np.arange(f) * 0.01  # moving up in Blender's Z: not horizontal
     pos[:, 0, 1] = np.arange(f) * 0.002  # 2 mm/frame along Y: horizontal when Z is up
     contact = np.ones((f, 1), bool)
-    assert quality.foot_skate(pos, contact, up_axis="z").mean_mm_per_frame == pytest.approx(2.0)
-    assert quality.foot_skate(pos, contact, up_axis="y").mean_mm_per_frame == pytest.approx(10.0)
+    assert foot_skate(pos, contact, up_axis="z").mean_mm_per_frame == pytest.approx(2.0)
+    assert foot_skate(pos, contact, up_axis="y").mean_mm_per_frame == pytest.approx(10.0)
 
 
 def test_foot_skate_no_contact_is_zero() -> None:
     pos = np.random.default_rng(RNG_SEED).normal(size=(6, 2, 3))
     contact = np.zeros((6, 2), bool)
     contact[3, 1] = True  # a single frame: no pair
-    assert quality.foot_skate(pos, contact) == quality.FootSkate(0.0, 0.0, 0)
+    assert foot_skate(pos, contact) == FootSkate(0.0, 0.0, 0)
 
 
 @pytest.mark.parametrize(
@@ -362,7 +363,7 @@ def test_foot_skate_bad_inputs(
     pos: np.ndarray, contact: np.ndarray, kwargs: dict[str, Any], match: str
 ) -> None:
     with pytest.raises(SolverInputError, match=match):
-        quality.foot_skate(pos, contact, **kwargs)
+        foot_skate(pos, contact, **kwargs)
 
 
 def test_foot_skate_matches_the_former_bench_retarget_code() -> None:
@@ -383,6 +384,6 @@ def test_foot_skate_matches_the_former_bench_retarget_code() -> None:
     for c in constraints:
         if c.kind == "floor":
             floor[c.start : c.end + 1, c.joint] = True
-    r = quality.foot_skate(joints, floor, up_axis="y")
+    r = foot_skate(joints, floor, up_axis="y")
     assert r.mean_mm_per_frame == pytest.approx(expected, rel=1e-12)
     assert r.n_samples == sum(len(s) for s in skate)

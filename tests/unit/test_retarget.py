@@ -9,25 +9,27 @@ from solvers.body.kinematics import forward_kinematics
 from solvers.body.poses import demo_motion
 from solvers.body.skeleton import PARENTS, joint_index
 from solvers.errors import SolverInputError
+from solvers.optim.lm import SolveStatus
+from solvers.optim.windows import window_starts
+from solvers.retarget.constraint import Constraint
 from solvers.retarget.spacetime import (
-    Constraint,
     RetargetSettings,
-    SolveStatus,
-    block_tridiagonal_matrix,
-    energy,
     iter_windows,
-    jacobian,
-    jacobian_sparsity,
     naive_retarget,
-    normal_equations,
-    pack,
-    residuals,
     retarget_grounded,
     retarget_motion,
     scaled_source_joints,
     stitch,
     window_problem,
-    window_starts,
+)
+from solvers.retarget.spacetime_window import (
+    block_tridiagonal_matrix,
+    energy,
+    jacobian,
+    jacobian_sparsity,
+    normal_equations,
+    pack,
+    residuals,
 )
 
 FPS = 30.0
@@ -119,7 +121,8 @@ def test_jacobian_matches_finite_differences(bodies, first):
 @pytest.mark.parametrize("first", [True, False])
 def test_block_normal_equations_match_the_sparse_jacobian(bodies, first):
     """JᵀJ and Jᵀr from the batched dense blocks equal those of the FD-checked sparse J (all or some cols)."""
-    from solvers.retarget.spacetime import _ACTIVE, _solve_band
+    from solvers.optim.linalg import solve_block_tridiagonal
+    from solvers.retarget.spacetime_window import ACTIVE
 
     src, tgt = bodies
     rng = np.random.default_rng(7)
@@ -142,8 +145,8 @@ def test_block_normal_equations_match_the_sparse_jacobian(bodies, first):
     np.testing.assert_allclose(eq.gradient, jac.T @ r, atol=1e-12 * np.abs(jac.T @ r).max())
     assert eq.energy == pytest.approx(r @ r, rel=1e-12)
     # The LM's reduced system: only the parameters that move a joint.
-    cols = np.tile(_ACTIVE, 8)
-    red = normal_equations(x, problem, _ACTIVE)
+    cols = np.tile(ACTIVE, 8)
+    red = normal_equations(x, problem, ACTIVE)
     np.testing.assert_allclose(
         block_tridiagonal_matrix(red), jtj[np.ix_(cols, cols)], atol=1e-12 * np.abs(jtj).max()
     )
@@ -152,7 +155,10 @@ def test_block_normal_equations_match_the_sparse_jacobian(bodies, first):
     damped = red.diag + 1e-3 * np.eye(red.diag.shape[1])
     h = block_tridiagonal_matrix(red._replace(diag=damped))
     np.testing.assert_allclose(
-        _solve_band(damped, red.off, red.gradient), np.linalg.solve(h, red.gradient), rtol=1e-8, atol=1e-12
+        solve_block_tridiagonal(damped, red.off, red.gradient),
+        np.linalg.solve(h, red.gradient),
+        rtol=1e-8,
+        atol=1e-12,
     )
     with pytest.raises(SolverInputError, match="translation columns"):
         normal_equations(x, problem, np.zeros(75, dtype=bool))
@@ -277,6 +283,20 @@ def test_own_solver_reaches_scipy_cost(bodies):
     problem = window_problem(src, pose, trans, tgt, constraints)
     x0 = pack(np.zeros((40, 24, 3)), naive_retarget(src, pose, trans, tgt).trans)
     assert energy(x0, problem) == pytest.approx(w.initial_cost)
+
+
+def test_a_solve_that_cannot_improve_reports_stalled(bodies):
+    """With every tolerance 0 the LM only stops when no step lowers the energy: STALLED, not CONVERGED."""
+    src, tgt = bodies
+    motion = demo_motion(20, FPS)
+    strict = RetargetSettings(ftol=0.0, xtol=0.0, gtol=0.0, max_iterations=200)
+    (w,) = retarget_motion(src, motion.pose, motion.trans, tgt, FPS, (), strict).windows
+    assert w.status is SolveStatus.STALLED
+    assert w.iterations < 200
+    assert w.final_cost < 0.5 * w.initial_cost  # it did minimise before the damping ran away
+    (default,) = retarget_motion(src, motion.pose, motion.trans, tgt, FPS).windows
+    assert default.status is SolveStatus.CONVERGED
+    assert w.final_cost <= default.final_cost
 
 
 def test_window_starts():

@@ -17,7 +17,9 @@ from solvers.body.kinematics import forward_kinematics
 from solvers.body.landmarks import makehuman_correspondence
 from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError
+from solvers.target import data as tdata
 from solvers.target import shape as ts
+from solvers.target import silhouette as tsil
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +28,7 @@ TRUE_SHAPE = np.array([0.6, 0.5, 0.5, 0.6, 0.75, 0.5])
 #: The masks' size at every image size (Build Target's masks stay within 480 x 270 whatever the video), so
 #: the small and the large view differ only in the keypoints' pixel scale: the same input up to scale.
 MASK_SIZE = (150, 200)
-FAST = ts.TargetSettings(
+FAST = tdata.TargetSettings(
     contour_points=150, keypoint_iterations=8, pose_iterations=4, iterations=10, hold_pose="never"
 )
 #: Fewer frames and linearisations, for the tests that only look at where the height came from.
@@ -57,9 +59,9 @@ def _turnaround(model, width, *, n_frames=8, seed=0, world=True):
     scale = MASK_SIZE[0] / size[0]
     k_mask = np.diag([scale, scale, 1.0]) @ k
     verts = model.pose(rest, pose, trans).vertices @ R_CAM_FROM_BODY.T
-    masks = np.stack([ts.render_silhouette(v, model.faces, k_mask, MASK_SIZE) for v in verts])
+    masks = np.stack([tsil.render_silhouette(v, model.faces, k_mask, MASK_SIZE) for v in verts])
     hips = 0.5 * (q[:, 23:24] + q[:, 24:25])
-    view = ts.TargetView(
+    view = tdata.TargetView(
         k_matrix=k,
         T_cam_from_world=None,
         keypoints=keypoints,

@@ -12,6 +12,7 @@ from solvers.body.kinematic_jacobian import attached_positions
 from solvers.body.kinematics import forward_kinematics
 from solvers.body.landmarks import makehuman_correspondence
 from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
+from solvers.target import initial as tinit
 from solvers.target import shape as ts
 
 log = logging.getLogger(__name__)
@@ -60,8 +61,8 @@ def test_pose_from_points_recovers_a_pose_far_from_the_a_pose(makehuman):
     noisy = targets + rng.normal(0.0, 0.005, targets.shape)
     noisy[0, 15] = np.nan  # a wrist not triangulated
     noisy[1, 27] += [0.4, 0.0, 0.0]  # an ankle triangulated from swapped labels
-    torso = np.flatnonzero(np.isin(np.arange(33), ts.TORSO_LANDMARKS))
-    fit = ts.pose_from_points(
+    torso = np.flatnonzero(np.isin(np.arange(33), tinit.TORSO_LANDMARKS))
+    fit = tinit.pose_from_points(
         rest, corr.points, noisy, corr.trust[None].repeat(4, 0), torso, bounds=pose_bounds()
     )
     assert fit.ok.all()
@@ -73,9 +74,9 @@ def test_pose_from_points_recovers_a_pose_far_from_the_a_pose(makehuman):
     assert err[1].max() < 0.15  # the 0.4 m outlier pulls its foot by 11 cm, not by 40
     # too few torso points: not fitted, left at zero
     few = noisy.copy()
-    few[2, list(ts.TORSO_LANDMARKS[:2])] = np.nan
-    few[2, list(ts.TORSO_LANDMARKS[2:3])] = np.nan
-    fit = ts.pose_from_points(rest, corr.points, few, corr.trust[None].repeat(4, 0), torso)
+    few[2, list(tinit.TORSO_LANDMARKS[:2])] = np.nan
+    few[2, list(tinit.TORSO_LANDMARKS[2:3])] = np.nan
+    fit = tinit.pose_from_points(rest, corr.points, few, corr.trust[None].repeat(4, 0), torso)
     assert fit.ok.tolist() == [True, True, False, True] and np.isnan(fit.rms_m[2])
     assert not np.any(fit.pose[2])
 

@@ -12,8 +12,10 @@ from solvers.body.kinematics import forward_kinematics
 from solvers.body.landmarks import makehuman_correspondence
 from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError
+from solvers.target import data as tdata
 from solvers.target import offsets as to
 from solvers.target import shape as ts
+from solvers.target import silhouette as tsil
 
 #: The person of test_target_shape: short-ish gender, heavier, tall, other macros at their defaults.
 SHAPE = np.array([0.2, 0.5, 0.5, 0.7, 0.8, 0.5])
@@ -54,10 +56,12 @@ def scene(model, d_true, n_frames=4, seed=0):
     k_mask = np.diag([MASK_SCALE, MASK_SCALE, 1.0]) @ k
     size = (round(SIZE[0] * MASK_SCALE), round(SIZE[1] * MASK_SCALE))
     posed = model.pose(rest_true, pose, trans).vertices
-    masks = np.stack([ts.render_silhouette(p @ R_CAM_FROM_BODY.T, model.faces, k_mask, size) for p in posed])
+    masks = np.stack(
+        [tsil.render_silhouette(p @ R_CAM_FROM_BODY.T, model.faces, k_mask, size) for p in posed]
+    )
     fk = forward_kinematics(PARENTS, rest_true.joints, pose, trans)
     landmarks = attached_positions(fk, makehuman_correspondence(model, rest_true).points)
-    view = ts.TargetView(
+    view = tdata.TargetView(
         k_matrix=k,
         T_cam_from_world=None,
         keypoints=project(k, landmarks @ R_CAM_FROM_BODY.T),
@@ -67,7 +71,7 @@ def scene(model, d_true, n_frames=4, seed=0):
         image_size=SIZE,
         valid=np.ones(n_frames, dtype=bool),
     )
-    fit = ts.ViewFit(
+    fit = tdata.ViewFit(
         frames=np.arange(n_frames),
         pose=pose,
         trans=trans,
@@ -199,7 +203,7 @@ def test_masks_of_the_plain_body_give_no_offsets(makehuman):
 
 def test_fit_target_shape_returns_the_offsets_and_the_final_iou(makehuman, skirt_scene):
     d_true, view, _ = skirt_scene
-    settings = ts.TargetSettings(
+    settings = tdata.TargetSettings(
         contour_points=150, keypoint_iterations=6, pose_iterations=3, iterations=4, hold_pose="never",
         offsets=True, offset_iterations=6,
     )  # fmt: skip
@@ -219,7 +223,9 @@ def test_fit_target_shape_returns_the_offsets_and_the_final_iou(makehuman, skirt
         ious.append(
             np.mean(
                 [
-                    ts.silhouette_iou(ts.render_silhouette(c, makehuman.faces, k_mask, size), view.masks[f])
+                    tsil.silhouette_iou(
+                        tsil.render_silhouette(c, makehuman.faces, k_mask, size), view.masks[f]
+                    )
                     for c, f in zip(cam, vf.frames, strict=True)
                 ]
             )

@@ -13,7 +13,15 @@ from solvers.body.kinematics import forward_kinematics
 from solvers.body.landmarks import makehuman_correspondence
 from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError, TrackingError
+from solvers.target import correspond as tcorr
+from solvers.target import data as tdata
+from solvers.target import initial as tinit
+from solvers.target import label_swaps as tswap
+from solvers.target import lm as tlm
+from solvers.target import prepare as tprep
+from solvers.target import problem as tprob
 from solvers.target import shape as ts
+from solvers.target import silhouette as tsil
 from solvers.target.multiview import procrustes
 
 log = logging.getLogger(__name__)
@@ -26,7 +34,7 @@ MASK_SCALE = 0.5
 #: a_pose() jitters every joint of every frame independently (0.04 rad): not a held pose, although
 #: hold_pose="auto" takes it for one (2.5 px keypoint error held against 0.2 px per frame at a 324 px
 #: person; IoU then 0.855 instead of 0.97), so these tests fit a pose per frame; the held mode has its own.
-FAST = ts.TargetSettings(
+FAST = tdata.TargetSettings(
     contour_points=150, keypoint_iterations=8, pose_iterations=4, iterations=10, hold_pose="never"
 )
 
@@ -55,8 +63,8 @@ def render_view(model, rest, pose, trans, T_cam_from_world=None, *, seed=0, nois
     keypoints = project(k, landmarks @ r.T + t) + rng.normal(0.0, noise_px, (n, 33, 2))
     k_mask = np.diag([MASK_SCALE, MASK_SCALE, 1.0]) @ k
     mask_size = (round(SIZE[0] * MASK_SCALE), round(SIZE[1] * MASK_SCALE))
-    masks = np.stack([ts.render_silhouette(v @ r.T + t, model.faces, k_mask, mask_size) for v in verts])
-    return ts.TargetView(
+    masks = np.stack([tsil.render_silhouette(v @ r.T + t, model.faces, k_mask, mask_size) for v in verts])
+    return tdata.TargetView(
         k_matrix=k,
         T_cam_from_world=T_cam_from_world,
         keypoints=keypoints,
@@ -101,7 +109,7 @@ def test_render_fills_the_pixel_centres_inside_and_unions_overlaps():
     verts = np.array([[10.0, 10.0, 1.0], [20.0, 10.0, 1.0], [20.0, 20.0, 1.0], [10.0, 20.0, 1.0]])
     # both windings and a duplicated, overlapping triangle: the union, not the parity, is drawn
     faces = np.array([[0, 1, 2], [0, 3, 2], [0, 2, 1]])
-    m = ts.render_silhouette(verts, faces, k, (32, 24))
+    m = tsil.render_silhouette(verts, faces, k, (32, 24))
     assert m.shape == (24, 32) and m.dtype == np.uint8
     assert np.count_nonzero(m) == 100  # pixel centres 10.5 .. 19.5 in x and y
     assert np.all(m[10:20, 10:20] == 255)
@@ -112,7 +120,7 @@ def test_render_closed_mesh_culling_gives_the_same_silhouette(makehuman):
     v = makehuman.pose(rest, a_pose(np.random.default_rng(0), 0.7), [0.0, 0.0, -3.0]).vertices[0]
     k = np.diag([MASK_SCALE, MASK_SCALE, 1.0]) @ intrinsics(*SIZE, 520.0)
     args = (v @ R_CAM_FROM_BODY.T, makehuman.faces, k, (180, 240))
-    a, b = ts.render_silhouette(*args), ts.render_silhouette(*args, closed=True)
+    a, b = tsil.render_silhouette(*args), tsil.render_silhouette(*args, closed=True)
     assert np.array_equal(a, b) and np.count_nonzero(a) > 1000
 
 
@@ -121,21 +129,21 @@ def test_iou_and_signed_distance():
     a[5:15, 5:15] = 255
     b = np.zeros_like(a)
     b[5:15, 10:20] = 255
-    assert ts.silhouette_iou(a, a) == 1.0
-    assert ts.silhouette_iou(a, b) == pytest.approx(50 / 150)
-    assert ts.silhouette_iou(np.zeros_like(a), np.zeros_like(a)) == 1.0
+    assert tsil.silhouette_iou(a, a) == 1.0
+    assert tsil.silhouette_iou(a, b) == pytest.approx(50 / 150)
+    assert tsil.silhouette_iou(np.zeros_like(a), np.zeros_like(a)) == 1.0
     with pytest.raises(SolverInputError, match="differ in shape"):
-        ts.silhouette_iou(a, a[:10])
-    d = ts.signed_distance(a)
+        tsil.silhouette_iou(a, a[:10])
+    d = tsil.signed_distance(a)
     assert d[10, 10] < 0 < d[0, 0]
     assert d[10, 4] == pytest.approx(0.5) and d[10, 5] == pytest.approx(-0.5)  # boundary half-way
 
 
 def test_select_frames_spreads_and_takes_the_best_of_each_bin():
     scores = np.array([0.0, 0.5, 0.9, 0.1, 0.0, 0.8, 0.7, 0.2, 0.0, 0.3])
-    assert ts.select_frames(scores, 3).tolist() == [2, 5, 9]
-    assert ts.select_frames(scores, 100).tolist() == [1, 2, 3, 5, 6, 7, 9]
-    assert ts.select_frames(np.zeros(5), 3).size == 0
+    assert tprep.select_frames(scores, 3).tolist() == [2, 5, 9]
+    assert tprep.select_frames(scores, 100).tolist() == [1, 2, 3, 5, 6, 7, 9]
+    assert tprep.select_frames(np.zeros(5), 3).size == 0
 
 
 # ------------------------------------------------------------------------------------ derivatives
@@ -156,32 +164,32 @@ def _two_block_problem(makehuman, settings, *, pairs=None, twist=0.0, seed=11, p
     pose_w[0, 0] = (Rotation.from_rotvec([0, 0, 0.4]) * Rotation.from_rotvec([np.pi / 2, 0, 0])).as_rotvec()
     trans_w = np.array([[0.0, 0.0, 1.05]]) - rest.joints[0]
     calib = render_view(makehuman, rest, pose_w, trans_w, t_cam)
-    lms = ts._landmarks(makehuman, makehuman.rest())
+    lms = tprob.landmark_templates(makehuman, makehuman.rest())
     units = [
-        ts._make_unit(mono, 0, 0, 0, ts._view_transform(mono), lms, settings),
-        ts._make_unit(calib, 1, 0, 1, t_cam, lms, settings),
+        tcorr.make_unit(mono, 0, 0, 0, tcorr.view_transform(mono), lms, settings),
+        tcorr.make_unit(calib, 1, 0, 1, t_cam, lms, settings),
     ]
     scaled = np.array([True, False])
     centre = np.zeros((2, 3))
-    tw_j, tw_a = ts.twist_axes(makehuman.rest(), twist)
-    ctx = ts._Context(
-        units, lms, ts._mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, 0.001, scaled, centre,
-        1.8, tw_j, tw_a, pairs, None,
+    tw_j, tw_a = tprob.twist_axes(makehuman.rest(), twist)
+    ctx = tcorr.SolveContext(
+        units, lms, tcorr.contour_mesh(makehuman), makehuman, 2, settings, np.full(6, 0.5), 1.9, 0.001,
+        scaled, centre, 1.8, tw_j, tw_a, pairs, None,
     )  # fmt: skip
     beta = np.array([0.3, 0.4, 0.6, 0.65, 0.7, 0.35])
     pose = np.concatenate([pose_mono, pose_w]) + rng.normal(0.0, pose_noise, (2, N_JOINTS, 3))
     trans = np.concatenate([trans_mono, trans_w]) + rng.normal(0.0, 0.02, (2, 3))
-    x = ts.pack(beta, pose, ts._block_parameters(trans, makehuman.rest(beta), scaled, centre, 1.8))
+    x = tprob.pack(beta, pose, tprob.block_parameters(trans, makehuman.rest(beta), scaled, centre, 1.8))
     return ctx, x, rng
 
 
 def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
     """Two pose blocks: one seen by an uncalibrated camera (scaled block), one by a calibrated camera."""
-    st = ts.TargetSettings(contour_points=60)
+    st = tdata.TargetSettings(contour_points=60)
     ctx, x, rng = _two_block_problem(makehuman, st, seed=7, pose_noise=0.03)
-    prob = ts._build_problem(x, ctx, np.ones(6, dtype=bool), True)
+    prob = tcorr.build_problem(x, ctx, np.ones(6, dtype=bool), True)
     assert prob.kp_points.size > 30 and prob.a_points.size > 100 and prob.b_points.size > 100
-    jac = ts.jacobian(x, prob)
+    jac = tprob.jacobian(x, prob)
     num = np.zeros_like(jac)
     cols = np.concatenate([np.arange(6), 6 + rng.choice(x.size - 6, 60, replace=False)])
     for i in cols:
@@ -189,7 +197,7 @@ def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
         xp, xm = x.copy(), x.copy()
         xp[i] += e
         xm[i] -= e
-        num[:, i] = (ts.residuals(xp, prob) - ts.residuals(xm, prob)) / (2 * e)
+        num[:, i] = (tprob.residuals(xp, prob) - tprob.residuals(xm, prob)) / (2 * e)
     jac, num = jac[:, cols], num[:, cols]
     scale = np.abs(num).max()
     pose_err = np.abs(jac[:, 6:] - num[:, 6:])
@@ -197,7 +205,7 @@ def test_jacobian_matches_finite_differences_and_sparsity(makehuman):
     assert np.mean(pose_err < 1e-5 * scale) > 0.999
     # β: the rest body's derivative is a forward difference with a 0.01 step
     np.testing.assert_allclose(jac[:, :6], num[:, :6], atol=5e-3 * scale)
-    assert not np.any(np.abs(num[~ts.jacobian_sparsity(prob)[:, cols]]) > 1e-9)
+    assert not np.any(np.abs(num[~tprob.jacobian_sparsity(prob)[:, cols]]) > 1e-9)
 
 
 # ------------------------------------------------------------------------------------ known answers
@@ -243,8 +251,8 @@ def test_fitted_poses_reproduce_the_views(makehuman, turnaround_12, fit_with_hei
     k_mask = np.diag([MASK_SCALE, MASK_SCALE, 1.0]) @ view.k_matrix
     for i, f in enumerate(vf.frames):
         v_cam = verts[i] @ vf.T_cam_from_fit[:3, :3].T + vf.T_cam_from_fit[:3, 3]
-        m = ts.render_silhouette(v_cam, makehuman.faces, k_mask, view.masks.shape[2:0:-1])
-        assert ts.silhouette_iou(m, view.masks[f]) == pytest.approx(vf.silhouette_iou_frames[i], abs=1e-9)
+        m = tsil.render_silhouette(v_cam, makehuman.faces, k_mask, view.masks.shape[2:0:-1])
+        assert tsil.silhouette_iou(m, view.masks[f]) == pytest.approx(vf.silhouette_iou_frames[i], abs=1e-9)
 
 
 def test_turnaround_without_the_height_recovers_the_shape_up_to_scale(makehuman):
@@ -307,7 +315,7 @@ def small_view(makehuman):
 def _with(view, **changes):
     fields = {f: getattr(view, f) for f in view.__dataclass_fields__}
     fields.update(changes)
-    return ts.TargetView(**fields)
+    return tdata.TargetView(**fields)
 
 
 def test_bad_input_is_named(makehuman, small_view):
@@ -329,7 +337,7 @@ def test_bad_input_is_named(makehuman, small_view):
     with pytest.raises(SolverInputError, match="T_cam_from_world on every view"):
         ts.fit_target_shape(makehuman, [v, v], synchronized=True)
     with pytest.raises(SolverInputError, match="unknown macro"):
-        ts.fit_target_shape(makehuman, [v], settings=ts.TargetSettings(fit_macros=("heigth",)))
+        ts.fit_target_shape(makehuman, [v], settings=tdata.TargetSettings(fit_macros=("heigth",)))
     with pytest.raises(SolverInputError, match="outside the range this body reaches"):
         ts.fit_target_shape(makehuman, [v], height_m=3.5)
 
@@ -356,7 +364,7 @@ def test_view_from_a_pose_track(small_view):
         lost=lost,
         world=world,
     )
-    v = ts.TargetView.from_track(track, small_view.k_matrix)
+    v = tdata.TargetView.from_track(track, small_view.k_matrix)
     assert v.T_cam_from_world is None and v.n_frames == 3
     np.testing.assert_array_equal(v.valid, ~lost)
     np.testing.assert_array_equal(v.masks, small_view.masks)
@@ -383,8 +391,8 @@ def _swap_labels(keypoints, frames, *, upper=True, lower=True):
     """Keypoints with BlazePose's left/right labels exchanged in ``frames`` (as it does on back views)."""
     out = keypoints.copy()
     idx = np.arange(33)
-    part = np.where(idx >= ts.FIRST_LOWER_LANDMARK, lower, upper)
-    perm = np.where(part, ts.MIRROR_LANDMARKS, idx)
+    part = np.where(idx >= tswap.FIRST_LOWER_LANDMARK, lower, upper)
+    perm = np.where(part, tswap.MIRROR_LANDMARKS, idx)
     out[frames] = out[frames][:, perm]
     return out
 
@@ -392,8 +400,8 @@ def _swap_labels(keypoints, frames, *, upper=True, lower=True):
 def test_mirror_landmarks_pair_left_with_right():
     from solvers.body.landmarks import LANDMARK_NAMES
 
-    for i, j in enumerate(ts.MIRROR_LANDMARKS):
-        assert ts.MIRROR_LANDMARKS[j] == i
+    for i, j in enumerate(tswap.MIRROR_LANDMARKS):
+        assert tswap.MIRROR_LANDMARKS[j] == i
         assert LANDMARK_NAMES[j] == LANDMARK_NAMES[i].replace("left", "@").replace("right", "left").replace(
             "@", "right"
         )
@@ -413,7 +421,7 @@ def test_label_swaps_of_the_back_views_are_found(makehuman):
     observed = _swap_labels(kp, back)
     observed = _swap_labels(observed, [back[0] - 1], upper=False)  # the legs swap a frame early
     observed = _swap_labels(observed, [27])  # and one stray frame (270° + 0: side-on, harmless)
-    sw = ts.resolve_label_swaps(observed, vis)
+    sw = tswap.resolve_label_swaps(observed, vis)
     want = np.zeros(n, dtype=bool)
     want[back] = True
     np.testing.assert_array_equal(sw.upper[:27] | sw.upper[28:].any(), want[:27])
@@ -429,7 +437,7 @@ def test_label_swaps_of_the_back_views_are_found(makehuman):
     # a lost frame in the middle of the back views does not break the chain
     valid = np.ones(n, dtype=bool)
     valid[back[2]] = False
-    sw2 = ts.resolve_label_swaps(observed, vis, valid)
+    sw2 = tswap.resolve_label_swaps(observed, vis, valid)
     assert not sw2.upper[back[2]] and sw2.upper[np.setdiff1d(back, back[2])].all()
 
 
@@ -446,13 +454,13 @@ def test_front_facing_and_crossing_legs_are_left_alone(makehuman):
     pose[:, joint_index("right_hip"), 2] += cross
     trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
     kp = _projected_landmarks(makehuman, rest, pose, trans) + rng.normal(0.0, 1.0, (n, 33, 2))
-    sw = ts.resolve_label_swaps(kp, np.ones((n, 33)))
+    sw = tswap.resolve_label_swaps(kp, np.ones((n, 33)))
     assert sw.n_swapped == 0
     fixed, _ = sw.apply(kp, np.ones((n, 33)))
     np.testing.assert_array_equal(fixed, kp)
     assert np.all(sw.jitter < 0.08)
     with pytest.raises(SolverInputError, match="resolve_label_swaps needs"):
-        ts.resolve_label_swaps(kp[:, :17], np.ones((n, 33)))
+        tswap.resolve_label_swaps(kp[:, :17], np.ones((n, 33)))
 
 
 def test_choose_hypotheses_follows_the_heading():
@@ -463,9 +471,9 @@ def test_choose_hypotheses_follows_the_heading():
     cost[1, 1:9:2] = -0.5  # the wrong side fits a little better in four frames,
     cost[0, 2:10:2] = -0.5  # the right side in the other five (frame 0: both are 0°)
     frames = np.arange(truth.size)
-    greedy = ts.choose_hypotheses(cost, heading, frames, 0.0)
+    greedy = tinit.choose_hypotheses(cost, heading, frames, 0.0)
     assert greedy[1:9:2].tolist() == [1, 1, 1, 1] and greedy[2:10:2].tolist() == [0, 0, 0, 0]
-    pick = ts.choose_hypotheses(cost, heading, frames, 20.0)
+    pick = tinit.choose_hypotheses(cost, heading, frames, 20.0)
     assert np.all(pick[1:] == 0)
 
 
@@ -494,14 +502,14 @@ def test_back_views_with_swapped_labels_fit_the_right_heading(makehuman):
 
 
 def test_twist_and_temporal_rows_match_finite_differences_and_sparsity(makehuman):
-    st = ts.TargetSettings(contour_points=40)
-    pairs = ts.temporal_pairs([np.array([0, 1])], [np.array([3, 7])], 2.0, 5.0)
+    st = tdata.TargetSettings(contour_points=40)
+    pairs = tprob.temporal_pairs([np.array([0, 1])], [np.array([3, 7])], 2.0, 5.0)
     ctx, x, _ = _two_block_problem(makehuman, st, pairs=pairs, twist=4.0)
-    prob = ts._build_problem(x, ctx, np.ones(6, dtype=bool), True)
-    n_tw = len(ts.TWIST_JOINTS)
+    prob = tcorr.build_problem(x, ctx, np.ones(6, dtype=bool), True)
+    n_tw = len(tdata.TWIST_JOINTS)
     assert prob.twist_joints.size == n_tw and prob.pair_a.size == 69 + 3
-    r = ts.residuals(x, prob)
-    jac = ts.jacobian(x, prob)
+    r = tprob.residuals(x, prob)
+    jac = tprob.jacobian(x, prob)
     assert jac.shape == (r.size, x.size)
     # the new rows: twist prior (after the 2 x 69 pose-prior rows) and the temporal rows at the end
     n_sh = 6 + 1  # shape prior and height row
@@ -514,12 +522,12 @@ def test_twist_and_temporal_rows_match_finite_differences_and_sparsity(makehuman
         xp, xm = x.copy(), x.copy()
         xp[i] += e
         xm[i] -= e
-        num = (ts.residuals(xp, prob) - ts.residuals(xm, prob)) / (2 * e)
+        num = (tprob.residuals(xp, prob) - tprob.residuals(xm, prob)) / (2 * e)
         np.testing.assert_allclose(jac[tw_rows, i], num[tw_rows], atol=1e-7)
         np.testing.assert_allclose(jac[tm_rows, i], num[tm_rows], atol=1e-7)
-        assert not np.any(np.abs(num[~ts.jacobian_sparsity(prob)[:, i]]) > 1e-9)
+        assert not np.any(np.abs(num[~tprob.jacobian_sparsity(prob)[:, i]]) > 1e-9)
     # known values: a twist row is sqrt(λ) d_j · ω_j, a temporal row sqrt(λ / gap) (x_later − x_earlier)
-    _, pose, tau = ts.unpack(x, 2)
+    _, pose, tau = tprob.unpack(x, 2)
     j = joint_index("left_elbow")
     t = int(np.flatnonzero(prob.twist_joints == j)[0])
     d = makehuman.rest().joints[joint_index("left_wrist")] - makehuman.rest().joints[j]
@@ -529,14 +537,16 @@ def test_twist_and_temporal_rows_match_finite_differences_and_sparsity(makehuman
 
 
 def test_temporal_pairs_weigh_by_the_frame_gap():
-    a, b, s = ts.temporal_pairs([np.array([2, 3, 4])], [np.array([0, 1, 5])], 3.0, 0.0)
+    a, b, s = tprob.temporal_pairs([np.array([2, 3, 4])], [np.array([0, 1, 5])], 3.0, 0.0)
     assert a.size == 2 * 69 and np.all(a - b == 75)
     np.testing.assert_allclose(s[:69], np.sqrt(3.0))
     np.testing.assert_allclose(s[69:], np.sqrt(3.0 / 4.0))
     assert b[0] == 6 + 75 * 2 + 6  # ω_1 of block 2
-    a, b, s = ts.temporal_pairs([np.array([0])], [np.array([0])], 3.0, 1.0)
+    a, b, s = tprob.temporal_pairs([np.array([0])], [np.array([0])], 3.0, 1.0)
     assert a.size == 0
-    a, _, _ = ts.temporal_pairs([np.array([0, 1]), np.array([2, 3])], [np.arange(2), np.arange(2)], 0.0, 1.0)
+    a, _, _ = tprob.temporal_pairs(
+        [np.array([0, 1]), np.array([2, 3])], [np.arange(2), np.arange(2)], 0.0, 1.0
+    )
     assert a.tolist() == [6 + 75, 7 + 75, 8 + 75, 6 + 225, 7 + 225, 8 + 225]
 
 
@@ -554,12 +564,12 @@ def test_coupled_solver_without_coupling_equals_the_schur_step():
     gx = np.stack([g[s] for s in blocks])
     free = np.array([True, True, False, True, True, True])
     damp_x, damp_b = np.full((n_blocks, 75), 0.1), np.full(6, 0.2)
-    hb, hx = ts._solve_step(hxx, hxb, h[:6, :6], gx, g[:6], damp_x, damp_b, free)
-    empty = ts.ShapeProblem.__new__(ts.ShapeProblem)
+    hb, hx = tlm._solve_step(hxx, hxb, h[:6, :6], gx, g[:6], damp_x, damp_b, free)
+    empty = tprob.ShapeProblem.__new__(tprob.ShapeProblem)
     for name in ("pair_a", "pair_b"):
         object.__setattr__(empty, name, np.zeros(0, dtype=np.int64))
     object.__setattr__(empty, "pair_scale", np.zeros(0))
-    hz, gz, _ = ts._coupled_system(hxx, hxb, h[:6, :6], gx, g[:6], empty, np.zeros(h.shape[0]), None)
+    hz, gz, _ = tlm._coupled_system(hxx, hxb, h[:6, :6], gx, g[:6], empty, np.zeros(h.shape[0]), None)
     keep = np.zeros_like(h, dtype=bool)  # the block-arrow pattern: β rows/columns and each block's own
     keep[:6], keep[:, :6] = True, True
     for sl in blocks:
@@ -567,7 +577,7 @@ def test_coupled_solver_without_coupling_equals_the_schur_step():
     np.testing.assert_allclose(hz.toarray(), np.where(keep, h, 0.0), atol=1e-9)
     active = np.ones(gz.size, dtype=bool)
     active[:6] = free
-    step = ts._solve_coupled(hz, gz, np.concatenate([damp_b, damp_x.ravel()]), active)
+    step = tlm._solve_coupled(hz, gz, np.concatenate([damp_b, damp_x.ravel()]), active)
     np.testing.assert_allclose(step[:6], hb, atol=1e-9)
     np.testing.assert_allclose(step[6:], hx.ravel(), atol=1e-9)
 
@@ -624,6 +634,6 @@ def test_moving_limbs_keep_a_pose_per_frame_and_bad_modes_are_named(makehuman, s
     assert np.all(np.degrees(lifted) > 40.0)  # the smoothness term does not flatten the motion
     assert fit.silhouette_iou >= 0.85
     with pytest.raises(SolverInputError, match="hold_pose 'sometimes' is not one of auto, always, never"):
-        ts.fit_target_shape(makehuman, [small_view], settings=ts.TargetSettings(hold_pose="sometimes"))
+        ts.fit_target_shape(makehuman, [small_view], settings=tdata.TargetSettings(hold_pose="sometimes"))
     with pytest.raises(SolverInputError, match="must be >= 0"):
-        ts.fit_target_shape(makehuman, [small_view], settings=ts.TargetSettings(temporal=-1.0))
+        ts.fit_target_shape(makehuman, [small_view], settings=tdata.TargetSettings(temporal=-1.0))

@@ -15,20 +15,13 @@ from solvers.body.camera import R_CAM_FROM_BODY, intrinsics
 from solvers.body.raster import render_texture, uv_to_texel
 from solvers.body.skeleton import joint_index
 from solvers.errors import ModelFileError, SolverInputError
-from solvers.target.texture import (
-    BakeSettings,
-    FaceSettings,
-    Observation,
-    bake_texture,
+from solvers.quality.ssim import psnr, ssim
+from solvers.target.face import FaceSettings, fuse_face, restore_face_onnx
+from solvers.target.texture import BakeSettings, Observation, bake_texture, fuse_samples, observation_flow
+from solvers.target.uv_layout import (
     build_uv_layout,
-    fuse_face,
-    fuse_samples,
     makehuman_uv_layout,
-    observation_flow,
-    psnr,
-    restore_face_onnx,
     sampling_density,
-    ssim,
     triangle_uvs_from_quads,
 )
 

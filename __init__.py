@@ -14,10 +14,10 @@ _missing: str = ""
 
 
 def _full_modules() -> list:
+    from . import operators
     from .doasido_addon import panels, prefs, props
-    from .operators import MODULES as OPERATOR_MODULES
 
-    return [prefs, props, *OPERATOR_MODULES, panels]
+    return [prefs, props, operators, panels]
 
 
 def register() -> None:

@@ -1,4 +1,4 @@
-"""What the bench scripts share: the machine description in each report.
+"""What the bench scripts share: the machine description, the input and output checks, the standalone end.
 
 The benches are loaded as single files (``batch.py``'s bench loader, tests, ``python bench/x.py``), so
 they take this module by path: ``runpy.run_path(str(Path(__file__).with_name("bench_common.py")))``.
@@ -6,8 +6,11 @@ they take this module by path: ``runpy.run_path(str(Path(__file__).with_name("be
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,3 +50,32 @@ def report_path(out: Any, overwrite: bool, errors: Any) -> Path:
     if path.exists() and not overwrite:
         raise errors.OutputError(f"{path} exists: pass --overwrite to replace it")
     return path
+
+
+def bvh_path(motion: Any, errors: Any) -> Path:
+    """``--motion`` as a path, checked: an existing .bvh file.
+
+    Raises:
+        errors.SolverInputError: no such file, or not a .bvh.
+    """
+    path = Path(motion)
+    if not path.is_file():
+        raise errors.SolverInputError(f"BVH file {path} does not exist")
+    if path.suffix.lower() != ".bvh":
+        raise errors.SolverInputError(f"{path}: the motion must be a .bvh file")
+    return path
+
+
+def print_report(compute: Callable[[], Any], errors: Any, prog: str) -> int:
+    """A standalone bench's ending: ``compute()``'s JSON on stdout (exit code 0), or its error on stderr.
+
+    Returns:
+        0, or 2 after writing ``<prog>: error: <message>`` for an ``errors.DoAsIDoError``.
+    """
+    try:
+        report = compute()
+    except errors.DoAsIDoError as err:
+        sys.stderr.write(f"{prog}: error: {err}\n")
+        return 2
+    sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    return 0

@@ -119,11 +119,12 @@ def run(pkg: Any, args: argparse.Namespace) -> dict[str, Any]:
         DoAsIDoError subclasses: bad input or output path, before anything is written.
     """
     errors, contacts = _sub(pkg, "solvers.errors"), _sub(pkg, "solvers.retarget.contacts")
+    opensim = _sub(pkg, "solvers.io.opensim")
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     t0 = time.perf_counter()
-    trc = contacts.read_trc(args.trc)
-    grf = contacts.read_mot(args.grf)
+    trc = opensim.read_trc(args.trc)
+    grf = opensim.read_mot(args.grf)
     read_s = time.perf_counter() - t0
     ids, id_source = force_identifiers(Path(args.grf), grf.columns, errors)
     marker_idx = [trc.marker_index(m) for side in FOOT_MARKERS for m in FOOT_MARKERS[side]]
@@ -253,14 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench_contacts.py", description=__doc__.splitlines()[0])
     add_arguments(ap)
     args = ap.parse_args(argv)
-    errors = _sub(None, "solvers.errors")
-    try:
-        report = run(None, args)
-    except errors.DoAsIDoError as err:
-        sys.stderr.write(f"doasido: error: {err}\n")
-        return 2
-    sys.stdout.write(json.dumps(report, indent=2) + "\n")
-    return 0
+    return _COMMON["print_report"](lambda: run(None, args), _sub(None, "solvers.errors"), "doasido")
 
 
 if __name__ == "__main__":

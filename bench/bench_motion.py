@@ -571,11 +571,7 @@ def run(pkg, args, resolution):
     pose_models = _sub(pkg, "solvers.source.pose_models")
     cache_key = _sub(pkg, "solvers.io.cache_key")
 
-    path = Path(args.motion)
-    if not path.is_file():
-        raise errors.SolverInputError(f"BVH file {path} does not exist")
-    if path.suffix.lower() != ".bvh":
-        raise errors.SolverInputError(f"{path}: the motion must be a .bvh file")
+    path = _COMMON["bvh_path"](args.motion, errors)
     if args.frames < 3:
         raise errors.SolverInputError(f"--frames {args.frames}: need at least 3")
     if not 1 <= args.samples <= 4096:
@@ -589,12 +585,8 @@ def run(pkg, args, resolution):
         )
     size = resolution
     out_dir = Path(args.out)
-    report_path = out_dir / "report.json"
+    report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     clip = out_dir / "clip.avi"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise errors.OutputError(f"{out_dir} is a file: --out takes a folder")
-    if report_path.exists() and not args.overwrite:
-        raise errors.OutputError(f"{report_path} exists: pass --overwrite to replace it")
     if clip.exists() and not args.overwrite and not (out_dir / CLIP_KEY_FILE).is_file():
         raise errors.OutputError(f"{clip} exists: pass --overwrite to replace it")
     pose_models.model_path("pose_detection")

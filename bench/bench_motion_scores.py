@@ -29,12 +29,15 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import json
+import runpy
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 #: The common joint set (SMPL names); BlazePose landmark indices of the same joints follow.
 EVAL_JOINTS = (
@@ -316,13 +319,7 @@ def main(argv=None):
     parser.add_argument("arrays", type=Path, help="bench-motion DIR/arrays.npz")
     args = parser.parse_args(argv)
     errors = _sub(_solvers(), "errors")
-    try:
-        out = rescore(args.arrays)
-    except errors.DoAsIDoError as err:
-        sys.stderr.write(f"bench_motion_scores: error: {err}\n")
-        return 2
-    sys.stdout.write(json.dumps(out, indent=2) + "\n")
-    return 0
+    return _COMMON["print_report"](lambda: rescore(args.arrays), errors, "bench_motion_scores")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ A representative transfer scene, built once per case:
   ``target.apply_target`` makes it), keyed with the built-in greeting plus a sideways walk across the
   middle of the frame, soles on the floor; cases ``h50`` (the body 50 % of the frame height) and ``h30``
   (30 %, like the Sports2D man);
-* a camera, the shadow catcher, the plate's :func:`composite_lighting.estimate_lighting` applied, the
+* a camera, the shadow catcher, the plate's :func:`solvers.plate.lighting.estimate_lighting` applied, the
   compositor.
 
 Each configuration (``CONFIGS``) renders the frames with :func:`composite.render_video` to an H.264 MP4
@@ -151,6 +151,7 @@ def build_scene(
     body = _sub(pkg, "doasido_addon.body")
     comp = _sub(pkg, "doasido_addon.composite")
     light = _sub(pkg, "doasido_addon.composite_lighting")
+    lighting = _sub(pkg, "solvers.plate.lighting")
     nodes = _sub(pkg, "doasido_addon.composite_nodes")
     poses = _sub(pkg, "solvers.body.poses")
     out.mkdir(parents=True, exist_ok=True)
@@ -198,7 +199,7 @@ def build_scene(
     body.apply_motion(objs.armature, mo, frame_start=1)
 
     comp.setup_render(sc, resolution=size)
-    est = light.estimate_lighting(np.stack([p[::4, ::4, ::-1] for p in plates]))
+    est = lighting.estimate_lighting(np.stack([p[::4, ::4, ::-1] for p in plates]))
     light.add_shadow_catcher(sc)
     light.apply_lighting(sc, est)
     nodes.build_compositor(sc, pdir / "plate_0001.jpg", frames, lighting=est)

@@ -115,11 +115,7 @@ def run(pkg: Any, args: Any) -> dict:
     mh = _sub(pkg, "solvers.body.makehuman")
     quality = _sub(pkg, "solvers.quality.skate")
 
-    path = Path(args.motion)
-    if not path.is_file():
-        raise errors.SolverInputError(f"BVH file {path} does not exist")
-    if path.suffix.lower() != ".bvh":
-        raise errors.SolverInputError(f"{path}: the motion must be a .bvh file")
+    path = _COMMON["bvh_path"](args.motion, errors)
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
     model = mh.MakeHumanBody()

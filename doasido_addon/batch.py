@@ -173,6 +173,12 @@ def _shape_args(p):
     p.add_argument("--height", type=float, default=None, help="standing height in metres (solves the macro)")
 
 
+def _report_args(p):
+    """``--out`` (the folder of a bench's report.json) and ``--overwrite``."""
+    p.add_argument("--out", required=True, type=_path, help="output folder for report.json")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+
+
 def _pin_args(p, flag="--person", dest="person", who="the person to follow", repeat=False):
     """``--person X,Y[@FRAME]`` and ``--person-box X0,Y0,X1,Y1[@FRAME]`` into one list, in order."""
     each = " (repeat: one per video, in order)" if repeat else ""
@@ -280,8 +286,7 @@ def _estimate_bench_parsers(sub):
     bc = sub.add_parser("bench-contacts", help="detect foot contacts in mocap, score against force plates")
     bc.add_argument("--trc", required=True, type=_path, help="OpenSim .trc marker file (Y up)")
     bc.add_argument("--grf", required=True, type=_path, help="ground reaction forces .mot (+ .xml beside it)")
-    bc.add_argument("--out", required=True, type=_path, help="output folder for report.json")
-    bc.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    _report_args(bc)
 
 
 def _pipeline_parsers(sub):
@@ -371,8 +376,7 @@ def _target_bench_parsers(sub):
     br.add_argument("--target-shape", default="", help="other macros, e.g. 'gender=0.2,weight=0.7'")
     br.add_argument("--frames", type=int, default=None, help="use only the first N frames")
     br.add_argument("--compare-fd", action="store_true", help="also time one window with dense FD Jacobians")
-    br.add_argument("--out", required=True, type=_path, help="output folder for report.json")
-    br.add_argument("--overwrite", action="store_true", help="replace an existing report.json")
+    _report_args(br)
 
 
 def sub(pkg, name):

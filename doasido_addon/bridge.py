@@ -314,21 +314,17 @@ def read_pose_matrices(arm_obj, names, frames, scene=None):
     Returns:
         (F, J, 4, 4) float64 row-major matrices; column 3 holds each joint position in metres.
     """
-    scene = scene or bpy.context.scene
     order = bone_order(arm_obj, names)
     nb = len(arm_obj.pose.bones)
     buf = np.empty(nb * 16, dtype=np.float32)
     out = np.empty((len(frames), len(names), 4, 4))
-    current = scene.frame_current
-    try:
-        for k, f in enumerate(frames):
-            scene.frame_set(int(f))
-            ev = arm_obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-            ev.pose.bones.foreach_get("matrix", buf)
-            # foreach_get flattens matrices column by column: transpose to row-major.
-            out[k] = buf.reshape(nb, 4, 4).transpose(0, 2, 1)[order]
-    finally:
-        scene.frame_set(current)
+
+    def fill(k, ev):
+        ev.pose.bones.foreach_get("matrix", buf)
+        # foreach_get flattens matrices column by column: transpose to row-major.
+        out[k] = buf.reshape(nb, 4, 4).transpose(0, 2, 1)[order]
+
+    _per_frame(arm_obj, frames, scene or bpy.context.scene, fill)
     return out
 
 
@@ -339,20 +335,27 @@ def read_joints(arm_obj, names, frames, scene=None):
 
 def read_deformed_vertices(mesh_obj, frames, scene=None):
     """Evaluated (deformed) vertex positions per frame, (F, V, 3) float64, metres, mesh object space."""
-    scene = scene or bpy.context.scene
     n = len(mesh_obj.data.vertices)
     buf = np.empty(n * 3, dtype=np.float32)
     out = np.empty((len(frames), n, 3))
+
+    def fill(k, ev):
+        ev.data.vertices.foreach_get("co", buf)
+        out[k] = buf.reshape(n, 3)
+
+    _per_frame(mesh_obj, frames, scene or bpy.context.scene, fill)
+    return out
+
+
+def _per_frame(ob, frames, scene, fill):
+    """``fill(k, ob evaluated at scene frame frames[k])`` for each k; the scene's frame is restored after."""
     current = scene.frame_current
     try:
         for k, f in enumerate(frames):
             scene.frame_set(int(f))
-            ev = mesh_obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-            ev.data.vertices.foreach_get("co", buf)
-            out[k] = buf.reshape(n, 3)
+            fill(k, ob.evaluated_get(bpy.context.evaluated_depsgraph_get()))
     finally:
         scene.frame_set(current)
-    return out
 
 
 def matrix_to_numpy(m):

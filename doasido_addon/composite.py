@@ -3,17 +3,18 @@
 The pieces, in the order a pipeline calls them::
 
     setup_render(scene, resolution=(1280, 720))           # Cycles CPU, film transparent, Standard view
-    est = estimate_lighting(plate_rgb)                     # composite_lighting, numpy only
+    est = estimate_lighting(plate_rgb)                     # solvers.plate.lighting (no bpy)
     add_shadow_catcher(scene)                              # composite_lighting: floor at z = 0
     apply_lighting(scene, est)                             # composite_lighting: world colour/strength + a sun
     build_compositor(scene, first_png, n_frames, lighting=est)   # composite_nodes
     fit_render_border(scene, [body_mesh])                  # composite_border: per-frame render borders
     render_video(scene, "out.mp4", png_dir="out_png")      # H.264 MP4 (+ PNG frames), atomically
-    poisson_blend(plate_bgr, render_rgba)                  # optional post-pass, numpy/cv2 only
+    poisson_blend(plate_bgr, render_rgba)                  # optional post-pass, solvers.plate.blend
 
-This module holds the render settings, the video render loop and the Poisson post-pass; the lighting,
-the compositor tree and the render borders are in :mod:`.composite_lighting`, :mod:`.composite_nodes`
-and :mod:`.composite_border`.
+This module holds the render settings and the video render loop; the lighting, the compositor tree and
+the render borders are in :mod:`.composite_lighting`, :mod:`.composite_nodes` and
+:mod:`.composite_border`; the bpy-free estimate of the plate's light and the Poisson post-pass in
+``solvers/plate/lighting.py`` and ``solvers/plate/blend.py``.
 
 Verified on bpy 5.0.1:
 
@@ -22,10 +23,6 @@ Verified on bpy 5.0.1:
 * FFmpeg: ``image_settings.media_type = 'VIDEO'`` before ``file_format = 'FFMPEG'``; ``ffmpeg.format``
   'MPEG4', ``codec`` 'H264', ``constant_rate_factor`` 'HIGH', ``ffmpeg_preset`` 'GOOD',
   ``audio_codec`` 'NONE'.
-
-The numerical helpers (:func:`.composite_lighting.estimate_lighting`, :func:`poisson_blend`) use no bpy;
-they should move to ``solvers/compositing.py`` (cv2 imported lazily, as in ``solvers/io/video.py``) once
-this module settles.
 """
 
 from __future__ import annotations
@@ -39,7 +36,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import bpy
-import numpy as np
 
 from ..solvers.errors import OutputError, SceneError, SolverInputError
 from .composite_border import set_border, stored_frame_borders
@@ -229,8 +225,8 @@ def render_video(
     * **Frame by frame** (per-frame borders, by default those
       :func:`.composite_border.fit_render_border` stored): each frame is one
       ``render(write_still=True)`` with its own border, written as a PNG of the composite; then one
-      sequencer pass encodes those PNGs to the MP4 (a temporary scene with an image strip; about 0.1 s
-      a frame at 720p). Persistent data carries over between the renders.
+      sequencer pass encodes those PNGs to the MP4 (a temporary scene with an image strip; its cost is
+      in BENCHMARKS.md). Persistent data carries over between the renders.
 
     Both give H.264 (MPEG-4 container, ``crf``, no audio) and 8-bit RGB PNGs named
     ``frame_0001.png``... by scene frame. Everything is written into hidden temporary folders beside
@@ -443,68 +439,3 @@ def _restore_output_settings(scene, saved):
         s.color_mode = saved[4]
     except TypeError:  # e.g. RGBA not offered by the restored format
         pass
-
-
-# ---------------------------------------------------------------------------------------------
-# Poisson blending post-pass (numpy/cv2 only)
-
-
-def poisson_blend(plate_bgr, render_rgba, *, mode="normal", alpha_threshold=0.5, dilate_px=2):
-    """Poisson-blend the rendered character into the plate (the paper's optional post-pass).
-
-    The character (``render_rgba`` composited over the plate) is cloned into the plate with
-    ``cv2.seamlessClone`` on the mask ``alpha > alpha_threshold`` (dilated by ``dilate_px``): inside the
-    mask the result keeps the composite's gradients (``"normal"``, ``cv2.NORMAL_CLONE``) or the stronger
-    of the composite's and plate's gradients (``"mixed"``, ``cv2.MIXED_CLONE``), with the plate's colour
-    at the mask boundary. Outside the mask the plate is unchanged. The images are padded so masks that
-    touch the frame edge work. To compare with plain alpha-over, the caller can score both sequences,
-    e.g. SSIM of consecutive frames (temporal stability) or SSIM against the plate outside the mask.
-
-    Args:
-        plate_bgr: (H, W, 3) uint8, BGR (cv2 order), the plate frame.
-        render_rgba: (H, W, 4) uint8, **RGBA** order, straight alpha (cv2 reads BGRA: convert with
-            ``cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)``).
-        mode: "normal" or "mixed".
-        alpha_threshold: alpha (0..1) above which a pixel belongs to the character.
-        dilate_px: grow the mask by this many pixels to take in the anti-aliased rim.
-
-    Returns:
-        (H, W, 3) uint8 BGR; a copy of the plate if the mask is empty.
-
-    Raises:
-        SolverInputError: shapes or dtypes do not match, unknown mode.
-    """
-    import cv2
-
-    flags = {"normal": cv2.NORMAL_CLONE, "mixed": cv2.MIXED_CLONE}
-    if mode not in flags:
-        raise SolverInputError(f"mode {mode!r}: use one of {', '.join(flags)}")
-    plate = np.asarray(plate_bgr)
-    rgba = np.asarray(render_rgba)
-    if plate.dtype != np.uint8 or plate.ndim != 3 or plate.shape[2] != 3:
-        raise SolverInputError(f"plate_bgr is {plate.dtype} {plate.shape}: pass (H, W, 3) uint8 BGR")
-    if rgba.dtype != np.uint8 or rgba.shape != (*plate.shape[:2], 4):
-        raise SolverInputError(
-            f"render_rgba is {rgba.dtype} {rgba.shape}: "
-            f"pass ({plate.shape[0]}, {plate.shape[1]}, 4) uint8 RGBA"
-        )
-    a = rgba[..., 3:4].astype(np.float32) / 255.0
-    fg_bgr = rgba[..., 2::-1].astype(np.float32)
-    comp = np.clip(fg_bgr * a + plate.astype(np.float32) * (1.0 - a) + 0.5, 0, 255).astype(np.uint8)
-    mask = (a[..., 0] > alpha_threshold).astype(np.uint8) * 255
-    if dilate_px > 0:
-        mask = cv2.dilate(mask, np.ones((2 * dilate_px + 1, 2 * dilate_px + 1), np.uint8))
-    if not mask.any():
-        return plate.copy()
-    pad = dilate_px + 3
-    src = cv2.copyMakeBorder(comp, pad, pad, pad, pad, cv2.BORDER_REFLECT)
-    dst = cv2.copyMakeBorder(plate, pad, pad, pad, pad, cv2.BORDER_REFLECT)
-    m = cv2.copyMakeBorder(mask, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-    x, y, w, h = cv2.boundingRect(m)
-    # seamlessClone centres the mask's bounding box at `centre`; this centre puts it back in place.
-    centre = (x + w // 2, y + h // 2)
-    out = cv2.seamlessClone(src, dst, m, centre, flags[mode])
-    out = out[pad:-pad, pad:-pad]
-    keep = mask == 0
-    out[keep] = plate[keep]  # exactly the plate outside the mask
-    return out

@@ -32,7 +32,8 @@ import bpy
 import numpy as np
 
 from ..solvers.errors import FootageError, SceneError, SolverInputError
-from .composite_lighting import OWNER_KEY, LightingEstimate, owned
+from ..solvers.plate.lighting import LightingEstimate
+from .composite_lighting import OWNER_KEY, owned
 
 TREE_NAME = "doasido composite"
 #: The Box Mask node that limits the shadow multiply to the rendered region.

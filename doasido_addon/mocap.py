@@ -168,11 +168,15 @@ def _only_selected(context, objects, active):
         view_layer.objects.active = prev_active
 
 
-def _check_output(path, overwrite, suffix):
+def _export_target(arm, path, overwrite, suffix):
+    """(the body of ``arm``, the checked output path); raises what :func:`export_bvh` says."""
+    a = body.body_of(arm)
+    if a is None:
+        raise SceneError("select a doasido body to export")
     p = Path(bpy.path.abspath(str(path)))
     if p.suffix.lower() == suffix and p.exists() and not overwrite:
         raise OutputError(f"{p} exists: choose another name, or overwrite it (batch: --overwrite)")
-    return render.check_output(p, overwrite=overwrite, suffixes=(suffix,))
+    return a, render.check_output(p, overwrite=overwrite, suffixes=(suffix,))
 
 
 def _frames(arm, frame_start, frame_end):
@@ -198,10 +202,7 @@ def export_bvh(context, arm, filepath, *, overwrite=False, frame_start=None, fra
         OutputError: the file exists (without ``overwrite``), or cannot be written.
         SceneError: not a body, or no motion.
     """
-    a = body.body_of(arm)
-    if a is None:
-        raise SceneError("select a doasido body to export")
-    p = _check_output(filepath, overwrite, ".bvh")
+    a, p = _export_target(arm, filepath, overwrite, ".bvh")
     lo, hi = _frames(a, frame_start, frame_end)
     with _only_selected(context, [a], a):
         path = render.write_atomically(
@@ -230,16 +231,9 @@ def export_fbx(context, arm, filepath, *, overwrite=False, include_mesh=True):
         include_mesh: also write the skinned body mesh.
 
     Returns:
-        (path, n_frames).
-
-    Raises:
-        OutputError: the file exists (without ``overwrite``), or cannot be written.
-        SceneError: not a body, or no motion.
+        (path, n_frames), and raises, as :func:`export_bvh`.
     """
-    a = body.body_of(arm)
-    if a is None:
-        raise SceneError("select a doasido body to export")
-    p = _check_output(filepath, overwrite, ".fbx")
+    a, p = _export_target(arm, filepath, overwrite, ".fbx")
     lo, hi = animated_range(a)
     objects = [a] + ([a.doasido.mesh] if include_mesh and a.doasido.mesh is not None else [])
     scene = context.scene

@@ -22,6 +22,21 @@ class _SubPanel(_Sidebar):
     bl_parent_id = ids.PT_MAIN
 
 
+def _props(layout, data, *names, row=False):
+    """One aligned column (or, with ``row``, row) of ``data``'s properties ``names``; returns it."""
+    sub = layout.row(align=True) if row else layout.column(align=True)
+    for name in names:
+        sub.prop(data, name)
+    return sub
+
+
+def _body_status(layout, name):
+    """The status line of the doasido body object called ``name`` (Source, Target), if it has one."""
+    ob = bpy.data.objects.get(name)
+    if ob is not None and ob.doasido.role == "BODY" and ob.doasido.status:
+        layout.label(text=ob.doasido.status, icon="INFO")
+
+
 class DOASIDO_PT_main(_Sidebar, bpy.types.Panel):
     """Top-level doasido panel."""
 
@@ -43,10 +58,7 @@ class DOASIDO_PT_body(_SubPanel, bpy.types.Panel):
     def draw(self, context):
         """New-body settings, then the active body's sliders and actions."""
         layout = self.layout
-        settings = context.scene.doasido
-        col = layout.column(align=True)
-        col.prop(settings, "new_gender")
-        col.prop(settings, "new_height")
+        col = _props(layout, context.scene.doasido, "new_gender", "new_height")
         col.operator(ids.OP_ADD_BODY, icon="OUTLINER_OB_ARMATURE")
         col.operator(ids.OP_IMPORT_BVH, icon="IMPORT")
         arm = body.body_of(context.active_object)
@@ -91,9 +103,7 @@ class DOASIDO_PT_source(_SubPanel, bpy.types.Panel):
         if d.source_status:
             box.label(text=d.source_status, icon="ERROR")
         layout.operator(ids.OP_ESTIMATE_MOTION, icon="ARMATURE_DATA")
-        src = bpy.data.objects.get("Source")
-        if src is not None and src.doasido.role == "BODY" and src.doasido.status:
-            layout.label(text=src.doasido.status, icon="INFO")
+        _body_status(layout, "Source")
 
 
 class DOASIDO_PT_target(_SubPanel, bpy.types.Panel):
@@ -106,9 +116,7 @@ class DOASIDO_PT_target(_SubPanel, bpy.types.Panel):
         """The Build Target button and the last build's numbers."""
         layout = self.layout
         layout.operator(ids.OP_BUILD_TARGET, icon="OUTLINER_OB_ARMATURE")
-        ob = bpy.data.objects.get("Target")
-        if ob is not None and ob.doasido.role == "BODY" and ob.doasido.status:
-            layout.label(text=ob.doasido.status, icon="INFO")
+        _body_status(layout, "Target")
 
 
 class DOASIDO_UL_contacts(bpy.types.UIList):
@@ -149,9 +157,7 @@ class DOASIDO_PT_retarget(_SubPanel, bpy.types.Panel):
         """Bodies, contact list, settings, buttons, the last numbers."""
         layout = self.layout
         d = context.scene.doasido
-        col = layout.column(align=True)
-        col.prop(d, "retarget_source")
-        col.prop(d, "retarget_target")
+        _props(layout, d, "retarget_source", "retarget_target")
         row = layout.row(align=True)
         row.prop(d, "foot_lock", text="")
         row.operator(ids.OP_DETECT_CONTACTS, icon="SNAP_ON")
@@ -163,15 +169,9 @@ class DOASIDO_PT_retarget(_SubPanel, bpy.types.Panel):
             c = active.doasido.contact
             box.prop(c, "joint")
             box.prop(c, "kind")
-            row = box.row(align=True)
-            row.prop(c, "frame_start")
-            row.prop(c, "frame_end")
+            _props(box, c, "frame_start", "frame_end", row=True)
             box.prop(c, "weight")
-        col = layout.column(align=True)
-        col.prop(d, "alpha_displacement")
-        col.prop(d, "alpha_constraint")
-        col.prop(d, "alpha_regularisation")
-        col.prop(d, "window_seconds")
+        _props(layout, d, "alpha_displacement", "alpha_constraint", "alpha_regularisation", "window_seconds")
         layout.operator(ids.OP_RETARGET, icon="ARMATURE_DATA")
         if d.retarget_status:
             layout.label(text=d.retarget_status, icon="INFO")
@@ -210,15 +210,11 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
                 sub.label(text=r.summary)
         box = layout.box()
         box.prop(d, "transfer_output")
-        row = box.row(align=True)
-        row.prop(d, "transfer_height")
-        row.prop(d, "transfer_samples")
+        _props(box, d, "transfer_height", "transfer_samples", row=True)
         row = box.row(align=True)
         row.prop(d, "transfer_frames")
         row.prop(d, "transfer_blend", text="")
-        row = box.row(align=True)
-        row.prop(d, "transfer_denoise")
-        row.prop(d, "transfer_quality")
+        _props(box, d, "transfer_denoise", "transfer_quality", row=True)
         layout.operator(ids.OP_RUN_ALL, icon="RENDER_ANIMATION")
         res = d.transfer_result
         if not res.summary:

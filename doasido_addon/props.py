@@ -83,6 +83,18 @@ def _shape_prop(name, label, description):
     )
 
 
+def height_property(description, *, name="Height", default=0.0, lowest=0.0, highest=2.6):
+    """A standing height setting, metres (a LENGTH float); ``lowest`` is its "not given" value (0 or -1)."""
+    return FloatProperty(
+        name=name, description=description, default=default, min=lowest, max=highest, unit="LENGTH"
+    )
+
+
+def _measurement(name, precision, description):
+    """A number the last Run All measured; -1 until it is (the panel shows "–")."""
+    return FloatProperty(name=name, default=-1.0, precision=precision, description=description)
+
+
 def _joint_items(self, context):
     from ..solvers.body.skeleton import JOINT_NAMES
 
@@ -167,37 +179,27 @@ class DOASIDO_TransferResult(bpy.types.PropertyGroup):
     """The numbers of the last finished Run All (-1: not measured)."""
 
     frames: IntProperty(name="Frames", default=0, min=0, description="Frames rendered into the video")
-    s_per_frame: FloatProperty(
-        name="Render s/frame", default=-1.0, precision=2, description="Cycles seconds per rendered frame"
+    s_per_frame: _measurement("Render s/frame", 2, "Cycles seconds per rendered frame")
+    ssim_mean: _measurement("SSIM Consecutive", 4, "Mean SSIM of consecutive frames")
+    ssim_min: _measurement("SSIM Min", 4, "Lowest consecutive SSIM")
+    missed_rate: _measurement(
+        "Missed Detections", 4, "Share of the pose model's keypoints not found in the output frames"
     )
-    ssim_mean: FloatProperty(
-        name="SSIM Consecutive", default=-1.0, precision=4, description="Mean SSIM of consecutive frames"
-    )
-    ssim_min: FloatProperty(name="SSIM Min", default=-1.0, precision=4, description="Lowest consecutive SSIM")
-    missed_rate: FloatProperty(
-        name="Missed Detections",
-        default=-1.0,
-        precision=4,
-        description="Share of the pose model's keypoints not found in the output frames",
-    )
-    limb_visible_deg: FloatProperty(
-        name="Limb Angle (Visible)",
-        default=-1.0,
-        precision=2,
-        description="Median image-direction difference of the 8 limbs, output person against the source "
+    limb_visible_deg: _measurement(
+        "Limb Angle (Visible)",
+        2,
+        "Median image-direction difference of the 8 limbs, output person against the source "
         "person, where the source's pose model saw the limb, degrees",
     )
-    limb_occluded_deg: FloatProperty(
-        name="Limb Angle (Occluded)",
-        default=-1.0,
-        precision=2,
-        description="The same where the source's pose model did not see the limb (visibility < 0.5), degrees",
+    limb_occluded_deg: _measurement(
+        "Limb Angle (Occluded)",
+        2,
+        "The same where the source's pose model did not see the limb (visibility < 0.5), degrees",
     )
-    limb_over_45_rate: FloatProperty(
-        name="Frames With A Limb Over 45°",
-        default=-1.0,
-        precision=4,
-        description="Share of the compared frames in which a limb points more than 45° from the source's",
+    limb_over_45_rate: _measurement(
+        "Frames With A Limb Over 45°",
+        4,
+        "Share of the compared frames in which a limb points more than 45° from the source's",
     )
     limb_frames: IntProperty(
         name="Limb Frames Compared",
@@ -205,15 +207,8 @@ class DOASIDO_TransferResult(bpy.types.PropertyGroup):
         min=-1,
         description="Frames in which both the source person and the output person were found",
     )
-    foot_skate_mm: FloatProperty(
-        name="Foot Skate", default=-1.0, precision=3, description="Planted-foot drift, mm per frame"
-    )
-    contact_residual_mm: FloatProperty(
-        name="Contact Residual",
-        default=-1.0,
-        precision=2,
-        description="Mean contact residual after Retarget, mm",
-    )
+    foot_skate_mm: _measurement("Foot Skate", 3, "Planted-foot drift, mm per frame")
+    contact_residual_mm: _measurement("Contact Residual", 2, "Mean contact residual after Retarget, mm")
     mp4: StringProperty(name="Video", subtype="FILE_PATH", default="", description="The video written")
     summary: StringProperty(name="Summary", default="", description="The last Run All's one-line result")
 
@@ -222,13 +217,8 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     """Per-scene doasido settings (defaults for new bodies)."""
 
     new_gender: FloatProperty(name="Gender", default=0.5, min=0.0, max=1.0, subtype="FACTOR")
-    new_height: FloatProperty(
-        name="Height",
-        description="Standing height of new bodies and of Set Height; 0 keeps the height macro at 0.5",
-        default=1.75,
-        min=0.0,
-        max=2.6,
-        unit="LENGTH",
+    new_height: height_property(
+        "Standing height of new bodies and of Set Height; 0 keeps the height macro at 0.5", default=1.75
     )
     # Source footage (set by Import Source Video, see doasido_addon/footage.py).
     source_path: StringProperty(

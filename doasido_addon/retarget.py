@@ -207,7 +207,7 @@ class RetargetRun:
 
 
 #: A contact whose joint stays farther than this from its empty (metres, worst frame) is reported as
-#: not met: out of the target's reach, or fighting another contact (the demo's worst met one: 41 mm).
+#: not met: out of the target's reach, or fighting another contact.
 CONTACT_MISSED_M = 0.10
 
 
@@ -301,7 +301,7 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True, level
         target: the target body's armature (the contacts are its).
         mode: foot-lock preset: "auto", "always", "never" or "grounding".
         replace: remove the target's earlier contact empties first.
-        levels: the surfaces the source stands on (``solvers.retarget.contacts.support_levels`` on the world
+        levels: the surfaces the source stands on (``solvers.retarget.support.support_levels`` on the world
         foot
             joints, frames from the motion's first keyed frame), or None for one floor at z = 0 ("auto":
             estimated). Each level's foot contacts are detected against its own height and kept where

@@ -255,9 +255,7 @@ class BuildTargetJob:
         t["track"] = time.perf_counter()
         self.stage = "checking the input"
         infos, tracks, check_warnings, checks = self._check(infos, tracks)
-        self.progress = 0.62
-        yield self.progress
-        if self.cancelled.is_set():
+        if (yield from self._checkpoint(0.62)):
             return
         t["check"] = time.perf_counter()
         self.stage = "fitting the body shape"
@@ -265,9 +263,7 @@ class BuildTargetJob:
             fit, views = self._fit(infos, tracks)
         except Cancelled:  # Esc / Ctrl-C during the fit: stop now, nothing half-built
             return
-        self.progress = 0.8
-        yield self.progress
-        if self.cancelled.is_set():
+        if (yield from self._checkpoint(0.8)):
             return
         t["fit"] = time.perf_counter()
         self.stage = "baking the texture"
@@ -285,6 +281,12 @@ class BuildTargetJob:
                                   self.face_enhance, checks)  # fmt: skip
         self.progress = 1.0
         yield self.progress
+
+    def _checkpoint(self, progress):
+        """Set and yield ``progress`` (a sub-generator of :meth:`steps`); True if the job was cancelled."""
+        self.progress = progress
+        yield progress
+        return self.cancelled.is_set()
 
     def run_in_thread(self):
         """Start :meth:`steps` in a daemon thread; errors land in :attr:`error`."""

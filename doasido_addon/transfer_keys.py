@@ -118,7 +118,7 @@ def scene_objects_key(scene):
 
 
 def lighting_key(est):
-    """A :class:`~.composite_lighting.LightingEstimate` as integer key parts (1e-6 steps), or None."""
+    """A :class:`~solvers.plate.lighting.LightingEstimate` as integer key parts (1e-6 steps), or None."""
     from ..solvers.io.cache_key import quantised
 
     if est is None:

@@ -119,6 +119,7 @@ def _setup(state, context):
     """
     import cv2
 
+    from ..solvers.plate.lighting import estimate_lighting
     from . import composite, composite_lighting, composite_nodes
 
     scene = context.scene
@@ -132,7 +133,7 @@ def _setup(state, context):
     bgr = cv2.imread(str(mid if mid.is_file() else seq.first_frame), cv2.IMREAD_COLOR)
     if bgr is None:
         raise FootageError(f"the plate frame {mid} is unreadable: delete {seq.frames_dir}")
-    est = composite_lighting.estimate_lighting(bgr[..., ::-1])
+    est = estimate_lighting(bgr[..., ::-1])
     state.lighting = est
     floor = composite_lighting.add_shadow_catcher(scene)
     raised = support_catchers(scene, state.levels[1:])
@@ -189,7 +190,7 @@ def _poisson(state, folder, frames, keys):
     """The paper's Poisson post-pass on every rendered frame (cached beside them)."""
     import cv2
 
-    from . import composite
+    from ..solvers.plate.blend import poisson_blend
 
     out = []
     for f, path in zip(frames, state.frame_pngs, strict=True):
@@ -199,7 +200,7 @@ def _poisson(state, folder, frames, keys):
             fg = cv2.imread(str(folder / f"fg_{f:05d}_{keys[f]}.png"), cv2.IMREAD_UNCHANGED)
             if comp is None or fg is None or fg.ndim != 3 or fg.shape[2] != 4:
                 raise FootageError(f"the rendered frame {path} is unreadable: delete {folder}")
-            blended = composite.poisson_blend(comp, cv2.cvtColor(fg, cv2.COLOR_BGRA2RGBA))
+            blended = poisson_blend(comp, cv2.cvtColor(fg, cv2.COLOR_BGRA2RGBA))
             write_image(p_path, blended)
         out.append(p_path)
         state.check_cancel()

@@ -161,7 +161,8 @@ def ground(state, context):
 
     from ..solvers.body.kinematics import forward_kinematics
     from ..solvers.body.skeleton import PARENTS, joint_index
-    from ..solvers.retarget.contacts import FOOT_JOINTS, support_levels
+    from ..solvers.retarget.contacts import FOOT_JOINTS
+    from ..solvers.retarget.support import support_levels
 
     arm = state.source_arm
     src = state.source_motion

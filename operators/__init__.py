@@ -1,5 +1,7 @@
 """Thin operators, one user action each. Registered in this order, unregistered in reverse."""
 
+import bpy
+
 from . import (
     add_body,
     add_contact,
@@ -31,3 +33,6 @@ MODULES = (
     retarget,
     run_all,
 )
+#: Every module's ``CLASSES``, in registration order.
+CLASSES = tuple(cls for m in MODULES for cls in m.CLASSES)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -1,6 +1,7 @@
-"""Shared pieces of the operators: the Object Mode and active-body polls, selecting what one made."""
+"""Shared pieces of the operators: the polls, selecting what one made, the one-shot operators' reports."""
 
 from ..doasido_addon import body
+from ..solvers.errors import DoAsIDoError
 
 
 def poll_object_mode(cls, context, message="Switch to Object Mode"):
@@ -28,3 +29,24 @@ def select_only(context, ob):
         other.select_set(False)
     ob.select_set(True)
     context.view_layer.objects.active = ob
+
+
+class ReportedOperator:
+    """Mixin of the one-shot operators: ``run(context)`` does the work and returns the INFO line to report.
+
+    A :class:`DoAsIDoError` from ``run`` is reported as an ERROR and the operator is cancelled.
+    """
+
+    def run(self, context):
+        """Do the operator's work; return its one-line result (raise DoAsIDoError to cancel)."""
+        raise NotImplementedError
+
+    def execute(self, context):
+        """Run; report the result line, or the error."""
+        try:
+            message = self.run(context)
+        except DoAsIDoError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        self.report({"INFO"}, message)
+        return {"FINISHED"}

@@ -8,7 +8,7 @@ from .. import ids
 from ..doasido_addon import bridge, retarget
 from ..doasido_addon.props import CONTACT_KINDS
 from ..solvers.body.skeleton import JOINT_NAMES
-from ..solvers.errors import DoAsIDoError
+from ._common import ReportedOperator
 from ._retarget_common import target_body
 
 
@@ -16,7 +16,7 @@ def _joints(self, context):
     return [(n, n.replace("_", " ").title(), "") for n in JOINT_NAMES]
 
 
-class DOASIDO_OT_add_contact(bpy.types.Operator):
+class DOASIDO_OT_add_contact(ReportedOperator, bpy.types.Operator):
     """Constrain a target joint to where it is now (the active bone in Pose Mode, or the chosen joint)"""
 
     bl_idname = ids.OP_ADD_CONTACT
@@ -42,22 +42,16 @@ class DOASIDO_OT_add_contact(bpy.types.Operator):
             self.joint = bone.name
         return self.execute(context)
 
-    def execute(self, context):
+    def run(self, context):
         """Create the empty at the joint's world position at this frame."""
         arm = target_body(context)
         scene = context.scene
         f = scene.frame_current
-        try:
-            local = bridge.read_joints(arm, [self.joint], [f], scene)[0, 0]
-            mw = np.array(arm.matrix_world)
-            world = mw[:3, :3] @ local + mw[:3, 3]
-            ob = retarget.add_contact(scene, arm, self.joint, f, f + self.frames - 1, world, kind=self.kind)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Added '{ob.name}' at ({world[0]:.3f}, {world[1]:.3f}, {world[2]:.3f}) m")
-        return {"FINISHED"}
+        local = bridge.read_joints(arm, [self.joint], [f], scene)[0, 0]
+        mw = np.array(arm.matrix_world)
+        world = mw[:3, :3] @ local + mw[:3, 3]
+        ob = retarget.add_contact(scene, arm, self.joint, f, f + self.frames - 1, world, kind=self.kind)
+        return f"Added '{ob.name}' at ({world[0]:.3f}, {world[1]:.3f}, {world[2]:.3f}) m"
 
 
 CLASSES = (DOASIDO_OT_add_contact,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -5,10 +5,10 @@ from bpy.props import IntProperty
 
 from .. import ids
 from ..doasido_addon import body
-from ..solvers.errors import DoAsIDoError
+from ._common import ReportedOperator
 
 
-class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
+class DOASIDO_OT_apply_demo_pose(ReportedOperator, bpy.types.Operator):
     """Key the built-in demo motion (arms down, wave, knee bend) onto the active body as a new Action"""
 
     bl_idname = ids.OP_APPLY_DEMO_POSE
@@ -25,22 +25,16 @@ class DOASIDO_OT_apply_demo_pose(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
+    def run(self, context):
         """Write the keys and set the scene's frame range."""
-        arm = body.body_of(context.active_object)
-        scene = context.scene
         from ..solvers.body.poses import demo_motion
 
-        try:
-            motion = demo_motion(self.frames, fps=scene.render.fps / scene.render.fps_base)
-            act = body.apply_motion(arm, motion, frame_start=scene.frame_start)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
+        arm = body.body_of(context.active_object)
+        scene = context.scene
+        motion = demo_motion(self.frames, fps=scene.render.fps / scene.render.fps_base)
+        act = body.apply_motion(arm, motion, frame_start=scene.frame_start)
         scene.frame_end = scene.frame_start + motion.n_frames - 1
-        self.report({"INFO"}, f"Keyed '{act.name}': {motion.n_frames} frames × 24 bones on '{arm.name}'")
-        return {"FINISHED"}
+        return f"Keyed '{act.name}': {motion.n_frames} frames × 24 bones on '{arm.name}'"
 
 
 CLASSES = (DOASIDO_OT_apply_demo_pose,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

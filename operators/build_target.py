@@ -5,12 +5,13 @@ import time
 from pathlib import Path
 
 import bpy
-from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
 from ..doasido_addon import target
 from ..doasido_addon.modal_job import WorkerModal
+from ..doasido_addon.props import height_property
 from ._common import poll_object_mode, select_only
 
 
@@ -25,14 +26,7 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
     filter_glob: StringProperty(default="*.mp4;*.mov;*.avi;*.mkv;*.webm;*.m4v", options={"HIDDEN"})
     files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"HIDDEN", "SKIP_SAVE"})
     directory: StringProperty(subtype="DIR_PATH", options={"HIDDEN", "SKIP_SAVE"})
-    height: FloatProperty(
-        name="Height",
-        description="Standing height of the target person; 0 estimates it from the videos",
-        default=0.0,
-        min=0.0,
-        max=2.6,
-        unit="LENGTH",
-    )
+    height: height_property("Standing height of the target person; 0 estimates it from the videos")
     texture_size: EnumProperty(
         name="Texture",
         items=(("1024", "1024²", "Default"), ("2048", "2048²", "Sharper, slower")),
@@ -94,4 +88,3 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
 
 
 CLASSES = (DOASIDO_OT_build_target,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

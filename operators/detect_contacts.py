@@ -4,11 +4,11 @@ import bpy
 
 from .. import ids
 from ..doasido_addon import retarget
-from ..solvers.errors import DoAsIDoError
+from ._common import ReportedOperator
 from ._retarget_common import poll_bodies, source_body, target_body
 
 
-class DOASIDO_OT_detect_contacts(bpy.types.Operator):
+class DOASIDO_OT_detect_contacts(ReportedOperator, bpy.types.Operator):
     """Find where the source's feet and hands hold still and place contact empties for the target"""
 
     bl_idname = ids.OP_DETECT_CONTACTS
@@ -20,20 +20,12 @@ class DOASIDO_OT_detect_contacts(bpy.types.Operator):
         """Needs a source with motion and another body as target."""
         return poll_bodies(cls, context)
 
-    def execute(self, context):
+    def run(self, context):
         """Replace the target's contacts with the detected ones."""
         mode = context.scene.doasido.foot_lock
-        try:
-            made = retarget.detect_contacts(context, source_body(context), target_body(context), mode=mode)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
+        made = retarget.detect_contacts(context, source_body(context), target_body(context), mode=mode)
         feet = sum(ob.doasido.contact.kind == "FLOOR" for ob in made)
-        self.report(
-            {"INFO"}, f"{len(made)} contacts ({feet} foot, {len(made) - feet} hand), foot lock '{mode}'"
-        )
-        return {"FINISHED"}
+        return f"{len(made)} contacts ({feet} foot, {len(made) - feet} hand), foot lock '{mode}'"
 
 
 CLASSES = (DOASIDO_OT_detect_contacts,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -8,6 +8,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from .. import ids
 from ..doasido_addon import body, motion
 from ..doasido_addon.modal_job import WorkerModal
+from ..doasido_addon.props import height_property
 from ..solvers.errors import SolverInputError
 from ._common import poll_object_mode, select_only
 
@@ -23,13 +24,10 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
     _cancel_message = "Estimate Motion cancelled; the scene is unchanged"
     bl_options = {"REGISTER"}
 
-    height: FloatProperty(
+    height: height_property(
+        "Standing height of the person in the footage; 0 estimates the body from the footage",
         name="Actor Height",
-        description="Standing height of the person in the footage; 0 estimates the body from the footage",
-        default=0.0,
-        min=0.0,
-        max=2.5,
-        unit="LENGTH",
+        highest=2.5,
     )
     model: EnumProperty(
         name="Pose Model",
@@ -98,4 +96,3 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
 
 
 CLASSES = (DOASIDO_OT_estimate_motion,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

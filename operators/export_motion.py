@@ -6,8 +6,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from .. import ids
 from ..doasido_addon import body, mocap
-from ..solvers.errors import DoAsIDoError
-from ._common import poll_object_mode
+from ._common import ReportedOperator, poll_object_mode
 
 
 def _poll(cls, context):
@@ -21,7 +20,7 @@ def _poll(cls, context):
     return poll_object_mode(cls, context, "Switch to Object Mode to export")
 
 
-class _ExportBase(ExportHelper):
+class _ExportBase(ReportedOperator, ExportHelper):
     overwrite: BoolProperty(
         name="Overwrite",
         description="Replace an existing file (the file browser asks first)",
@@ -39,16 +38,11 @@ class _ExportBase(ExportHelper):
         self.overwrite = True
         return ExportHelper.invoke(self, context, event)
 
-    def execute(self, context):
-        """Export through Blender's exporter (``_export``); report the frames written."""
+    def run(self, context):
+        """Export through Blender's exporter (``_export``); the frames written."""
         arm = body.body_of(context.active_object)
-        try:
-            path, n_frames = self._export(context, arm)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"Exported {n_frames} frames of '{arm.name}' to {path}")
-        return {"FINISHED"}
+        path, n_frames = self._export(context, arm)
+        return f"Exported {n_frames} frames of '{arm.name}' to {path}"
 
 
 class DOASIDO_OT_export_bvh(_ExportBase, bpy.types.Operator):
@@ -85,4 +79,3 @@ class DOASIDO_OT_export_fbx(_ExportBase, bpy.types.Operator):
 
 
 CLASSES = (DOASIDO_OT_export_bvh, DOASIDO_OT_export_fbx)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

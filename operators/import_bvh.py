@@ -6,11 +6,10 @@ from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
 from ..doasido_addon import body, mocap
-from ..solvers.errors import DoAsIDoError
-from ._common import poll_object_mode, select_only
+from ._common import ReportedOperator, poll_object_mode, select_only
 
 
-class DOASIDO_OT_import_bvh(bpy.types.Operator, ImportHelper):
+class DOASIDO_OT_import_bvh(ReportedOperator, bpy.types.Operator, ImportHelper):
     """Retarget a BVH (CMU, Mixamo, common names) onto the selected body or a new one, root motion included"""
 
     bl_idname = ids.OP_IMPORT_BVH
@@ -44,31 +43,24 @@ class DOASIDO_OT_import_bvh(bpy.types.Operator, ImportHelper):
         """Needs Object Mode."""
         return poll_object_mode(cls, context, "Switch to Object Mode to import a motion")
 
-    def execute(self, context):
-        """Read, retarget, key; report the numbers"""
+    def run(self, context):
+        """Read, retarget, key; the numbers"""
         arm = None if self.new_body else body.body_of(context.active_object)
         joint_map = (
             bpy.path.abspath(self.joint_map)
             if self.joint_map and not self.joint_map.lstrip().startswith("{")
             else self.joint_map
         )
-        try:
-            out = mocap.import_bvh(
-                context, self.filepath, arm=arm, joint_map=joint_map or None, fps=self.fps or None
-            )
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
+        out = mocap.import_bvh(
+            context, self.filepath, arm=arm, joint_map=joint_map or None, fps=self.fps or None
+        )
         select_only(context, out.armature)
         res = out.retarget
-        self.report(
-            {"INFO"},
+        return (
             f"Imported {out.frames} frames at {out.fps:.4g} fps ({out.frames / out.fps:.2f} s) onto "
             f"'{out.armature.name}': {res.mapping.table} names, {len(res.mapping.names)}/24 joints, "
-            f"{res.unit} ×{res.scale:.5g}, root travel {out.root_travel_m:.2f} m, in {out.seconds:.2f} s",
+            f"{res.unit} ×{res.scale:.5g}, root travel {out.root_travel_m:.2f} m, in {out.seconds:.2f} s"
         )
-        return {"FINISHED"}
 
 
 CLASSES = (DOASIDO_OT_import_bvh,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

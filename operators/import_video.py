@@ -118,4 +118,3 @@ class DOASIDO_OT_import_source_video(bpy.types.Operator, ImportHelper):
 
 
 CLASSES = (DOASIDO_OT_import_source_video,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

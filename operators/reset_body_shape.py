@@ -4,11 +4,10 @@ import bpy
 
 from .. import ids
 from ..doasido_addon import body
-from ..solvers.errors import DoAsIDoError
-from ._common import poll_active_body
+from ._common import ReportedOperator, poll_active_body
 
 
-class DOASIDO_OT_reset_body_shape(bpy.types.Operator):
+class DOASIDO_OT_reset_body_shape(ReportedOperator, bpy.types.Operator):
     """Reset the active body's shape sliders to MakeHuman's default human"""
 
     bl_idname = ids.OP_RESET_BODY_SHAPE
@@ -20,17 +19,11 @@ class DOASIDO_OT_reset_body_shape(bpy.types.Operator):
         """Needs a body as the active object, in Object or Pose Mode."""
         return poll_active_body(cls, context)
 
-    def execute(self, context):
+    def run(self, context):
         """Reset and rebuild once."""
         arm = body.body_of(context.active_object)
-        try:
-            rest = body.set_shape(arm, body.get_model(context).shape_default)
-        except DoAsIDoError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"'{arm.name}' reset to the default human, {rest.standing_height:.3f} m")
-        return {"FINISHED"}
+        rest = body.set_shape(arm, body.get_model(context).shape_default)
+        return f"'{arm.name}' reset to the default human, {rest.standing_height:.3f} m"
 
 
 CLASSES = (DOASIDO_OT_reset_body_shape,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -60,4 +60,3 @@ class DOASIDO_OT_retarget(bpy.types.Operator):
 
 
 CLASSES = (DOASIDO_OT_retarget,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

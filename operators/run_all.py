@@ -250,4 +250,3 @@ class DOASIDO_OT_run_all(bpy.types.Operator):
 
 
 CLASSES = (DOASIDO_OT_run_all,)
-register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -18,7 +18,6 @@ the manifest's wheels list.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib.util
 import re
 import subprocess
@@ -28,6 +27,8 @@ import time
 import tomllib
 import zipfile
 from pathlib import Path
+
+from fetch_models import pip_target, sha256_file  # the same pip target arguments and hashing
 
 ROOT = Path(__file__).resolve().parent.parent
 MANIFEST = ROOT / "blender_manifest.toml"
@@ -43,20 +44,9 @@ MODELS = tuple(
 )
 
 #: Blender's Python and the platforms of the linux-x64 build.
-PIP_TARGET = [
-    "--only-binary=:all:",
-    "--no-deps",
-    "--python-version",
-    "3.11",
-    "--platform",
-    "manylinux_2_28_x86_64",
-    "--platform",
-    "manylinux_2_27_x86_64",
-    "--platform",
-    "manylinux_2_17_x86_64",
-    "--platform",
-    "manylinux2014_x86_64",
-]
+PIP_TARGET = pip_target(
+    "manylinux_2_28_x86_64", "manylinux_2_27_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64"
+)
 PLATFORM = "linux-x64"
 
 #: Paths that must never be in the zip (prefixes of archive names).
@@ -83,15 +73,6 @@ class BuildError(Exception):
 def canonical(name: str) -> str:
     """PEP 503 normalised project name."""
     return re.sub(r"[-_.]+", "-", name).lower()
-
-
-def sha256(path: Path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def wheel_key(filename: str) -> tuple[str, str]:
@@ -179,7 +160,7 @@ def ensure_wheels(manifest: dict[str, object]) -> list[str]:
     have = set()
     for path in sorted(WHEELS.glob("*.whl")):
         key = wheel_key(path.name) if path.name.count("-") >= 4 else ("", "")
-        if key in lock and sha256(path) in lock[key][1]:
+        if key in lock and sha256_file(path) in lock[key][1]:
             have.add(key)
         else:
             print(f"build_extension: removing wheels/{path.name} (not in the lock or wrong hash)")
@@ -218,7 +199,7 @@ def relock() -> None:
             old.unlink()
         for name in names:
             path = files[name]
-            lines += [f"{name}=={pins[name]} \\", f"    --hash=sha256:{sha256(path)}"]
+            lines += [f"{name}=={pins[name]} \\", f"    --hash=sha256:{sha256_file(path)}"]
             path.rename(WHEELS / path.name)
     LOCK.write_text("\n".join(lines) + "\n")
     listing = "".join(f'  "./wheels/{files[n].name}",\n' for n in names)

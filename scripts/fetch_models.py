@@ -45,18 +45,16 @@ NPM_PACKAGE = "@mediapipe/pose"
 NPM_VERSION = "0.5.1675469404"
 WHEEL_GLOB = f"mediapipe-{MEDIAPIPE_VERSION}-cp311-cp311-manylinux*_x86_64.whl"
 NPM_TGZ = f"mediapipe-pose-{NPM_VERSION}.tgz"
-PIP_TARGET = [
-    "--only-binary=:all:",
-    "--no-deps",
-    "--python-version",
-    "3.11",
-    "--platform",
-    "manylinux_2_28_x86_64",
-    "--platform",
-    "manylinux_2_17_x86_64",
-    "--platform",
-    "manylinux2014_x86_64",
-]
+
+
+def pip_target(*platforms: str) -> list[str]:
+    """``pip download`` arguments: binary cp311 wheels (Blender's Python), no deps, for these platforms."""
+    return ["--only-binary=:all:", "--no-deps", "--python-version", "3.11"] + [
+        arg for tag in platforms for arg in ("--platform", tag)
+    ]
+
+
+PIP_TARGET = pip_target("manylinux_2_28_x86_64", "manylinux_2_17_x86_64", "manylinux2014_x86_64")
 MANIFEST_FORMAT = 1
 LICENSE_NAME = "LICENSE-Apache-2.0.txt"
 

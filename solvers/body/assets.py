@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from ..errors import ModelFileError
 from ..io.atomic import write_atomically
+from ..io.npz import read_npz
 from .skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 
 log = logging.getLogger(__name__)
@@ -241,6 +242,102 @@ def _bone_head_vertices(
     raise ModelFileError(f"rig bone '{bone}' has unknown head strategy '{strategy}'")
 
 
+def _joint_regressor(
+    rig: dict[str, Any], remap: npt.NDArray[np.int64], cube_ids: dict[str, npt.NDArray[np.int64]], n_kept: int
+) -> npt.NDArray[np.float64]:
+    """(24, K) joint regressor: each SMPL joint is the mean of its bones' heads, each head of its vertices.
+
+    Args:
+        rig: the game_engine rig (bone name -> bone record).
+        remap: (V,) int64, stored-vertex index of each ``base.obj`` vertex (-1: not stored).
+        cube_ids: joint cube name -> its (8,) ``base.obj`` vertex ids.
+        n_kept: K, the number of stored vertices.
+
+    Raises:
+        ModelFileError: the rig's bone hierarchy or vertices do not fit SMPL's joints.
+    """
+    for j, name in enumerate(JOINT_NAMES[1:], start=1):
+        parent_bone = SMPL_JOINT_BONES[JOINT_NAMES[PARENTS[j]]][0]
+        for bone in SMPL_JOINT_BONES[name]:
+            if rig[bone]["parent"] != parent_bone:
+                raise ModelFileError(f"rig bone '{bone}' is not a child of '{parent_bone}' as SMPL needs")
+    regressor = np.zeros((N_JOINTS, n_kept))
+    for j, name in enumerate(JOINT_NAMES):
+        bones = SMPL_JOINT_BONES[name]
+        for bone in bones:
+            ids = remap[_bone_head_vertices(rig, bone, cube_ids)]
+            if np.any(ids < 0):
+                raise ModelFileError(f"rig bone '{bone}' uses vertices outside body and joint cubes")
+            regressor[j, ids] += 1.0 / (len(bones) * ids.size)
+    return regressor
+
+
+def _skinning(
+    wfile: dict[str, Any], body_ids: npt.NDArray[np.int64], n_obj: int
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Fold the 53 game_engine bones into the 24 SMPL joints, keep the 4 largest, renormalise.
+
+    Args:
+        wfile: the game_engine weights file (``{"weights": {bone: [[vertex, weight], ...]}}``).
+        body_ids: (n_body,) ``base.obj`` ids of the body vertices.
+        n_obj: number of ``base.obj`` vertices.
+
+    Returns:
+        (n_body, 4) int64 SMPL joint of each influence, and (n_body, 4) float64 weights summing to 1.
+
+    Raises:
+        ModelFileError: a bone with no SMPL joint, or a body vertex without weight.
+    """
+    dense_w = np.zeros((n_obj, N_JOINTS))
+    for bone, pairs in wfile["weights"].items():
+        if bone not in WEIGHT_FOLD:
+            raise ModelFileError(f"weights bone '{bone}' has no SMPL joint to fold into")
+        target = WEIGHT_FOLD[bone]
+        if target is None or not pairs:
+            continue
+        arr = np.asarray(pairs, dtype=np.float64)
+        np.add.at(dense_w[:, target], arr[:, 0].astype(np.int64), arr[:, 1])
+    body_w = dense_w[body_ids]
+    order = np.argsort(-body_w, axis=1, kind="stable")[:, :MAX_INFLUENCES]
+    top = np.take_along_axis(body_w, order, axis=1)
+    sums = top.sum(axis=1)
+    if np.any(sums <= 0):
+        raise ModelFileError(f"{int(np.sum(sums <= 0))} body vertices have no skinning weight")
+    return order, top / sums[:, None]
+
+
+def _macro_targets(
+    macro_dir: Path, remap: npt.NDArray[np.int64]
+) -> tuple[list[str], list[int], list[npt.NDArray[np.int32]], list[npt.NDArray[np.int16]]]:
+    """The macro targets, sparse: names, row pointers, stored-vertex ids and int16 offsets per target.
+
+    Offsets are in units of :data:`TARGET_UNIT_M` (decimetres in the files, x 0.1 to metres).
+
+    Raises:
+        ModelFileError: an offset beyond int16, or far fewer targets than MakeHuman has.
+    """
+    files = sorted(macro_dir.rglob("*.target.gz"))
+    names: list[str] = []
+    ptr = [0]
+    tv: list[npt.NDArray[np.int32]] = []
+    td: list[npt.NDArray[np.int16]] = []
+    for f in files:
+        rel = f.relative_to(macro_dir).as_posix()[: -len(".target.gz")]
+        data = _read_target(f)
+        ids = remap[data[:, 0].astype(np.int64)] if data.size else np.zeros(0, dtype=np.int64)
+        keep = ids >= 0
+        delta = np.rint(data[keep, 1:4] * 0.1 / TARGET_UNIT_M)
+        if delta.size and np.abs(delta).max() > np.iinfo(np.int16).max:
+            raise ModelFileError(f"target {rel} has offsets beyond the int16 storage range")
+        names.append(rel)
+        tv.append(ids[keep].astype(np.int32))
+        td.append(delta.astype(np.int16))
+        ptr.append(ptr[-1] + int(keep.sum()))
+    if len(names) < 300:
+        raise ModelFileError(f"expected the ~348 MakeHuman macro targets in {macro_dir}, found {len(names)}")
+    return names, ptr, tv, td
+
+
 def convert_anny_assets(src: Path, dest: Path) -> Path:
     """Convert the MakeHuman data of an anny wheel into doasido's ``.npz`` asset file.
 
@@ -285,38 +382,8 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
     if quads.shape[1] != 4 or np.any(quad_uv < 0):
         raise ModelFileError("MakeHuman body faces must be quads with UVs")
 
-    # Joint regressor: each SMPL joint is the mean of its bones' heads; each head the mean of its vertices.
-    for j, name in enumerate(JOINT_NAMES[1:], start=1):
-        parent_bone = SMPL_JOINT_BONES[JOINT_NAMES[PARENTS[j]]][0]
-        for bone in SMPL_JOINT_BONES[name]:
-            if rig[bone]["parent"] != parent_bone:
-                raise ModelFileError(f"rig bone '{bone}' is not a child of '{parent_bone}' as SMPL needs")
-    regressor = np.zeros((N_JOINTS, kept.size))
-    for j, name in enumerate(JOINT_NAMES):
-        bones = SMPL_JOINT_BONES[name]
-        for bone in bones:
-            ids = remap[_bone_head_vertices(rig, bone, cube_ids)]
-            if np.any(ids < 0):
-                raise ModelFileError(f"rig bone '{bone}' uses vertices outside body and joint cubes")
-            regressor[j, ids] += 1.0 / (len(bones) * ids.size)
-
-    # Skinning: fold the 53 game_engine bones into the 24 SMPL joints, keep the 4 largest, renormalise.
-    dense_w = np.zeros((obj_v.shape[0], N_JOINTS))
-    for bone, pairs in wfile["weights"].items():
-        if bone not in WEIGHT_FOLD:
-            raise ModelFileError(f"weights bone '{bone}' has no SMPL joint to fold into")
-        target = WEIGHT_FOLD[bone]
-        if target is None or not pairs:
-            continue
-        arr = np.asarray(pairs, dtype=np.float64)
-        np.add.at(dense_w[:, target], arr[:, 0].astype(np.int64), arr[:, 1])
-    body_w = dense_w[body_ids]
-    order = np.argsort(-body_w, axis=1, kind="stable")[:, :MAX_INFLUENCES]
-    top = np.take_along_axis(body_w, order, axis=1)
-    sums = top.sum(axis=1)
-    if np.any(sums <= 0):
-        raise ModelFileError(f"{int(np.sum(sums <= 0))} body vertices have no skinning weight")
-    skin_w = top / sums[:, None]
+    regressor = _joint_regressor(rig, remap, cube_ids, kept.size)
+    order, skin_w = _skinning(wfile, body_ids, obj_v.shape[0])
 
     mirror_arr = np.asarray(mirror_lines, dtype=object).reshape(-1, 3)[:, :2].astype(np.int64)
     mirror_full = np.arange(obj_v.shape[0])
@@ -325,22 +392,7 @@ def convert_anny_assets(src: Path, dest: Path) -> Path:
     if np.any(mirror < 0) or np.any(mirror >= n_body):
         raise ModelFileError("hm08.mirror maps body vertices outside the body")
 
-    files = sorted(macro_dir.rglob("*.target.gz"))
-    names, ptr, tv, td = [], [0], [], []
-    for f in files:
-        rel = f.relative_to(macro_dir).as_posix()[: -len(".target.gz")]
-        data = _read_target(f)
-        ids = remap[data[:, 0].astype(np.int64)] if data.size else np.zeros(0, dtype=np.int64)
-        keep = ids >= 0
-        delta = np.rint(data[keep, 1:4] * 0.1 / TARGET_UNIT_M)
-        if delta.size and np.abs(delta).max() > np.iinfo(np.int16).max:
-            raise ModelFileError(f"target {rel} has offsets beyond the int16 storage range")
-        names.append(rel)
-        tv.append(ids[keep].astype(np.int32))
-        td.append(delta.astype(np.int16))
-        ptr.append(ptr[-1] + int(keep.sum()))
-    if len(names) < 300:
-        raise ModelFileError(f"expected the ~348 MakeHuman macro targets in {macro_dir}, found {len(names)}")
+    names, ptr, tv, td = _macro_targets(macro_dir, remap)
 
     dest.parent.mkdir(parents=True, exist_ok=True)
 
@@ -408,18 +460,16 @@ _REQUIRED = (
 @lru_cache(maxsize=4)
 def _load_cached(path: str, mtime_ns: int) -> MakeHumanAssets:
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in _REQUIRED if k not in z.files]
-            if missing:
-                raise ModelFileError(
-                    f"{path} is not a doasido body asset file (missing {', '.join(missing)})"
-                )
-            if int(z["format_version"]) != FORMAT_VERSION:
-                raise ModelFileError(
-                    f"{path} has asset format {int(z['format_version'])}, expected {FORMAT_VERSION}: "
-                    "delete it and run 'make assets'"
-                )
-            d = {k: z[k] for k in z.files}
+        d = read_npz(
+            path,
+            _REQUIRED,
+            lambda missing: f"{path} is not a doasido body asset file (missing {', '.join(missing)})",
+        )
+        if int(d["format_version"]) != FORMAT_VERSION:
+            raise ModelFileError(
+                f"{path} has asset format {int(d['format_version'])}, expected {FORMAT_VERSION}: "
+                "delete it and run 'make assets'"
+            )
     except (OSError, ValueError, EOFError) as err:
         raise ModelFileError(f"cannot read body assets {path}: {err}") from err
     k = d["base_vertices"].shape[0]

@@ -14,10 +14,7 @@ keep the pixel centres inside it (edges inclusive), and each pixel keeps the can
 smallest depth (float32), ties going to the lower triangle id. This is an exact z-buffer: the result
 does not depend on the triangle order. Barycentrics are perspective-correct, so
 ``sum_i b_i * vertices[triangles[t, i]]`` is the 3D surface point seen at the pixel centre.
-
-Measured (2 shared CPU cores, numpy 1.26, the 26,756-triangle MakeHuman body filling 90 % of the image
-height, median of 5): 0.04–0.05 s at 512×512 and 0.19–0.25 s at 1920×1080 (the spread is the load of the
-shared machine). ``tests/unit/test_raster.py`` checks it against a brute-force ray-plane reference.
+``tests/unit/test_raster.py`` checks it against a brute-force ray-plane reference.
 """
 
 from __future__ import annotations
@@ -126,6 +123,54 @@ def check_k_matrix(k_matrix: npt.ArrayLike) -> FloatArray:
     return k
 
 
+def _as_result(
+    tbuf: Int32Array, bbuf: Float32Array, zbuf: Float32Array, width: int, height: int
+) -> RasterResult:
+    """The flat (H*W,) buffers as an (H, W) :class:`RasterResult`."""
+    return RasterResult(
+        tbuf.reshape(height, width), bbuf.reshape(height, width, 3), zbuf.reshape(height, width)
+    )
+
+
+def _keep_nearest(
+    pix: npt.NDArray[np.int64],
+    d32: Float32Array,
+    tri: Int32Array,
+    bary: FloatArray,
+    zbuf: Float32Array,
+    tbuf: Int32Array,
+    bbuf: Float32Array,
+) -> None:
+    """Write one batch of candidates into the z-buffer, in place: the nearest per pixel, lowest id on ties.
+
+    Args:
+        pix: (N,) int64 flat pixel index (row * W + column) of each candidate.
+        d32: (N,) float32 depth (or value) of each candidate.
+        tri: (N,) int32 triangle id of each candidate, non-decreasing.
+        bary: (N, 3) float64 barycentrics of each candidate.
+        zbuf: (H*W,) float32 depth buffer, updated.
+        tbuf: (H*W,) int32 triangle-id buffer, updated.
+        bbuf: (H*W, 3) float32 barycentric buffer, updated.
+    """
+    # Sort by (pixel, depth); candidates come in increasing triangle order, and the stable sort keeps
+    # that order among equal depths, so the first per pixel is the nearest, lowest id on ties.
+    if np.all(d32 >= 0):
+        key = (pix << 31) | d32.view(np.int32).astype(np.int64)
+        order = np.argsort(key, kind="stable")
+    else:
+        order = np.lexsort((d32, pix))
+    pix_s = pix[order]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = pix_s[1:] != pix_s[:-1]
+    win = order[first]
+    pw, dw, tw = pix[win], d32[win], tri[win]
+    better = (dw < zbuf[pw]) | ((dw == zbuf[pw]) & (tw < tbuf[pw]))
+    pw, win = pw[better], win[better]
+    zbuf[pw] = d32[win]
+    tbuf[pw] = tri[win]
+    bbuf[pw] = bary[win]
+
+
 def rasterize_2d(
     points_px: npt.ArrayLike,
     values: npt.ArrayLike,
@@ -161,9 +206,7 @@ def rasterize_2d(
     tbuf = np.full(n_pix, -1, dtype=np.int32)
     bbuf = np.zeros((n_pix, 3), dtype=np.float32)
     if tris.shape[0] == 0:
-        return RasterResult(
-            tbuf.reshape(height, width), bbuf.reshape(height, width, 3), zbuf.reshape(height, width)
-        )
+        return _as_result(tbuf, bbuf, zbuf, width, height)
 
     p = xy[tris]  # (T, 3, 2)
     zt = z[tris]  # (T, 3)
@@ -182,9 +225,7 @@ def rasterize_2d(
     ok &= (c_hi >= c_lo) & (r_hi >= r_lo)
     idx = np.flatnonzero(ok)
     if idx.size == 0:
-        return RasterResult(
-            tbuf.reshape(height, width), bbuf.reshape(height, width, 3), zbuf.reshape(height, width)
-        )
+        return _as_result(tbuf, bbuf, zbuf, width, height)
     nx = (c_hi[idx] - c_lo[idx] + 1).astype(np.int64)
     ny = (r_hi[idx] - r_lo[idx] + 1).astype(np.int64)
     count = nx * ny
@@ -225,30 +266,11 @@ def rasterize_2d(
         else:
             bary = np.stack([l0, l1, l2], axis=1)
             depth = (bary * izc).sum(axis=1)
-        d32 = depth.astype(np.float32)
-        pix = py * width + px
-        tri = idx[sl][local].astype(np.int32)
-        # Sort by (pixel, depth); candidates come in increasing triangle order, and the stable sort keeps
-        # that order among equal depths, so the first per pixel is the nearest, lowest id on ties.
-        if np.all(d32 >= 0):
-            key = (pix << 31) | d32.view(np.int32).astype(np.int64)
-            order = np.argsort(key, kind="stable")
-        else:
-            order = np.lexsort((d32, pix))
-        pix_s = pix[order]
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = pix_s[1:] != pix_s[:-1]
-        win = order[first]
-        pw, dw, tw = pix[win], d32[win], tri[win]
-        better = (dw < zbuf[pw]) | ((dw == zbuf[pw]) & (tw < tbuf[pw]))
-        pw, win = pw[better], win[better]
-        zbuf[pw] = d32[win]
-        tbuf[pw] = tri[win]
-        bbuf[pw] = bary[win]
+        _keep_nearest(
+            py * width + px, depth.astype(np.float32), idx[sl][local].astype(np.int32), bary, zbuf, tbuf, bbuf
+        )
         start = stop
-    return RasterResult(
-        tbuf.reshape(height, width), bbuf.reshape(height, width, 3), zbuf.reshape(height, width)
-    )
+    return _as_result(tbuf, bbuf, zbuf, width, height)
 
 
 def rasterize(

@@ -19,6 +19,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 
 from ..errors import ModelFileError
+from ..io.npz import read_npz
 from .body_model import BodyModel, RestBody
 from .kinematics import FloatArray
 from .skeleton import N_JOINTS, PARENTS
@@ -45,14 +46,15 @@ class SmplBody(BodyModel):
         if not p.is_file():
             raise ModelFileError(f"SMPL file {p} not found: give the path of your own SMPL .npz")
         try:
-            with np.load(p, allow_pickle=False) as z:
-                missing = [k for k in SMPL_KEYS if k not in z.files]
-                if missing:
-                    raise ModelFileError(
-                        f"{p.name} is not an SMPL .npz: missing {', '.join(missing)} "
-                        f"(needs {', '.join(SMPL_KEYS)})"
-                    )
-                d = {k: np.asarray(z[k]) for k in SMPL_KEYS}
+            d = read_npz(
+                p,
+                SMPL_KEYS,
+                lambda missing: (
+                    f"{p.name} is not an SMPL .npz: missing {', '.join(missing)} "
+                    f"(needs {', '.join(SMPL_KEYS)})"
+                ),
+                only_required=True,
+            )
         except (OSError, ValueError, EOFError) as err:
             raise ModelFileError(
                 f"cannot read {p.name} as a plain .npz ({err}); "

@@ -56,6 +56,31 @@ def write_atomically(
 
 
 @contextmanager
+def temporary_folder(parent: Path, prefix: str, suffix: str = "") -> Iterator[Path]:
+    """A new folder ``parent/<prefix><random><suffix>``, removed with what is left in it on exit.
+
+    The folder may be renamed away before the exit (the finished output moved into place); nothing is
+    removed then.
+
+    Args:
+        parent: an existing folder.
+        prefix: the start of the folder's name.
+        suffix: the end of the folder's name.
+
+    Yields:
+        The temporary folder.
+
+    Raises:
+        OSError: the folder cannot be created.
+    """
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suffix, dir=parent))
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextmanager
 def temporary_folder_beside(path: str | os.PathLike[str]) -> Iterator[Path]:
     """A new hidden folder beside ``path`` (``.<name>.<random>.part``), removed with what is left in it.
 
@@ -71,11 +96,8 @@ def temporary_folder_beside(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".part", dir=dest.parent))
-    try:
+    with temporary_folder(dest.parent, f".{dest.name}.", ".part") as tmp:
         yield tmp
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["FILE_MODE", "temporary_folder_beside", "write_atomically"]
+__all__ = ["FILE_MODE", "temporary_folder", "temporary_folder_beside", "write_atomically"]

@@ -11,14 +11,14 @@ Used by the footage import (:mod:`solvers.io.video`) and the plate (:mod:`solver
 from __future__ import annotations
 
 import shutil
-import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Generic, TypeVar
 
 from ..errors import FootageError, SolverInputError
+from .atomic import temporary_folder
 
 #: A ``.part-*`` folder older than this, seconds, was left by an interrupted job and is removed.
 STALE_PART_S = 3600.0
@@ -78,17 +78,14 @@ def part_folder(root: Path, stem: str, what: str) -> Iterator[Path]:
     Raises:
         FootageError: the cache folder cannot be written.
     """
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        remove_stale_parts(root)
-        tmp = Path(tempfile.mkdtemp(prefix=f".part-{stem}-", dir=root))
-    except OSError as err:
-        raise FootageError(f"cannot write the {what} {root}: {err.strerror or err}") from err
-    try:
+    with ExitStack() as stack:
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            remove_stale_parts(root)
+            tmp = stack.enter_context(temporary_folder(root, f".part-{stem}-"))
+        except OSError as err:
+            raise FootageError(f"cannot write the {what} {root}: {err.strerror or err}") from err
         yield tmp
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
 
 
 __all__ = ["STALE_PART_S", "StepJob", "part_folder", "remove_stale_parts"]

@@ -10,9 +10,8 @@ Frames are ``frame_000001.jpg`` … ``frame_NNNNNN.jpg``, numbered from 1, uprig
 applied, so a portrait phone clip gives portrait frames and :attr:`FootageInfo.width` /
 :attr:`FootageInfo.height` are the rotated size). Frame *i* of the footage is scene frame *i*.
 
-Why JPEG: at 1080p, OpenCV writes a frame as JPEG (quality 95) in about 11 ms and reads it in about 15 ms;
-PNG (compression 1) took 240 ms to write and 69 ms to read, for a file 7x larger (2-core VM). Pose
-estimation and the plate are not hurt by quality-95 JPEG.
+Why JPEG: OpenCV writes and reads a quality-95 JPEG frame many times faster than a PNG (compression 1),
+and the file is several times smaller. Pose estimation and the plate are not hurt by quality-95 JPEG.
 
 Camera conventions (:func:`K_from_focal`): pixel coordinates with the origin at the top-left pixel's
 corner, x right, y down; the principal point is the image centre; square pixels. The focal length is

@@ -1,21 +1,30 @@
 """Structured solves of damped Gauss-Newton normal equations ``H h = rhs`` (symmetric positive definite).
 
-No bpy. numpy's LAPACK only: mixing in scipy.linalg's separate OpenBLAS makes both thread pools spin
-against each other on small matrices (10-50x slower on 2 cores).
+No bpy. numpy's LAPACK for the dense structures: mixing in scipy.linalg's separate OpenBLAS makes both
+thread pools spin against each other on small matrices.
 
 Two structures of a window of F frames with n parameters each (frame-major vectors, ``x = (x_0, …)``):
     * :func:`solve_schur`: H block diagonal in each frame's local parameters, the first G (global) ones
       of each frame coupled to the next two frames' (a pentadiagonal band); the locals are eliminated
       frame by frame and the 6F-sized Schur complement solved densely;
     * :func:`solve_block_tridiagonal`: H block tridiagonal (consecutive frames coupled), block Cholesky.
+
+Any sparse H (mesh regularisers, tied parameters): :func:`solve_sparse_damped` (SuperLU).
+:class:`BlockLinearisation` and :class:`SparseLinearisation` hold normal equations for the LM core
+(:class:`solvers.optim.lm.Linearisation`).
 """
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import numpy.typing as npt
+from scipy import sparse
+from scipy.sparse import linalg as sparse_linalg
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 
 def solve_schur(
@@ -70,7 +79,7 @@ def solve_block_tridiagonal(diag: FloatArray, off: FloatArray, rhs: FloatArray) 
     """Solve the SPD block-tridiagonal system (``H[k, k+1] = off[k]``) by block Cholesky, frame by frame.
 
     scipy.linalg's banded Cholesky is as fast alone but its separate OpenBLAS thread pool then fights
-    numpy's (the caller's batched products slowed 5x); SuperLU was about twice as slow.
+    numpy's (the caller's batched products slow down); SuperLU is slower.
 
     Args:
         diag: (F, m, m) ``H[k, k]``.
@@ -102,3 +111,100 @@ def solve_block_tridiagonal(diag: FloatArray, off: FloatArray, rhs: FloatArray) 
         y[k] = inv_l[k].T @ y[k]
     out: FloatArray = y.ravel()
     return out
+
+
+def solve_sparse_damped(
+    hessian: sparse.csr_matrix, gradient: FloatArray, damping: FloatArray, active: BoolArray | None = None
+) -> FloatArray:
+    """Step h (m,) of ``(H + diag(damping)) h = −g`` over the active parameters (0 elsewhere), by SuperLU.
+
+    Args:
+        hessian: (m, m) sparse H.
+        gradient: (m,) g.
+        damping: (m,) damping added to the diagonal.
+        active: (m,) the parameters that move; None: all.
+
+    Returns:
+        (m,) float64 step.
+
+    Raises:
+        numpy.linalg.LinAlgError: the damped system is singular.
+    """
+    if active is None:
+        a = hessian + sparse.diags(damping)
+        rhs = -gradient
+    else:
+        idx = np.flatnonzero(active)
+        a = hessian[idx][:, idx] + sparse.diags(damping[idx])
+        rhs = -gradient[idx]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", sparse_linalg.MatrixRankWarning)
+        step: FloatArray = sparse_linalg.spsolve(a.tocsc(), rhs)
+    if not np.all(np.isfinite(step)):
+        raise np.linalg.LinAlgError("singular damped system")
+    if active is None:
+        return step
+    out = np.zeros(gradient.size)
+    out[idx] = step
+    return out
+
+
+class SparseLinearisation:
+    """Sparse normal equations for the LM core, damped systems solved by :func:`solve_sparse_damped`.
+
+    Attributes:
+        hessian: (m, m) sparse H.
+        gradient: (m,) float64 g.
+        diagonal: (m,) float64 diag H.
+        cost: the cost at the linearisation point under its data, or None (see the LM core).
+        active: (m,) bool, the parameters that move (None: all).
+    """
+
+    def __init__(
+        self,
+        hessian: sparse.csr_matrix,
+        gradient: FloatArray,
+        cost: float | None = None,
+        active: BoolArray | None = None,
+    ) -> None:
+        self.hessian = hessian
+        self.gradient = gradient
+        self.diagonal: FloatArray = hessian.diagonal()
+        self.cost = cost
+        self.active = active
+
+    def solve(self, damping: FloatArray | float) -> FloatArray:
+        """(m,) step of the damped system (a scalar damping is spread over the diagonal)."""
+        return solve_sparse_damped(
+            self.hessian, self.gradient, np.broadcast_to(damping, self.gradient.shape), self.active
+        )
+
+    def predicted_decrease(self, step: FloatArray, damping: FloatArray | float) -> float:
+        """The damped quadratic model's decrease ``½ hᵀ(d h − g)`` for an (m,) step in the solved space."""
+        return 0.5 * float(step @ (damping * step - self.gradient))
+
+
+class BlockLinearisation:
+    """Normal equations whose damping lands on (F, m, m) diagonal blocks; subclasses solve the system.
+
+    Attributes:
+        blocks: (F, m, m) float64 diagonal blocks ``H[k, k]``.
+        gradient: (F * m,) float64 g.
+        diagonal: (F * m,) float64 diag H.
+        cost: None (the evaluated cost is kept).
+    """
+
+    cost: float | None = None
+
+    def __init__(self, blocks: FloatArray, gradient: FloatArray) -> None:
+        self.blocks = blocks
+        self.gradient = gradient
+        self._idx = np.arange(blocks.shape[1])
+        self.diagonal: FloatArray = blocks[:, self._idx, self._idx].ravel()
+
+    def damped_blocks(self, damping: FloatArray | float) -> FloatArray:
+        """(F, m, m) copy of the blocks with the damping, scalar or (F * m,), added to their diagonals."""
+        out = self.blocks.copy()
+        idx = self._idx
+        out[:, idx, idx] += damping if isinstance(damping, float) else damping.reshape(-1, idx.size)
+        return out

@@ -1,22 +1,37 @@
-"""Levenberg-Marquardt with Nielsen's damping update, for one coupled system or many independent blocks.
+"""Levenberg-Marquardt for one coupled system or many independent blocks.
 
 No bpy. The caller owns the problem: it evaluates its cost, forms its Gauss-Newton normal equations
 ``H = JᵀJ``, ``g = Jᵀr`` in whatever structure it has and solves the damped system
 ``(H + diag(d)) h = −g`` (:mod:`.linalg` has the structured solvers). This module owns the loop: the
-damping ``d = λ · scale`` (:func:`damping_scale`), the gain ratio ``ρ = actual / predicted decrease``,
-Nielsen's update of λ (``λ ← λ max(1/3, 1 − (2ρ − 1)³)`` on an accepted step, ``λ ← λ ν, ν ← 2ν`` on a
-rejected one), the stopping tests and the :class:`SolveStatus` they give.
+damping ``d = λ · scale`` (:func:`damping_scale`), the acceptance of a step, the update of λ, the
+stopping tests and the :class:`SolveStatus` they give.
+
+Two update rules (:attr:`LMOptions.update`):
+    * ``"nielsen"``: a step is accepted when the gain ratio ``ρ = actual / predicted decrease`` is
+      positive; ``λ ← λ max(1/3, 1 − (2ρ − 1)³)`` on an accepted step, ``λ ← λ ν, ν ← 2ν`` on a rejected
+      one or a failed factorisation;
+    * ``"fixed"``: a step is accepted whenever the cost drops; ``λ ← max(λ / decrease, min_damping)`` on
+      an accepted step, ``λ ← λ · increase`` on a rejected one or a failed factorisation, at most
+      ``max_tries`` damped solves per linearisation.
+
+A linearisation may carry its own cost (:attr:`Linearisation.cost`): problems that re-match their data
+at every linearisation (ICP-style) measure the current point afresh, and the trial steps of that
+linearisation are compared with it.
 
 Stopping tests, in the order they are checked:
     * ``max |g| < gtol`` at a linearisation: CONVERGED;
-    * an accepted step with ``|h| <= xtol (|x| + xtol)`` or a cost decrease ``<= ftol · cost``: CONVERGED;
-    * λ above ``max_damping`` after a rejected step: STALLED (no step lowers the cost; the point is not
-      shown to be a minimum) — after a failed factorisation: FAILED;
+    * an accepted step with a cost decrease ``<= ftol · cost``, or the ``small_steps``-th accepted small
+      step in a row (``|h| <= xtol (|x| + xtol)``, or the caller's own test): CONVERGED;
+    * no accepted step: STALLED (the point is not shown to be a minimum) — under ``"nielsen"`` when λ
+      passes ``max_damping`` after a rejected step (after a failed factorisation: FAILED), under
+      ``"fixed"`` when ``max_tries`` solves are spent;
     * ``max_iterations`` linearisations: MAX_ITERATIONS.
 """
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal, NamedTuple, Protocol, TypeVar
@@ -27,7 +42,12 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 StateT = TypeVar("StateT")
-DampingMode = Literal["identity", "marquardt"]
+DampingMode = Literal["identity", "marquardt", "shifted"]
+UpdateRule = Literal["nielsen", "fixed"]
+#: ``small_step(step, x)``: whether an accepted (n,) step from (n,) x counts as small.
+SmallStepTest = Callable[[FloatArray, FloatArray], bool]
+
+log = logging.getLogger(__name__)
 
 
 class SolveStatus(StrEnum):
@@ -55,8 +75,16 @@ class LMOptions(NamedTuple):
         damping0: initial λ (relative to the damping scale).
         damping: ``"identity"``: scale = ``max(diag H)`` (running maximum over linearisations, at least
             1e-12), a spherical trust region; ``"marquardt"``: scale = the running maximum of each
-            diagonal entry, floored at 1e-9 of its largest.
-        max_damping: λ above which the solve stops as STALLED (FAILED after a failed factorisation).
+            diagonal entry, floored at 1e-9 of its largest; ``"shifted"``: scale = this linearisation's
+            ``diag H + 1`` (no running maximum).
+        max_damping: ``"nielsen"``: λ above which the solve stops as STALLED (FAILED after a failed
+            factorisation).
+        update: ``"nielsen"`` or ``"fixed"`` (see the module docstring).
+        decrease: ``"fixed"``: λ is divided by this on an accepted step.
+        increase: ``"fixed"``: λ is multiplied by this on a rejected step or a failed factorisation.
+        min_damping: ``"fixed"``: the smallest λ.
+        max_tries: ``"fixed"``: damped solves per linearisation before the solve stops as STALLED.
+        small_steps: accepted small steps in a row that stop the solve as CONVERGED.
     """
 
     max_iterations: int = 100
@@ -66,6 +94,12 @@ class LMOptions(NamedTuple):
     damping0: float = 1e-3
     damping: DampingMode = "identity"
     max_damping: float = 1e16
+    update: UpdateRule = "nielsen"
+    decrease: float = 3.0
+    increase: float = 4.0
+    min_damping: float = 1e-9
+    max_tries: int = 10
+    small_steps: int = 1
 
 
 @dataclass(frozen=True)
@@ -93,10 +127,13 @@ class Linearisation(Protocol):
     Attributes:
         gradient: (m,) float64 ``g = Jᵀr``.
         diagonal: (m,) float64 ``diag H`` (what the damping scale is taken from).
+        cost: the cost at the linearisation point under this linearisation's data (it replaces the
+            evaluated one), or None to keep the evaluated cost.
     """
 
     gradient: FloatArray
     diagonal: FloatArray
+    cost: float | None
 
     def solve(self, damping: FloatArray | float) -> FloatArray:
         """(m,) step h of ``(H + diag(damping)) h = −g``; raises numpy.linalg.LinAlgError if singular."""
@@ -123,6 +160,33 @@ class LMModel(Protocol[StateT]):
         ...
 
 
+def fixed_rule_options(
+    max_iterations: int,
+    damping: DampingMode,
+    *,
+    min_damping: float = 1e-9,
+    max_tries: int = 10,
+    small_steps: int = 1,
+) -> LMOptions:
+    """Options of an ICP-style fit: the ``"fixed"`` rule and none of the core's tolerance tests.
+
+    λ starts at 1e-3 (÷ 3 on an accepted step, × 4 on a rejected try); ftol = xtol = gtol = 0, so the
+    solve ends on the caller's small-step test, a stall or the linearisation budget.
+    """
+    return LMOptions(
+        max_iterations=max_iterations,
+        ftol=0.0,
+        xtol=0.0,
+        gtol=0.0,
+        damping0=1e-3,
+        damping=damping,
+        update="fixed",
+        min_damping=min_damping,
+        max_tries=max_tries,
+        small_steps=small_steps,
+    )
+
+
 def damping_scale(dmax: FloatArray, mode: DampingMode) -> FloatArray | float:
     """The damping scale from the running maximum ``dmax`` (n,) of ``diag H`` (see :class:`LMOptions`)."""
     if mode == "marquardt":
@@ -131,57 +195,116 @@ def damping_scale(dmax: FloatArray, mode: DampingMode) -> FloatArray | float:
     return max(float(dmax.max()), 1e-12)
 
 
-def levenberg_marquardt(model: LMModel[StateT], x0: FloatArray, options: LMOptions) -> LMResult:
+class _Damping:
+    """λ and Nielsen's ν of one solve."""
+
+    def __init__(self, lam: float) -> None:
+        self.lam = lam
+        self.nu = 2.0
+
+    def reject(self, options: LMOptions) -> None:
+        if options.update == "fixed":
+            self.lam *= options.increase
+        else:
+            self.lam, self.nu = self.lam * self.nu, self.nu * 2.0
+
+    def accept(self, options: LMOptions, rho: float) -> None:
+        if options.update == "fixed":
+            self.lam = max(self.lam / options.decrease, options.min_damping)
+        else:
+            self.lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            self.nu = 2.0
+
+
+def _try_steps(
+    model: LMModel[StateT],
+    lin: Linearisation,
+    x: FloatArray,
+    cost: float,
+    scale: FloatArray | float,
+    damp: _Damping,
+    options: LMOptions,
+) -> tuple[tuple[FloatArray, StateT, float, FloatArray] | None, SolveStatus, int]:
+    """Damped solves at one linearisation until one is accepted or the update rule gives up.
+
+    Returns:
+        The accepted (x, state, cost, step taken) or None, the status the solve ends with when none
+        was accepted, and the cost evaluations.
+    """
+    fixed = options.update == "fixed"
+    n_eval = 0
+    n_tries = 0
+    while not fixed or n_tries < options.max_tries:
+        n_tries += 1
+        damping = damp.lam * scale
+        try:
+            h = lin.solve(damping)
+        except np.linalg.LinAlgError:  # not positive definite: damp more
+            damp.reject(options)
+            if not fixed and damp.lam > options.max_damping:
+                return None, SolveStatus.FAILED, n_eval
+            continue
+        x_new, step = model.apply(x, h)
+        state_new, cost_new = model.evaluate(x_new)
+        n_eval += 1
+        if fixed:
+            rho = 1.0 if np.isfinite(cost_new) and cost_new < cost else -1.0
+        else:
+            predicted = lin.predicted_decrease(step, damping)
+            rho = (cost - cost_new) / predicted if predicted > 0.0 else -1.0
+        if rho > 0.0 and np.isfinite(cost_new):
+            damp.accept(options, rho)
+            return (x_new, state_new, cost_new, step), SolveStatus.CONVERGED, n_eval
+        damp.reject(options)
+        if not fixed and damp.lam > options.max_damping:
+            return None, SolveStatus.STALLED, n_eval
+    return None, SolveStatus.STALLED, n_eval
+
+
+def levenberg_marquardt(
+    model: LMModel[StateT], x0: FloatArray, options: LMOptions, *, small_step: SmallStepTest | None = None
+) -> LMResult:
     """Minimise the model's cost from x0 (see the module docstring for the loop and its stopping tests).
 
     Args:
         model: the problem.
         x0: (n,) float64 start (copied).
-        options: stopping and damping settings.
+        options: stopping, damping and update settings.
+        small_step: the test of a small accepted step (default: ``|h| <= xtol (|x| + xtol)``).
 
     Returns:
         LMResult; the caller marks non-finite results FAILED.
     """
     x = x0.copy()
     state, cost = model.evaluate(x)
-    n_eval, n_lin = 1, 0
-    lam, nu = options.damping0, 2.0
+    n_eval, n_lin, n_small = 1, 0, 0
+    damp = _Damping(options.damping0)
     dmax: FloatArray | None = None
     for _ in range(options.max_iterations):
         lin = model.linearise(x, state)
         n_lin += 1
-        g = lin.gradient
-        if float(np.max(np.abs(g), initial=0.0)) < options.gtol:
+        if lin.cost is not None:
+            cost = lin.cost
+        if float(np.max(np.abs(lin.gradient), initial=0.0)) < options.gtol:
             return LMResult(x, SolveStatus.CONVERGED, n_lin, n_eval, cost)
         diagonal = lin.diagonal
         dmax = np.maximum(np.zeros(diagonal.size) if dmax is None else dmax, diagonal)
-        scale = damping_scale(dmax, options.damping)
-        while True:
-            damping = lam * scale
-            try:
-                h = lin.solve(damping)
-            except np.linalg.LinAlgError:  # not positive definite: damp more
-                lam, nu = lam * nu, nu * 2.0
-                if lam > options.max_damping:
-                    return LMResult(x, SolveStatus.FAILED, n_lin, n_eval, cost)
-                continue
-            x_new, step = model.apply(x, h)
-            state_new, cost_new = model.evaluate(x_new)
-            n_eval += 1
-            predicted = lin.predicted_decrease(step, damping)
-            rho = (cost - cost_new) / predicted if predicted > 0.0 else -1.0
-            if rho > 0.0 and np.isfinite(cost_new):
-                small_step = np.linalg.norm(step) <= options.xtol * (np.linalg.norm(x) + options.xtol)
-                small_gain = cost - cost_new <= options.ftol * cost
-                x, state, cost = x_new, state_new, cost_new
-                lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-                nu = 2.0
-                if small_step or small_gain:
-                    return LMResult(x, SolveStatus.CONVERGED, n_lin, n_eval, cost)
-                break
-            lam, nu = lam * nu, nu * 2.0
-            if lam > options.max_damping:
-                return LMResult(x, SolveStatus.STALLED, n_lin, n_eval, cost)
+        scale = diagonal + 1.0 if options.damping == "shifted" else damping_scale(dmax, options.damping)
+        accepted, status, n_trials = _try_steps(model, lin, x, cost, scale, damp, options)
+        n_eval += n_trials
+        if accepted is None:
+            return LMResult(x, status, n_lin, n_eval, cost)
+        x_new, state_new, cost_new, step = accepted
+        if small_step is None:
+            small = bool(np.linalg.norm(step) <= options.xtol * (np.linalg.norm(x) + options.xtol))
+        else:
+            small = small_step(step, x)
+        n_small = n_small + 1 if small else 0
+        small_gain = cost - cost_new <= options.ftol * cost
+        log.debug("LM linearisation %d: cost %.6g -> %.6g, damping %.2g", n_lin, cost, cost_new, damp.lam)
+        x, state, cost = x_new, state_new, cost_new
+        if n_small >= options.small_steps or small_gain:
+            return LMResult(x, SolveStatus.CONVERGED, n_lin, n_eval, cost)
     return LMResult(x, SolveStatus.MAX_ITERATIONS, n_lin, n_eval, cost)
 
 

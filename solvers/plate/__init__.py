@@ -6,4 +6,6 @@
 :mod:`.inpaint`: exemplar (and OpenCV) inpainting, and scores of a fill.
 :mod:`.camera`: camera motion measured on the background (a moving camera smears the plate).
 :mod:`.sequence`: the plate image sequence in the cache, its key, the footage kept outside the actor.
+:mod:`.lighting`: the plate's global light (colour, ambient, one sun, black lift) for the render.
+:mod:`.blend`: the optional Poisson blending of the rendered character into the plate.
 """

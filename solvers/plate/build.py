@@ -7,16 +7,11 @@ frame ``t`` 0-based.
 where the pixel is not masked (static camera), exact (the lower middle sample), streamed over row bands
 so memory stays under ``PlateOptions.memory_mb``; the per-pixel ``seen`` count says how many frames saw
 the background. Optionally a sliding window (``window_s``) follows slow lighting changes; the default
-is the global median. Measured on the Sports2D clip (``bench/bench_plate.py``): a ±2 s window lowered
-the mean |frame - plate| outside the actor from 3.77 to 3.24 grey levels (of 255), at most by 1.7 levels
-where the exposure drifts late in the clip, for 4x the build time (85 s, not 21 s). Pixels no frame
-ever saw are then filled once by spatial inpainting (:func:`solvers.plate.inpaint.inpaint`), so every
-per-frame plate shares the same fill: temporally consistent by construction. Camera motion is
-measured during the first pass (:class:`solvers.plate.camera.MotionEstimator`).
-
-Cost (2-core VM, ``bench/bench_plate.py``): 10 s of 720p (300 JPEG frames) builds in 20 s, 67 ms a
-frame (decode 10 ms, actor mask 3 ms, camera step 11 ms, median 32 ms), in one pass under the default
-1 GiB budget, peak RSS 1.07 GB.
+is the global median (a window changes the plate little for several times the build time, see
+BENCHMARKS.md). Pixels no frame ever saw are then filled once by spatial inpainting
+(:func:`solvers.plate.inpaint.inpaint`), so every per-frame plate shares the same fill: temporally
+consistent by construction. Camera motion is measured during the first pass
+(:class:`solvers.plate.camera.MotionEstimator`). Costs are in BENCHMARKS.md (``bench/bench_plate.py``).
 
 How the masked median is exact and fast: in each pixel, the k-th masked sample (k = 1, 2, … in time)
 is replaced by 255 when k is odd and by 0 when k is even. Within any run of frames the substitutes are
@@ -59,8 +54,7 @@ class PlateOptions:
 
     Attributes:
         window_s: half-width of a sliding temporal window, seconds, so slow lighting changes follow;
-            None for one global median (the default: on Sports2D a ±2 s window changed the plate by
-            under 2 grey levels for 4x the cost). Windowed medians are computed at keyframes
+            None for one global median (the default). Windowed medians are computed at keyframes
             every ``keyframe_s`` and blended linearly between them; a pixel its window never saw
             takes the global plate.
         keyframe_s: spacing of the windowed keyframes, seconds.
@@ -68,11 +62,10 @@ class PlateOptions:
         inpaint: the spatial inpainting method for never-seen pixels.
         patch_size: exemplar patch side, pixels (odd).
         search_radius: exemplar search half-window, pixels; None for the default of :func:`inpaint`.
-        detect_camera: measure camera motion during the first pass (adds ~3 ms a frame).
+        detect_camera: measure camera motion during the first pass.
         image_format: ``'jpg'`` (quality ``jpeg_quality``) or ``'png'`` (compression 1) for the
-            written plates. JPEG is the default: on the 1768x994 Sports2D plate, q95 encoded in 10 ms
-            to 0.53 MB at 47 dB PSNR against the plate, PNG in 190 ms to 2.5 MB (the footage frames
-            are q95 JPEG already).
+            written plates. JPEG is the default: far faster to write and smaller than PNG at a PSNR
+            the plate does not notice (the footage frames are q95 JPEG already).
         jpeg_quality: 1-100.
         keep_footage: write each frame as the footage with only the actor replaced by the plate (the
             mask feathered over ``feather_px``), so the rest of the scene stays alive (leaves, passers-by,
@@ -80,8 +73,7 @@ class PlateOptions:
         feather_px: width of the soft edge between footage and plate, footage pixels (scaled with a
             plate built smaller than the footage; ``keep_footage`` only).
         memory_mb: budget for the band of samples held at once, MiB: the frames are read
-            ``ceil(F * H * W * 3 / budget)`` times (10 s of 720p, 830 MB of samples, in one pass;
-            each extra pass decodes every frame again).
+            ``ceil(F * H * W * 3 / budget)`` times (each extra pass decodes every frame again).
         threads: worker threads for the median.
     """
 

@@ -70,8 +70,7 @@ class MotionEstimator:
     """Background motion against a reference frame, fed one frame (and its actor mask) at a time.
 
     Each frame is matched directly to the reference frame (not to its predecessor), so a static camera
-    accumulates no random-walk drift from frame-to-frame errors (on Sports2D, chaining 229 pairs made
-    4.9 px of drift out of a camera that moves less than 0.7 px). The reference moves to the previous
+    accumulates no random-walk drift from frame-to-frame errors. The reference moves to the previous
     frame when fewer than half of its features survive (a pan leaving the overlap) or matching fails.
     """
 

@@ -71,9 +71,8 @@ class FootageFrames:
     footage's own size (the default: the file as decoded), or a smaller one (the render's, so a plate
     for a small output costs what its pixels cost), reached by ``cv2.INTER_AREA``. A JPEG is then
     decoded at 1/2, 1/4 or 1/8 scale first (libjpeg's scaled IDCT, itself a block average), as far as
-    that stays at least :data:`REDUCED_DECODE_MARGIN` times ``size``: a 3840x2160 frame for 426x240
-    decodes at 1920x1080 in a third of the time, and (on a frame upscaled from the Sports2D clip)
-    the 426x240 result differs from the full decode's by 0.16 grey levels on average, at most 3.
+    that stays at least :data:`REDUCED_DECODE_MARGIN` times ``size`` (faster, and nearly the same
+    pixels as a full decode).
     """
 
     def __init__(self, footage: FootageInfo, size: tuple[int, int] | None = None) -> None:

@@ -26,24 +26,12 @@ log = logging.getLogger(__name__)
 class InpaintMethod(StrEnum):
     """Spatial inpainting of never-seen pixels.
 
-    Measured by ``bench/bench_plate.py`` (person-shaped holes with known answers, 2-core VM): PSNR /
-    SSIM in the hole, the gradient-energy ratio in the hole (result / truth; < 1 = blurred), and time.
-
-    PSNR dB / SSIM / gradient ratio, mean of 6 real 256 px crops | of 2 real 600 px crops | time for
-    the 4 k | 29 k pixel holes::
-
-        EXEMPLAR   23.1 / 0.53 / 1.09 | 18.8 / 0.49 / 1.27 | 0.27 s | 2.7 s
-        FSR_FAST   25.7 / 0.67 / 0.69 | 21.2 / 0.61 / 0.55 | 0.95 s | 5.7 s
-        SHIFTMAP   23.4 / 0.54 / 0.81 | 16.4 / 0.41 / 1.23 | 1.8 s  | 14 s
-        TELEA      22.7 / 0.59 / 0.51 | 21.3 / 0.54 / 0.38 | 0.01 s | 0.14 s
-        NS         22.7 / 0.60 / 0.55 | 21.2 / 0.55 / 0.43 | 0.01 s | 0.14 s
-
-    FSR_BEST took 6-10 s on a 256 px crop and scored no better than FSR_FAST. The per-pixel scores
-    favour fills near the local mean (FSR_FAST, TELEA, NS): on grass, foliage or bark they leave a
-    blurred, person-shaped ghost (gradient ratio 0.4-0.6) in the place the actor stood, the artefact a
-    clean plate must avoid. The exemplar fill keeps the texture (ratio about 1), continues regular
-    structure (procedural stripes 51 dB, SHIFTMAP 54, FSR_FAST 44, TELEA 20), and is 2-3x faster than
-    FSR_FAST on large holes, so it is the default; pick FSR_FAST for the highest PSNR / SSIM.
+    Compared by ``bench/bench_plate.py`` on person-shaped holes with known answers (PSNR / SSIM in the
+    hole, the gradient-energy ratio result / truth, time; figures in BENCHMARKS.md). The per-pixel
+    scores favour fills near the local mean (FSR_FAST, TELEA, NS): on grass, foliage or bark they leave
+    a blurred, person-shaped ghost in the place the actor stood, the artefact a clean plate must avoid.
+    The exemplar fill keeps the texture (gradient ratio about 1), continues regular structure, and is
+    faster than FSR_FAST on large holes, so it is the default; pick FSR_FAST for the highest PSNR / SSIM.
     """
 
     EXEMPLAR = "EXEMPLAR"  #: ours: Criminisi-style exemplar (patch) inpainting, keeps texture
@@ -307,6 +295,12 @@ def hole_psnr(result: npt.ArrayLike, truth: npt.ArrayLike, hole: npt.ArrayLike) 
 
 def hole_ssim(result: npt.ArrayLike, truth: npt.ArrayLike, hole: npt.ArrayLike) -> float:
     """Mean SSIM (Wang et al. 2004: luma, Gaussian window σ = 1.5 px) over the hole pixels, in [-1, 1].
+
+    Not :func:`solvers.quality.ssim.ssim`: there the mask restricts what the windows see (normalised
+    convolution, zero borders), so a window at the hole's rim would see only filled pixels; here the
+    windows see the whole image (reflected borders) and only the SSIM map is averaged over the hole, so
+    the score includes how the fill joins the untouched pixels around it. The inpainting benchmark's
+    numbers are of this definition.
 
     Args:
         result: (H, W, 3) uint8 BGR, the inpainted image.

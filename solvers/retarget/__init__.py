@@ -1,5 +1,6 @@
 """Retargeting (paper §3.4): the source motion onto the target body, contacts kept.
 
-:mod:`.contacts` detects foot and hand contacts and the surfaces under them; :mod:`.spacetime` is the
-windowed eq. 4–6 solver (source angles, per-frame displacements, contact constraints).
+:mod:`.contacts` detects foot and hand contacts, :mod:`.support` the surfaces under them;
+:mod:`.spacetime` is the windowed eq. 4–6 solver (source angles, per-frame displacements, contact
+constraints).
 """

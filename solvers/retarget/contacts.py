@@ -22,17 +22,17 @@ A threshold set to ``None`` leaves that condition out. On a treadmill the ground
 (or ``"estimate"``, see :func:`estimate_ground_velocity`) and speeds are taken relative to it.
 
 :func:`detect_contacts` applies this to SMPL-24 joint trajectories (ankles and toes on the floor, hands
-held still) and returns :class:`Contact` records for the retargeter. :func:`read_trc` and
-:func:`read_mot` read OpenSim marker and force-plate files, and :func:`contact_scores` scores detected
-contacts against a ground truth with a tolerance of a few frames.
+held still) and returns :class:`Contact` records for the retargeter, and :func:`contact_scores` scores
+detected contacts against a ground truth with a tolerance of a few frames (the OpenSim marker and
+force-plate readers are in :mod:`solvers.io.opensim`, the support surfaces in
+:mod:`solvers.retarget.support`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Literal, NamedTuple
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -82,10 +82,8 @@ class ContactThresholds:
 
 
 #: Feet (heel/ankle and toe points). Tuned on the OpenSim gait2354 walk (heel and toe-tip markers,
-#: 60 Hz, 3 strides, force plates > 20 N as truth, belt velocity estimated): pooled F1 1.0 at ±2 frames
-#: (0.990 at ±0). Speeds 0.3 / 0.5 m/s give 0.992, 0.2 / 0.4 0.976, 0.8 / 1.5 1.0; heights 3 / 5 to
-#: 8 / 12 cm change F1 by < 0.01. The speeds are that high because a heel still slows down after the
-#: force plate already carries it.
+#: force plates as truth, see BENCHMARKS.md). The speeds are that high because a heel still slows down
+#: after the force plate already carries it.
 FOOT_THRESHOLDS = ContactThresholds()
 #: Feet in the ``"always"`` preset: height only, speed ignored.
 FOOT_HEIGHT_ONLY_THRESHOLDS = replace(FOOT_THRESHOLDS, speed_on_mps=None, speed_off_mps=None)
@@ -151,52 +149,6 @@ class Contact:
         return self.end - self.start + 1
 
 
-class MarkerTrajectories(NamedTuple):
-    """Marker trajectories read from a .trc file (:func:`read_trc`).
-
-    Attributes:
-        names: the M marker names, in file order.
-        positions_m: (F, M, 3) float64, metres, the file's lab frame (OpenSim: Y up); NaN where missing.
-        fps: the file's ``DataRate``, frames per second.
-        times_s: (F,) float64 the file's Time column, seconds.
-    """
-
-    names: tuple[str, ...]
-    positions_m: FloatArray
-    fps: float
-    times_s: FloatArray
-
-    def marker_index(self, name: str) -> int:
-        """Index of a marker by name (case-insensitive).
-
-        Raises:
-            SolverInputError: no such marker; the message lists the available names.
-        """
-        return _find_name(self.names, name, "marker")
-
-
-class StorageTable(NamedTuple):
-    """An OpenSim storage (.mot/.sto) table (:func:`read_mot`).
-
-    Attributes:
-        columns: the C column names (the first is usually ``time``).
-        data: (N, C) float64 rows, in the file's units.
-        header: the ``key=value`` lines of the header.
-    """
-
-    columns: tuple[str, ...]
-    data: FloatArray
-    header: dict[str, str]
-
-    def column(self, name: str) -> FloatArray:
-        """(N,) float64 values of one column (case-insensitive name).
-
-        Raises:
-            SolverInputError: no such column; the message lists the available names.
-        """
-        return np.asarray(self.data[:, _find_name(self.columns, name, "column")], dtype=np.float64)
-
-
 @dataclass(frozen=True)
 class ContactScore:
     """Frame-wise scores with a tolerance (see :func:`contact_scores`).
@@ -253,27 +205,35 @@ class ContactScores:
 # --------------------------------------------------------------------------------------------- checks
 
 
-def _find_name(names: tuple[str, ...], name: str, what: str) -> int:
-    lower = [n.lower() for n in names]
-    if name.lower() not in lower:
-        raise SolverInputError(f"{what} '{name}' not found; available: {', '.join(names)}")
-    return lower.index(name.lower())
+def check_up(up: str) -> int:
+    """Index (1 or 2) of the up coordinate ``up`` (:data:`UpAxis`).
 
-
-def _check_up(up: str) -> int:
+    Raises:
+        SolverInputError: neither ``"y"`` nor ``"z"``.
+    """
     if up not in _UP_INDEX:
         raise SolverInputError(f"up axis '{up}' is not valid; use 'y' (SMPL body, OpenSim) or 'z' (Blender)")
     return _UP_INDEX[up]
 
 
-def _check_fps(fps: float) -> float:
+def check_fps(fps: float) -> float:
+    """``fps`` as a float, frames per second.
+
+    Raises:
+        SolverInputError: not a finite positive number.
+    """
     f = float(fps)
     if not math.isfinite(f) or f <= 0.0:
         raise SolverInputError(f"fps must be a positive number, got {fps}")
     return f
 
 
-def _check_points(points: npt.ArrayLike, what: str = "points") -> FloatArray:
+def check_points(points: npt.ArrayLike, what: str = "points") -> FloatArray:
+    """(F, K, 3) float64 copy of point trajectories, metres (F >= 2 frames, K >= 1 points).
+
+    Raises:
+        SolverInputError: wrong shape, fewer than 2 frames, NaN or inf (named ``what`` in the message).
+    """
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 3 or p.shape[2] != 3 or p.shape[1] == 0:
         raise SolverInputError(f"{what} must have shape (F, K, 3), got {p.shape}")
@@ -370,8 +330,8 @@ def point_speeds(
         window_frames: w, frames (1: one-frame differences; larger w smooths noisy tracks).
         ground_velocity: (3,) m/s, the ground's velocity in the same frame (a treadmill belt).
     """
-    p = _check_points(points)
-    fps = _check_fps(fps)
+    p = check_points(points)
+    fps = check_fps(fps)
     if window_frames < 1:
         raise SolverInputError(f"window_frames must be >= 1, got {window_frames}")
     return _speeds(p, fps, window_frames, np.asarray(ground_velocity, dtype=np.float64))
@@ -414,8 +374,8 @@ def estimate_floor_height(points: npt.ArrayLike, *, up: UpAxis = "y", percentile
         up: the up axis.
         percentile: 0-100; low, to ignore a few frames of tracking noise below the floor.
     """
-    p = _check_points(points)
-    a = _check_up(up)
+    p = check_points(points)
+    a = check_up(up)
     return float(np.percentile(p[:, :, a].min(axis=1), percentile))
 
 
@@ -441,9 +401,9 @@ def estimate_ground_velocity(
         floor_height: the floor's height, metres (default: :func:`estimate_floor_height`).
         height_on_m: how close to its standing height a sample must be to count as low, metres.
     """
-    p = _check_points(points)
-    fps = _check_fps(fps)
-    a = _check_up(up)
+    p = check_points(points)
+    fps = check_fps(fps)
+    a = check_up(up)
     floor = estimate_floor_height(p, up=up) if floor_height is None else float(floor_height)
     h = p[:, :, a] - floor
     d = h - np.percentile(h, 10.0, axis=0)
@@ -486,9 +446,9 @@ def detect_point_contacts(
     Raises:
         SolverInputError: bad shapes, non-finite values, inconsistent thresholds.
     """
-    p = _check_points(points)
-    fps = _check_fps(fps)
-    a = _check_up(up)
+    p = check_points(points)
+    fps = check_fps(fps)
+    a = check_up(up)
     _check_thresholds(thresholds)
     k = p.shape[1]
     floor = estimate_floor_height(p, up=up) if floor_height is None else float(floor_height)
@@ -609,9 +569,9 @@ def detect_contacts(
     j = np.asarray(joints, dtype=np.float64)
     if j.ndim != 3 or j.shape[1:] != (N_JOINTS, 3):
         raise SolverInputError(f"joints must have shape (F, {N_JOINTS}, 3) (SMPL-24), got {j.shape}")
-    j = _check_points(j, "joints")
-    fps = _check_fps(fps)
-    a = _check_up(up)
+    j = check_points(j, "joints")
+    fps = check_fps(fps)
+    a = check_up(up)
     if mode not in FOOT_LOCK_MODES:
         raise SolverInputError(
             f"foot-lock mode '{mode}' is not valid; available: {', '.join(FOOT_LOCK_MODES)}"
@@ -735,254 +695,3 @@ def contact_scores(pred: npt.ArrayLike, truth: npt.ArrayLike, tolerance_frames: 
     r = int(tolerance_frames)
     cols = tuple(_score(p2[:, [c]], t2[:, [c]], r) for c in range(p2.shape[1]))
     return ContactScores(pooled=_score(p2, t2, r), per_column=cols, tolerance_frames=r)
-
-
-# -------------------------------------------------------------------------------------------- readers
-
-
-def _read_text(path: str | Path, suffixes: tuple[str, ...]) -> tuple[Path, list[str]]:
-    p = Path(path)
-    if p.suffix.lower() not in suffixes:
-        raise SolverInputError(f"{p}: expected a {' or '.join(suffixes)} file")
-    if not p.is_file():
-        raise SolverInputError(f"{p} does not exist or is not a file")
-    try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-    except OSError as err:
-        raise SolverInputError(f"cannot read {p}: {err.strerror or err}") from None
-    return p, text.splitlines()
-
-
-def _float(text: str) -> float:
-    s = text.strip()
-    return float(s) if s else math.nan
-
-
-_TRC_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
-
-
-def read_trc(path: str | Path) -> MarkerTrajectories:
-    """Read an OpenSim / Motion Analysis .trc marker file.
-
-    Layout (tab-separated): line 1 ``PathFileType``; line 2 the header keys (``DataRate``,
-    ``NumFrames``, ``NumMarkers``, ``Units`` …) and line 3 their values; line 4 ``Frame#``, ``Time`` and
-    the marker names (one per X/Y/Z triple); line 5 the ``X1 Y1 Z1 …`` labels; then one row per frame
-    (blank lines skipped; an empty field is a missing marker, read as NaN).
-
-    Args:
-        path: the .trc file.
-
-    Returns:
-        MarkerTrajectories in metres (units mm, cm or m converted), the file's frame (OpenSim: Y up).
-
-    Raises:
-        SolverInputError: missing file, wrong extension, malformed header or rows, unknown units.
-    """
-    p, lines = _read_text(path, (".trc",))
-    if len(lines) < 6 or not lines[0].startswith("PathFileType"):
-        raise SolverInputError(f"{p}: not a .trc marker file (no 'PathFileType' header)")
-    keys = [k.strip() for k in lines[1].split("\t")]
-    values = [v.strip() for v in lines[2].split("\t")]
-    head = dict(zip(keys, values, strict=False))
-    try:
-        fps = float(head["DataRate"])
-        n_markers = int(head["NumMarkers"])
-        units = head["Units"].lower()
-    except (KeyError, ValueError):
-        raise SolverInputError(f"{p}: header needs DataRate, NumMarkers and Units values on line 3") from None
-    if units not in _TRC_UNITS:
-        raise SolverInputError(f"{p}: units '{units}' not supported; use mm, cm or m")
-    if not math.isfinite(fps) or fps <= 0:
-        raise SolverInputError(f"{p}: DataRate must be positive, got {fps}")
-    names = tuple(n.strip() for n in lines[3].split("\t")[2:] if n.strip())
-    if len(names) != n_markers or n_markers == 0:
-        raise SolverInputError(f"{p}: header says {n_markers} markers but line 4 names {len(names)}")
-    width = 2 + 3 * n_markers
-    rows: list[list[float]] = []
-    for i, line in enumerate(lines[5:], start=6):
-        if not line.strip():
-            continue
-        fields = line.split("\t")
-        if len(fields) < 2:
-            raise SolverInputError(f"{p}: line {i} has no Frame#/Time fields")
-        fields = (fields + [""] * width)[:width]
-        try:
-            rows.append([_float(x) for x in fields])
-        except ValueError:
-            raise SolverInputError(f"{p}: line {i} has a non-numeric value") from None
-    if not rows:
-        raise SolverInputError(f"{p}: no frames")
-    data = np.asarray(rows, dtype=np.float64)
-    xyz = data[:, 2:].reshape(len(rows), n_markers, 3) * _TRC_UNITS[units]
-    times = data[:, 1]
-    if np.isnan(times).any():
-        times = np.arange(len(rows)) / fps
-    return MarkerTrajectories(names=names, positions_m=xyz, fps=fps, times_s=times)
-
-
-def read_mot(path: str | Path) -> StorageTable:
-    """Read an OpenSim storage file (.mot or .sto): header lines up to ``endheader``, then columns.
-
-    The header's ``key=value`` lines (``nRows``, ``nColumns``, ``inDegrees`` …) are kept; the first
-    non-empty line after ``endheader`` names the columns (tab- or space-separated), and every further
-    non-empty line is one row of numbers.
-
-    Args:
-        path: the .mot/.sto file.
-
-    Returns:
-        StorageTable with the columns and the (N, C) data, in the file's units.
-
-    Raises:
-        SolverInputError: missing file, wrong extension, no ``endheader``, ragged or non-numeric rows.
-    """
-    p, lines = _read_text(path, (".mot", ".sto"))
-    try:
-        end = next(i for i, line in enumerate(lines) if line.strip().lower() == "endheader")
-    except StopIteration:
-        raise SolverInputError(f"{p}: no 'endheader' line: not an OpenSim storage file") from None
-    header: dict[str, str] = {}
-    for line in lines[:end]:
-        if "=" in line:
-            key, value = line.split("=", 1)
-            header[key.strip()] = value.strip()
-    body = [line for line in lines[end + 1 :] if line.strip()]
-    if not body:
-        raise SolverInputError(f"{p}: no column names after 'endheader'")
-    columns = tuple(body[0].split())
-    rows: list[list[float]] = []
-    for i, line in enumerate(body[1:], start=2):
-        fields = line.split()
-        if len(fields) != len(columns):
-            raise SolverInputError(
-                f"{p}: data row {i - 1} has {len(fields)} values for {len(columns)} columns"
-            )
-        try:
-            rows.append([float(x) for x in fields])
-        except ValueError:
-            raise SolverInputError(f"{p}: data row {i - 1} has a non-numeric value") from None
-    if not rows:
-        raise SolverInputError(f"{p}: no data rows")
-    return StorageTable(columns=columns, data=np.asarray(rows, dtype=np.float64), header=header)
-
-
-# --------------------------------------------------------------------------------------------------
-# Support levels: the surfaces the person stands on (a floor, a box, a step)
-
-
-@dataclass(frozen=True)
-class SupportLevel:
-    """A horizontal surface the person stands on for part of the clip.
-
-    Attributes:
-        height: the surface's up coordinate, metres (median of the soles' heights while standing on it).
-        frames: (F,) bool, the frames assigned to this surface (nearest level to the soles' height).
-        lo: (2,) float64 metres, the lower corner of the feet's footprint on it (the two horizontal
-            axes in input order, e.g. (x, y) for ``up="z"``) over its standing frames.
-        hi: (2,) float64 metres, the upper corner.
-        standing_frames: frames on this surface where the feet were slow (the evidence for it).
-    """
-
-    height: float
-    frames: npt.NDArray[np.bool_]
-    lo: FloatArray
-    hi: FloatArray
-    standing_frames: int
-
-
-def support_levels(
-    points: npt.ArrayLike,
-    fps: float,
-    *,
-    up: UpAxis = "y",
-    sole_offsets: npt.ArrayLike | None = None,
-    speed_mps: float = 1.0,
-    smooth_frames: float = 2.0,
-    split_m: float = 0.3,
-    min_fraction: float = 0.1,
-    min_s: float = 0.3,
-) -> tuple[SupportLevel, ...]:
-    """The surfaces a person stands on, from foot trajectories (a man on a box who jumps to the ground: 2).
-
-    Per frame the soles' height is ``min_k (height_k - sole_offsets_k)`` on the trajectory smoothed by
-    a Gaussian of ``smooth_frames`` (which tames monocular depth noise). Surfaces are clusters of those
-    heights: runs of dense bins (``split_m / 3`` high, at least 3 frames and 2 % of the clip each; gaps
-    of up to ``split_m`` bridged) of their histogram, so the frames of a jump between two surfaces, a
-    frame or two per bin, join neither; a cluster needs ``min_fraction`` of the frames and ``min_s``
-    seconds. Its height is the median over its standing frames (the lowest foot point slower than
-    ``speed_mps``; all its frames when fewer than 5 stand); the lowest surface takes at most the 5th
-    percentile of its frames, so the person never sinks through the ground. Every frame is then
-    assigned to the surface nearest its soles' height.
-
-    Args:
-        points: (F, K, 3) float, metres, the foot joints (e.g. :data:`FOOT_JOINTS`), input frame.
-        fps: frames per second.
-        up: the up axis.
-        sole_offsets: (K,) metres, each point's height above the sole when standing (ankle ~0.08 m);
-            None for zeros.
-        speed_mps: horizontal speed under which the lowest point counts as standing, m/s.
-        smooth_frames: Gaussian sigma of the trajectory smoothing, frames (0: none).
-        split_m: height gap that separates two surfaces, metres.
-        min_fraction: smallest share of the standing frames a surface needs.
-        min_s: smallest standing time on a surface, seconds.
-
-    Returns:
-        The levels, lowest first (at least one).
-
-    Raises:
-        SolverInputError: bad shapes or values.
-    """
-    from scipy.ndimage import gaussian_filter1d
-
-    p = _check_points(points)
-    fps = _check_fps(fps)
-    a = _check_up(up)
-    n, k = p.shape[0], p.shape[1]
-    off = np.zeros(k) if sole_offsets is None else np.asarray(sole_offsets, dtype=np.float64).reshape(-1)
-    if off.shape != (k,) or not np.all(np.isfinite(off)):
-        raise SolverInputError(f"sole_offsets needs {k} finite values, got {off.shape}")
-    if not (speed_mps > 0 and split_m > 0 and 0 < min_fraction <= 1 and min_s >= 0 and smooth_frames >= 0):
-        raise SolverInputError("support_levels needs speed_mps > 0, split_m > 0, 0 < min_fraction <= 1")
-    ps = gaussian_filter1d(p, smooth_frames, axis=0, mode="nearest") if smooth_frames > 0 and n > 2 else p
-    soles = ps[:, :, a] - off  # (F, K)
-    low = np.argmin(soles, axis=1)
-    height = soles[np.arange(n), low]
-    horiz = [i for i in range(3) if i != a]
-    lowest = ps[np.arange(n), low][:, horiz]  # (F, 2)
-    speed = np.zeros(n)
-    if n > 1:
-        v = np.linalg.norm(np.diff(ps[:, :, horiz], axis=0), axis=2).min(axis=1) * fps
-        speed[1:] = v
-        speed[0] = v[0]
-    standing = speed < speed_mps
-    # Density clustering on a height histogram: a jump crosses each bin in a frame or two, a surface
-    # holds many frames per bin. Runs of dense bins (gaps under split_m bridged) are the surfaces.
-    bin_m = split_m / 3.0
-    b = np.floor((height - height.min()) / bin_m).astype(np.int64)
-    counts = np.bincount(b)
-    dense = np.flatnonzero(counts >= max(3.0, 0.02 * n))
-    groups = []
-    if dense.size:
-        for r in np.split(dense, np.flatnonzero(np.diff(dense) > 3) + 1):
-            g = np.flatnonzero((b >= r[0]) & (b <= r[-1]))
-            if g.size >= max(min_fraction * n, min_s * fps, 1):
-                groups.append(g)
-    if not groups:
-        groups = [np.arange(n)]
-    groups.sort(key=lambda g: float(np.median(height[g])))
-    levels_h = []
-    for i, g in enumerate(groups):  # ascending heights
-        on = g[standing[g]]
-        h = float(np.median(height[on] if on.size >= 5 else height[g]))
-        if i == 0:  # nothing of the person may sink through the lowest surface (the ground)
-            h = min(h, float(np.percentile(height[g], 5.0)))
-        levels_h.append(h)
-    lv = np.array(levels_h)
-    assign = np.argmin(np.abs(height[:, None] - lv[None, :]), axis=1)
-    out = []
-    for i, h in enumerate(lv):
-        frames = assign == i
-        on = frames & standing
-        pts = lowest[on] if on.any() else lowest[frames] if frames.any() else lowest
-        out.append(SupportLevel(float(h), frames, pts.min(axis=0), pts.max(axis=0), int(on.sum())))
-    return tuple(out)

@@ -32,6 +32,7 @@ from ..errors import SolverInputError
 from ..optim.lm import LMOptions
 from ..optim.windows import blend_window, window_starts
 from ..optim.windows import stitch as stitch_windows
+from ..source.motion_problem import pack, unpack
 from .constraint import Constraint
 from .contacts import mask_to_intervals
 from .spacetime_window import (
@@ -41,9 +42,7 @@ from .spacetime_window import (
     WindowProblem,
     WindowReport,
     joint_weights,
-    pack,
     solve_window,
-    unpack,
 )
 
 logger = logging.getLogger(__name__)

@@ -48,8 +48,9 @@ from ..body.kinematic_jacobian import AttachedPoints, ancestors, point_jacobian
 from ..body.kinematics import FloatArray, forward_kinematics
 from ..body.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 from ..errors import SolverInputError
-from ..optim.linalg import solve_block_tridiagonal
+from ..optim.linalg import BlockLinearisation, solve_block_tridiagonal
 from ..optim.lm import LMOptions, SolveStatus, levenberg_marquardt
+from ..source.motion_problem import unpack
 
 D = 3 + 3 * N_JOINTS
 _ALL_JOINTS = AttachedPoints.joint_centres(np.arange(N_JOINTS), JOINT_NAMES)
@@ -202,19 +203,6 @@ class WindowProblem:
     @cached_property
     def _pattern(self) -> _Pattern:
         return _build_pattern(self)
-
-
-def pack(correction: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
-    """(n, 24, 3) correction e and (n, 3) translation -> (n · 75,) parameter vector."""
-    e = np.asarray(correction, dtype=np.float64)
-    t = np.asarray(trans, dtype=np.float64)
-    return np.concatenate([t, e.reshape(e.shape[0], -1)], axis=1).ravel()
-
-
-def unpack(x: npt.ArrayLike, n_frames: int) -> tuple[FloatArray, FloatArray]:
-    """(n · 75,) parameter vector -> (n, 24, 3) correction e (radians), (n, 3) translation (metres)."""
-    a = np.asarray(x, dtype=np.float64).reshape(n_frames, D)
-    return a[:, 3:].reshape(n_frames, N_JOINTS, 3), a[:, :3]
 
 
 def _joints(x: npt.ArrayLike, problem: WindowProblem) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -496,24 +484,20 @@ ACTIVE = np.ones(D, dtype=bool)
 for _leaf in _LEAVES:
     ACTIVE[3 + 3 * _leaf : 6 + 3 * _leaf] = False
 _M = int(ACTIVE.sum())
-_DIAG = np.arange(_M)
 
 #: The lm solver's defaults (those of ``RetargetSettings``): λ starts at 1e-4 of max(diag JᵀJ).
 DEFAULT_OPTIONS = LMOptions(max_iterations=50, ftol=1e-5, xtol=1e-10, gtol=1e-10, damping0=1e-4)
 
 
-class _BandLinearisation:
+class _BandLinearisation(BlockLinearisation):
     """A window's reduced block-tridiagonal normal equations for the LM core (block Cholesky solves)."""
 
     def __init__(self, eq: BlockNormalEquations) -> None:
+        super().__init__(eq.diag, eq.gradient)
         self.eq = eq
-        self.gradient = eq.gradient
-        self.diagonal: FloatArray = eq.diag[:, _DIAG, _DIAG].ravel()
 
     def solve(self, damping: FloatArray | float) -> FloatArray:
-        damped = self.eq.diag.copy()
-        damped[:, _DIAG, _DIAG] += damping if isinstance(damping, float) else damping.reshape(-1, _M)
-        return solve_block_tridiagonal(damped, self.eq.off, -self.gradient)
+        return solve_block_tridiagonal(self.damped_blocks(damping), self.eq.off, -self.gradient)
 
     def predicted_decrease(self, step: FloatArray, damping: FloatArray | float) -> float:
         """``|r|² − |r + J h|²`` at the damped step (the energy is ``|r|²``, not half of it)."""

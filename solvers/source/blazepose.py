@@ -147,8 +147,8 @@ def downscale(image: UInt8Array, size: tuple[int, int]) -> UInt8Array:
     """Resize an image down to ``size`` = (width, height), fast and with little aliasing.
 
     An integer-factor box filter (OpenCV's fast INTER_AREA path, on the image cropped by fewer than
-    ``factor`` pixels at the right and bottom) followed by bilinear resampling; a plain non-integer
-    INTER_AREA costs about 20 ms on a 1080p frame.
+    ``factor`` pixels at the right and bottom) followed by bilinear resampling, much cheaper than a
+    plain non-integer INTER_AREA on a large frame.
 
     Args:
         image: (H, W, C) or (H, W) uint8.

@@ -25,7 +25,7 @@ from ..body.kinematic_jacobian import ancestors, attached_positions, skew, so3_l
 from ..body.kinematics import FKResult, FloatArray, forward_kinematics
 from ..body.skeleton import N_JOINTS, PARENTS
 from ..errors import SolverInputError
-from ..optim.linalg import solve_schur
+from ..optim.linalg import BlockLinearisation, solve_schur
 from ..optim.lm import (
     BatchResult,
     LMOptions,
@@ -350,9 +350,6 @@ def _frame_costs(state: _State, st: _Structure, scale_px: float | None) -> Float
     return out
 
 
-_DIAG = np.arange(D)
-
-
 def _options(settings: LMSettings) -> LMOptions:
     return LMOptions(
         max_iterations=settings.max_iterations,
@@ -364,18 +361,15 @@ def _options(settings: LMSettings) -> LMOptions:
     )
 
 
-class _WindowLinearisation:
+class _WindowLinearisation(BlockLinearisation):
     """One window's normal equations for the LM core; damped systems solved by :func:`solve_schur`."""
 
     def __init__(self, eq: NormalEquations) -> None:
+        super().__init__(eq.diag, eq.gradient)
         self.eq = eq
-        self.gradient = eq.gradient
-        self.diagonal: FloatArray = eq.diag[:, _DIAG, _DIAG].ravel()
 
     def solve(self, damping: FloatArray | float) -> FloatArray:
-        diag = self.eq.diag.copy()
-        diag[:, _DIAG, _DIAG] += damping if isinstance(damping, float) else damping.reshape(-1, D)
-        return solve_schur(diag, self.eq.off1, self.eq.off2, -self.gradient, G)
+        return solve_schur(self.damped_blocks(damping), self.eq.off1, self.eq.off2, -self.gradient, G)
 
     def predicted_decrease(self, step: FloatArray, damping: FloatArray | float) -> float:
         return 0.5 * float(step @ (damping * step - self.gradient))
@@ -484,6 +478,41 @@ def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArr
     return out
 
 
+def _start(
+    problem: WindowProblem, pose0: npt.ArrayLike, trans0: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The packed start (F * 75,) strictly inside the parameter bounds, and the bounds (lo, hi).
+
+    Strictly inside: scipy's bounded TRF needs a feasible start.
+
+    Raises:
+        SolverInputError: the pose and translation do not match the window's frames.
+    """
+    x = pack(pose0, trans0)
+    if x.size != problem.n_frames * D:
+        raise SolverInputError(
+            f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
+        )
+    lo, hi = parameter_bounds(problem)
+    return np.clip(x, lo + 1e-6, hi - 1e-6), lo, hi
+
+
+def _result(
+    problem: WindowProblem, x: FloatArray, start: int, status: SolveStatus, n_evaluations: int, cost: float
+) -> WindowResult:
+    """The WindowResult of the solved (F * 75,) x: pose, translation and weighted keypoint RMS (px).
+
+    The status is FAILED, whatever the solver said, when x is not finite.
+    """
+    if not np.all(np.isfinite(x)):
+        status = SolveStatus.FAILED
+    pose, trans = unpack(x, problem.n_frames)
+    err = pixel_errors(x, problem)
+    w = problem.keypoint_weights
+    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
+    return WindowResult(start, pose, trans, rms, status, n_evaluations, cost)
+
+
 def fit_window(
     problem: WindowProblem,
     pose0: npt.ArrayLike,
@@ -534,14 +563,7 @@ def fit_window(
     problem.check()
     if solver not in ("scipy", "lm"):
         raise SolverInputError(f"unknown solver {solver!r}; available: 'scipy', 'lm'")
-    x = pack(pose0, trans0)
-    if x.size != problem.n_frames * D:
-        raise SolverInputError(
-            f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
-        )
-    lo, hi = parameter_bounds(problem)
-    # Start strictly inside the joint limits (scipy's bounded TRF needs a feasible start).
-    x = np.clip(x, lo + 1e-6, hi - 1e-6)
+    x, lo, hi = _start(problem, pose0, trans0)
     n_eval = 0
     status = SolveStatus.FAILED
     scale = robust_scale_px if irls_rounds > 0 else None
@@ -576,13 +598,7 @@ def fit_window(
             status = SolveStatus.CONVERGED if sol.status > 0 else SolveStatus.MAX_ITERATIONS
             err = pixel_errors(x, problem)
             prob = replace(problem, robust=1.0 / (1.0 + (err / robust_scale_px) ** 2))
-    if not np.all(np.isfinite(x)):
-        status = SolveStatus.FAILED
-    pose, trans = unpack(x, problem.n_frames)
-    err = pixel_errors(x, problem)
-    w = problem.keypoint_weights
-    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
-    return WindowResult(start, pose, trans, rms, status, n_eval, robust_cost(x, problem, scale))
+    return _result(problem, x, start, status, n_eval, robust_cost(x, problem, scale))
 
 
 def fit_frames(
@@ -621,13 +637,7 @@ def fit_frames(
         SolverInputError: bad shapes.
     """
     problem.check()
-    x = pack(pose0, trans0)
-    if x.size != problem.n_frames * D:
-        raise SolverInputError(
-            f"initial pose/translation give {x.size} parameters, expected {problem.n_frames * D}"
-        )
-    lo, hi = parameter_bounds(problem)
-    x = np.clip(x, lo + 1e-6, hi - 1e-6)
+    x, lo, hi = _start(problem, pose0, trans0)
     st = replace(_structure(problem), s_acc=0.0)
     lm = lm_settings or LMSettings()
     box = (lo, hi) if problem.pose_bounds is not None else None
@@ -639,12 +649,5 @@ def fit_frames(
         res = _solve_frames(problem, res.x.ravel(), st, scale, lm, box)
         n_lin += res.n_linearisations
     x = res.x.ravel()
-    status = res.status
-    if not np.all(np.isfinite(x)):
-        status = SolveStatus.FAILED
-    pose, trans = unpack(x, problem.n_frames)
-    err = pixel_errors(x, problem)
-    w = problem.keypoint_weights
-    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1e-12)))
     cost = float(np.sum(_frame_costs(_state(x, problem, st), st, scale)))
-    return WindowResult(start, pose, trans, rms, status, n_lin, cost)
+    return _result(problem, x, start, res.status, n_lin, cost)

@@ -134,14 +134,18 @@ def parameter_bounds(problem: WindowProblem) -> tuple[FloatArray, FloatArray]:
 
 
 def pack(pose: npt.ArrayLike, trans: npt.ArrayLike) -> FloatArray:
-    """(F, 24, 3) pose and (F, 3) translation -> (F * 75,) parameter vector."""
+    """(F, 24, 3) pose and (F, 3) translation -> (F * 75,) parameter vector, frame-major.
+
+    The same layout serves the retarget's corrections (:mod:`solvers.retarget.spacetime_window`): pose is
+    then the (F, 24, 3) correction e, radians, and trans the target root translation, metres.
+    """
     p = np.asarray(pose, dtype=np.float64)
     t = np.asarray(trans, dtype=np.float64)
     return np.concatenate([t, p.reshape(p.shape[0], -1)], axis=1).ravel()
 
 
 def unpack(x: npt.ArrayLike, n_frames: int) -> tuple[FloatArray, FloatArray]:
-    """(F * 75,) parameter vector -> (F, 24, 3) pose, (F, 3) translation."""
+    """(F * 75,) parameter vector -> (F, 24, 3) pose (or correction e), radians; (F, 3) translation, m."""
     a = np.asarray(x, dtype=np.float64).reshape(n_frames, D)
     return a[:, 3:].reshape(n_frames, N_JOINTS, 3), a[:, :3]
 

@@ -111,7 +111,7 @@ def estimate_shape(
     """Fit height, gender and proportions to the clip's median segment lengths.
 
     Minimises ``Σ_s (log L_s(β) − log L̂_s)² + prior_weight Σ_m (β_m − β0_m)²`` over the fitted macros
-    within [0, 1] (scipy's bounded trust region; each evaluation builds the rest body, ~5 ms).
+    within [0, 1] (scipy's bounded trust region; each evaluation builds the rest body).
 
     Args:
         model: the MakeHuman body.

@@ -7,7 +7,7 @@ one-line :class:`TrackingError` when nothing usable remains.
 Frames: image pixels, x right, y down; mask pixels are image pixels times ``mask_scale``. Frame numbers in
 messages are 1-based (the footage cache's ``frame_000001.jpg`` and Blender's first frame are frame 1).
 
-Thresholds (:class:`CheckSettings`) and what they were measured on:
+Thresholds (:class:`CheckSettings`) and why they are where they are:
 
 * Person height: the median vertical extent of the visible keypoints (eyes to heels, about 0.9 of the
   standing height). On MakeHuman's UV layout at 1024² a standing body seen from the front samples its
@@ -19,23 +19,21 @@ Thresholds (:class:`CheckSettings`) and what they were measured on:
   mask scale of 1080p footage, so one mask pixel is 4 % of the height and the silhouettes cannot
   constrain the shape) the view is not used; when no view is left, an error.
 * Masks: a tracked frame whose person mask covers less than ``empty_mask_fraction`` = 5 % of the
-  visible keypoints' box is masked out (real masks covered 23-56 % of it: Pose2Sim's four views and
-  the Sports2D man and woman). Those frames give no silhouette and no texture, so they are left out of
-  the fit and the bake; fewer than ``min_mask_frames`` = half of the tracked frames left: a warning;
-  none: the view is not used, and with no view left an error.
+  visible keypoints' box is masked out (real masks cover far more of it). Those frames give no
+  silhouette and no texture, so they are left out of the fit and the bake; fewer than
+  ``min_mask_frames`` = half of the tracked frames left: a warning; none: the view is not used, and
+  with no view left an error.
 * Identity: :func:`appearance_descriptor` is an HSV histogram (8 × 4 × 4 bins) of the confident mask
   pixels (≥ 200, eroded by one pixel) in two bands: shoulders to hips, hips to ankles (the upper and
   lower garment). :func:`split_identities` compares the mean descriptors of ``window_s`` (0.25 s)
-  before and after every sampled frame: below ``identity_change`` = 0.30 the person changed. Measured
-  with this descriptor: the same person's worst 0.25 s-window similarity was 0.43 (the Sports2D man
-  jumping off a box from backlit sky to grass; Pose2Sim's views 0.85-0.95); the Sports2D man against
-  the woman walking past him, frame by frame, a median of 0.31 and a splice of the two tracks 0.35 at the
-  switch. So the threshold is set below any same-person change seen: people in different clothes are
-  told apart, two people dressed alike against the same background may not be (a false split would
-  drop the right person's frames). A later segment rejoins an earlier identity when its first window and
-  that identity's last window are at least ``identity_join`` = 0.45 alike (hysteresis: a change needs
-  < 0.30, a return ≥ 0.45). The identity seen in the most frames is kept when it has at least
-  ``dominance`` = 1.5 times the frames of the next; otherwise no identity dominates: an error.
+  before and after every sampled frame: below ``identity_change`` = 0.30 the person changed. The
+  threshold is set below any same-person change seen with this descriptor (BENCHMARKS.md): people in
+  different clothes are told apart, two people dressed alike against the same background may not be
+  (a false split would drop the right person's frames). A later segment rejoins an earlier identity
+  when its first window and that identity's last window are at least ``identity_join`` = 0.45 alike
+  (hysteresis: a change needs < 0.30, a return ≥ 0.45). The identity seen in the most frames is kept
+  when it has at least ``dominance`` = 1.5 times the frames of the next; otherwise no identity
+  dominates: an error.
 * Unseen texture: more than ``unseen_warn`` = 25 % of the body's texels seen by no frame is warned
   about (a front-only clip leaves about half unseen; a turnaround a few per cent).
 """

@@ -120,10 +120,10 @@ class TargetSettings:
             and the best-seen frame of each is kept (a turnaround's headings stay evenly covered).
         yaw_hypotheses: initial headings tried per frame; the best keypoint fit is kept.
         init_iterations: linearisations of the per-frame keypoint fit that initialises each frame.
-        init_pose_prior: that fit's pull towards the A-pose guess, per radian² (0.01 left the heading
-            to the spine: root errors up to 58°; 3 kept them within 13°).
+        init_pose_prior: that fit's pull towards the A-pose guess, per radian² (a weak pull leaves the
+            heading to the spine).
         keypoint_iterations: stage 1, keypoints only, shape free (gives the metric size with several
-            calibrated views: 40 cm of height error otherwise left the poses distorted).
+            calibrated views; a wrong size left the poses distorted).
         pose_iterations: stage 2, keypoints and silhouettes, shape fixed.
         iterations: stage 3, keypoints and silhouettes, shape free.
         sigma_keypoint_px: keypoint error that counts as one unit, image pixels.
@@ -134,24 +134,21 @@ class TargetSettings:
             a view being off by a constant image offset, its calibration can. Only part of the shifts is
             observable (a shift common to all views is the body moving up or turning; with cameras
             round the person, sideways shifts are the body moving across the floor); the body takes the
-            rest, so the shifts are not calibration corrections to reuse. On the Pose2Sim views it raised
-            the four views' IoU from 0.78/0.88/0.76/0.89 to 0.91/0.90/0.89/0.90 (BENCHMARKS.md). Never done
-            for one or two views.
+            rest, so the shifts are not calibration corrections to reuse (BENCHMARKS.md has its effect).
+            Never done for one or two views.
         principal_rounds: rounds of (shift by the median residuals, refit the keypoint stage) before
-            the pose stage; one more shift follows the pose stage. One round left 9 px of a synthetic
-            9 px error spread over all three views.
+            the pose stage; one more shift follows the pose stage (one round leaves a single view's error
+            spread over all the views).
         max_principal_shift: the shift is clipped to this fraction of the image's longer side.
         sigma_reference_px: the two σ above are for a person this tall in the image (median vertical
             extent of the visible keypoints, eyes to heels, over the views' tracked frames); a taller
             person scales both up in proportion (BlazePose runs on a crop of the person, so its errors
-            grow with the person's size), never down. None: the σ are absolute. On the bench-target
-            turnaround at 1080×1920 (a person 825 px tall) the unscaled σ gave IoU 0.880 and +147 mm of
-            height error without the height, scaled 0.906 and −60 mm (at 540×960: 0.948, −64 mm).
-        robust_keypoint: Cauchy scale of the keypoint term, in σ units (3 let a leg stay crossed in a
-            back view, IoU 0.61; 6 did not).
+            grow with the person's size), never down. None: the σ are absolute.
+        robust_keypoint: Cauchy scale of the keypoint term, in σ units (a smaller scale let a leg stay
+            crossed in a back view).
         robust_silhouette: Cauchy scale of the silhouette terms, in σ units.
-        silhouette: λ of the silhouette terms (0.03 to 1 gave 2.6-4.1 mm vertex error alike; 0.3
-            balances keypoint RMS against IoU).
+        silhouette: λ of the silhouette terms (the vertex error is flat over a wide range; 0.3 balances
+            keypoint RMS against IoU).
         contour_points: samples per (frame, view) and direction; each (frame, view) silhouette weighs
             as this many rows whatever its sampling.
         pose_prior: pull of the joint rotations towards zero, per radian².
@@ -164,15 +161,13 @@ class TargetSettings:
             (:func:`solvers.source.shape_estimation.estimate_shape`, as Estimate Motion sizes its actor). The
             start shape and the shape prior's centre get that height and a height row holds it; the
             images fit the rest of the shape. The network reads the metric size from its fixed-size
-            crop of the person, so the evidence does not depend on the person's pixel count (on
-            Pose2Sim cam01, 30 frames, 104 to 723 px tall: 1.656-1.667 m). It is the network's guess,
-            not a measurement (the same person measures 1.77 m from the 4 calibrated views). Off, or
-            without world landmarks, the height is left to the images' faint cues (the height macro is
-            not quite a scale; that gave 1.47-1.86 m on the same clip at 240-1080 px wide) and
-            :attr:`TargetFit.warnings` says it is a guess.
+            crop of the person, so the evidence does not depend on the person's pixel count. It is the
+            network's guess, not a measurement. Off, or without world landmarks, the height is left to
+            the images' faint cues (the height macro is not quite a scale; they change with the image
+            size) and :attr:`TargetFit.warnings` says it is a guess.
         world_height_sigma_m: σ of that height row, metres. The images' pull on the size is spurious
-            and changes with the image size, so the row must hold: 0.01 left the fit up to 1.1 cm off
-            the evidence on that clip, 0.003 within 0.1 cm.
+            and changes with the image size, so the row must hold (a loose row lets the fit drift off
+            the evidence).
         min_visibility: keypoints below this visibility are not used.
         joint_limits: keep the joints within :func:`solvers.body.skeleton.pose_bounds`.
         fit_macros: names of the macros fitted (the others keep the start shape's values).
@@ -185,23 +180,16 @@ class TargetSettings:
             their common frames by agreement across the views
             (:func:`solvers.target.label_agreement.resolve_label_agreement`: the labelling that triangulates
             consistently); the single-view resolver keeps the cells it cannot decide (a frame seen by one
-            view, a half seen side-on). On the Pose2Sim person (4 views, no height) it relabelled 26 of
-            cam02's frames 41-74, where BlazePose swaps left and right almost every frame and the
-            single-view resolver declines: cam02's keypoint RMS 161 -> 38 px, the other views' 50.6 /
-            39.6 / 44.7 -> 42.6 / 36.4 / 46.3 px; silhouette IoU unchanged (0.772 mean); about 8 s for
-            100 frames.
+            view, a half seen side-on), which matters where BlazePose swaps left and right almost every
+            frame and the single-view resolver declines.
         init_triangulated: with two or more synchronised calibrated views, initialise each instant from
             the robust triangulation of its (relabelled) keypoints
             (:func:`solvers.target.initial.pose_from_points`: the root by Procrustes on the torso, then a
             per-frame LM of the landmarks onto the 3D points) where that reprojects the keypoints of all views
-            better than the best one-view fit. On the Pose2Sim person (4 views, no height; issue #5) it was
-            kept in all 24 frames: silhouette IoU per view 0.733 / 0.830 / 0.710 / 0.817 -> 0.777 / 0.872 /
-            0.741 / 0.884, keypoint RMS 42.6 / 38.4 / 36.4 / 46.3 -> 29.8 / 24.1 / 30.3 / 24.3 px, fitted
-            landmarks to the triangulation 5.2 -> 4.3 cm median (90th percentile 14.3 -> 8.9 cm). On 3
-            synthetic views of a pose far from the A-pose the start's joint error fell from 121 to 11 mm
-            (median). Without a given height the start body is scaled to the triangulated limb lengths
-            (:func:`solvers.target.initial.triangulated_start`; the default-size start left a 2.05 m synthetic
-            person at 1.83 m).
+            better than the best one-view fit (a pose far from the A-pose starts close to its answer).
+            Without a given height the start body is scaled to the triangulated limb lengths
+            (:func:`solvers.target.initial.triangulated_start`; a default-size start leaves a tall person
+            short).
         init_heading_smoothness: the initial headings' continuity weight per radian² per frame
             (:func:`solvers.target.initial.choose_hypotheses`); 0 keeps each frame's best keypoint fit.
         swap_sigma: :func:`solvers.target.label_swaps.resolve_label_swaps`'s ``sigma``, torso lengths per
@@ -221,17 +209,14 @@ class TargetSettings:
             as a pose per frame (a person holding a pose: a turnaround). Stage 1 is run both ways and
             the group's keypoint errors (90th percentile) compared (``hold_tolerance``). "always";
             "never": a pose per frame. (The spread of the per-frame initial fits' limbs is no test: their
-            depths are too ambiguous in one view, 0.23 m of wrist and ankle spread on a held turnaround
-            against 0.45 m on a person stepping about.)
+            depths are too ambiguous in one view.)
         hold_tolerance: ``hold_pose="auto"`` shares the limb pose of a group when its keypoint error
             with the shared pose exceeds that with a pose per frame by at most this fraction of the
-            person's image height (the keypoints' median vertical extent). Measured excess: 2.7 % on the
-            bench-target turnaround (held), 6.5 % on a synthetic arm raised every other frame, 11.8 % on
-            the Pose2Sim person stepping about.
+            person's image height (the keypoints' median vertical extent).
         offsets: after the fit, fit free-form offsets along the rest normals to the silhouettes
             (:func:`solvers.target.offsets.fit_offsets`, shape and poses held; it uses
-            ``sigma_silhouette_px``, ``robust_silhouette`` and ``contour_points`` too). Off by default
-            (see that module for measurements); kept only when they raise the mean silhouette IoU.
+            ``sigma_silhouette_px``, ``robust_silhouette`` and ``contour_points`` too). Off by default;
+            kept only when they raise the mean silhouette IoU.
         offset_iterations: its linearisations.
         offset_laplacian: its Laplacian weight λ_L, per metre².
         offset_symmetry: its left/right symmetry weight, per metre².
@@ -360,7 +345,8 @@ class TargetFit:
             ``model.rest(shape).vertices``, or None (not asked for, or dropped because they lowered the
             silhouette IoU).
         status: how the last stage ended (MAX_ITERATIONS is usual: the re-matched contours keep the
-            steps from shrinking below ``xtol``; FAILED on non-finite parameters).
+            steps from shrinking below ``xtol``; STALLED when no step of a linearisation lowered the cost;
+            FAILED on non-finite parameters).
         iterations: linearisations of the three stages together.
         cost: robust objective at the end of the last stage (unitless).
         timings_s: seconds per stage: "select", "init", "keypoints", "pose", "shape", "metrics",

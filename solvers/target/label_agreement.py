@@ -144,8 +144,7 @@ def resolve_label_agreement(
         min_pairs: a view sees a half in a frame when at least this many of its pairs have both landmarks
             visible.
         min_margin: a cell is decided when only flipping it raises the frame's cost by at least this (4:
-            about two observations 1.7 ``threshold_px`` off; on the Pose2Sim person the decided margins
-            were mostly 10-100).
+            about two observations 1.7 ``threshold_px`` off).
         swap_cost: path cost per swapped view and frame.
         sigma: expected 3D motion of a landmark between consecutive frames, in median left-right
             distances.

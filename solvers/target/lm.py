@@ -1,26 +1,26 @@
-"""The target shape fit's ICP-style Levenberg-Marquardt, with the pose blocks eliminated.
+"""The target shape fit's ICP-style Levenberg-Marquardt problem, with the pose blocks eliminated.
 
-No bpy. :func:`levenberg_marquardt` is the one entry point; the normal equations, the Schur-complement
-step and the sparse coupled step (held poses, temporal rows) are its private helpers.
+No bpy. :func:`fit_step` is the one entry point: it runs the shared core
+(:func:`solvers.optim.lm.levenberg_marquardt`, ``"fixed"`` update rule) on the shape problem, whose
+normal equations, Schur-complement step and sparse coupled step (held poses, temporal rows) are private
+helpers here.
 """
 
 from __future__ import annotations
 
-import logging
-import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 from scipy import sparse
-from scipy.sparse import linalg as sparse_linalg
 
 from ..body.kinematics import FloatArray
 from ..errors import Cancelled
+from ..optim.linalg import SparseLinearisation
+from ..optim.lm import SolveStatus, fixed_rule_options, levenberg_marquardt
 from ..source.motion_problem import D
 from .correspond import SolveContext, build_problem
 from .problem import Evaluation, S, ShapeProblem, evaluate, robust_cost, temporal_residuals
-
-log = logging.getLogger(__name__)
 
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
@@ -129,24 +129,6 @@ def _coupled_system(
     return h, gz, m
 
 
-def _solve_coupled(h: sparse.csr_matrix, g: FloatArray, damp: FloatArray, active: BoolArray) -> FloatArray:
-    """Damped step (Z,) of the reduced system over the active parameters (0 elsewhere).
-
-    Raises:
-        np.linalg.LinAlgError: the damped system is singular.
-    """
-    idx = np.flatnonzero(active)
-    a = h[idx][:, idx] + sparse.diags(damp[idx])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", sparse_linalg.MatrixRankWarning)
-        step = sparse_linalg.spsolve(a.tocsc(), -g[idx])
-    if not np.all(np.isfinite(step)):
-        raise np.linalg.LinAlgError("singular damped system")
-    out = np.zeros(g.size)
-    out[idx] = step
-    return out
-
-
 def _clip(x: FloatArray, n_blocks: int, bounds: FloatArray | None) -> FloatArray:
     out = x.copy()
     out[:S] = np.clip(out[:S], 0.0, 1.0)
@@ -156,96 +138,110 @@ def _clip(x: FloatArray, n_blocks: int, bounds: FloatArray | None) -> FloatArray
     return out
 
 
-def levenberg_marquardt(
-    x0: FloatArray, ctx: SolveContext, free: BoolArray, use_silhouette: bool, iterations: int
-) -> tuple[FloatArray, int, bool, float]:
-    """ICP-style Levenberg-Marquardt: re-render and re-match at every linearisation.
+class _SchurLinearisation:
+    """The block normal equations of one linearisation, damped steps by :func:`_solve_step`.
 
-    Each linearisation freezes the correspondences (:func:`solvers.target.correspond.build_problem`), takes
-    one damped step on the robust cost with those (the damping raised until the cost drops), then re-matches.
-    Converged after two accepted steps in a row that move no macro by more than ``xtol`` and no pose entry by
-    more than ``10 xtol``, or when no step lowers the cost.
-
-    Returns x, linearisations, converged, and the final robust cost.
+    Parameters are ordered as the shape vector x: β (S,), then the (B, 75) pose blocks.
     """
-    n_blocks, st = ctx.n_blocks, ctx.st
-    x = x0.copy()
-    lam = 1e-3
-    dmax_x = np.zeros((n_blocks, D))
-    dmax_b = np.zeros(S)
-    coupled = ctx.tie is not None or (ctx.pairs is not None and ctx.pairs[0].size > 0)
-    dmax_z = np.zeros(0)
-    cost = np.inf
-    converged = False
-    it = 0
-    n_small = 0
 
-    def total_cost(xx: FloatArray, prob: ShapeProblem) -> float:
-        c, _ = robust_cost(evaluate(xx, prob, jac=False))
-        return c + 0.5 * float(np.sum(temporal_residuals(xx, prob) ** 2))
+    def __init__(
+        self,
+        cost: float,
+        blocks: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+        free: BoolArray,
+    ) -> None:
+        hxx, _, hbb, gx, gb = blocks
+        self.cost: float | None = cost
+        self.blocks = blocks
+        self.free = free
+        self.gradient: FloatArray = np.concatenate([gb, gx.ravel()])
+        idx = np.arange(D)
+        self.diagonal: FloatArray = np.concatenate([np.diag(hbb), hxx[:, idx, idx].ravel()])
 
-    for it in range(1, iterations + 1):
+    def solve(self, damping: FloatArray | float) -> FloatArray:
+        hxx, hxb, hbb, gx, gb = self.blocks
+        d = np.broadcast_to(damping, self.gradient.shape)
+        hb, hx = _solve_step(hxx, hxb, hbb, gx, gb, d[S:].reshape(hxx.shape[0], D), d[:S], self.free)
+        return np.concatenate([hb, hx.ravel()])
+
+    def predicted_decrease(self, step: FloatArray, damping: FloatArray | float) -> float:
+        """The damped quadratic model's decrease ``½ hᵀ(d h − g)``."""
+        return 0.5 * float(step @ (damping * step - self.gradient))
+
+
+@dataclass
+class _ShapeModel:
+    """The shape fit for the LM core: every linearisation re-renders and re-matches (``problem``)."""
+
+    ctx: SolveContext
+    free: BoolArray
+    use_silhouette: bool
+    problem: ShapeProblem | None = None
+
+    @property
+    def coupled(self) -> bool:
+        """Tied parameters or temporal rows: the sparse system instead of the Schur step."""
+        pairs = self.ctx.pairs
+        return self.ctx.tie is not None or (pairs is not None and pairs[0].size > 0)
+
+    def evaluate(self, x: FloatArray) -> tuple[None, float]:
+        """The robust cost with the current correspondences (infinite before the first linearisation)."""
+        if self.problem is None:
+            return None, float(np.inf)
+        c, _ = robust_cost(evaluate(x, self.problem, jac=False))
+        return None, c + 0.5 * float(np.sum(temporal_residuals(x, self.problem) ** 2))
+
+    def linearise(self, x: FloatArray, state: None) -> _SchurLinearisation | SparseLinearisation:
+        """Re-match at x, then the IRLS normal equations and the cost with the new correspondences.
+
+        Raises:
+            Cancelled: ``ctx.should_stop`` said so.
+        """
+        ctx = self.ctx
         if ctx.should_stop is not None and ctx.should_stop():
             raise Cancelled("the target shape fit was stopped")
-        prob = build_problem(x, ctx, free, use_silhouette)
+        prob = build_problem(x, ctx, self.free, self.use_silhouette)
+        self.problem = prob
         ev = evaluate(x, prob, jac=True)
         cost, w = robust_cost(ev)
         cost += 0.5 * float(np.sum(temporal_residuals(x, prob) ** 2))
-        hxx, hxb, hbb, gx, gb = _normal_equations(ev, w, n_blocks)
-        idx = np.arange(D)
-        dmax_x = np.maximum(dmax_x, hxx[:, idx, idx])
-        dmax_b = np.maximum(dmax_b, np.diag(hbb))
-        if coupled:
-            h_z, g_z, tie = _coupled_system(hxx, hxb, hbb, gx, gb, prob, x, ctx.tie)
-            dmax_z = np.maximum(dmax_z, h_z.diagonal()) if dmax_z.size else h_z.diagonal()
-            active = np.ones(g_z.size, dtype=bool)
-            active[tie[:S]] = free
-            floor = 1e-9 * max(float(dmax_z.max()), 1e-12)
-        else:
-            floor = 1e-9 * max(float(dmax_x.max()), float(dmax_b.max()), 1e-12)
-        accepted = False
-        for _ in range(10):
-            try:
-                if coupled:
-                    full = _solve_coupled(h_z, g_z, lam * np.maximum(dmax_z, floor), active)[tie]
-                else:
-                    hb, hx = _solve_step(
-                        hxx,
-                        hxb,
-                        hbb,
-                        gx,
-                        gb,
-                        lam * np.maximum(dmax_x, floor),
-                        lam * np.maximum(dmax_b, floor),
-                        free,
-                    )
-                    full = np.concatenate([hb, hx.ravel()])
-            except np.linalg.LinAlgError:
-                lam *= 4.0
-                continue
-            x_new = _clip(x + full, n_blocks, prob.pose_bounds)
-            cost_new = total_cost(x_new, prob)
-            if np.isfinite(cost_new) and cost_new < cost:
-                step = x_new - x
-                x = x_new
-                lam = max(lam / 3.0, 1e-9)
-                accepted = True
-                small = np.max(np.abs(step[:S])) < st.xtol and np.max(np.abs(step[S:])) < 10.0 * st.xtol
-                n_small = n_small + 1 if small else 0
-                log.debug(
-                    "target shape it %d cost %.4g -> %.4g lam %.2g beta %s",
-                    it,
-                    cost,
-                    cost_new,
-                    lam,
-                    x[:S].round(4),
-                )
-                cost = cost_new
-                converged = n_small >= 2
-                break
-            lam *= 4.0
-        if not accepted:
-            converged = True
-        if converged:
-            break
-    return x, it, converged, cost
+        hxx, hxb, hbb, gx, gb = _normal_equations(ev, w, ctx.n_blocks)
+        if not self.coupled:
+            return _SchurLinearisation(cost, (hxx, hxb, hbb, gx, gb), self.free)
+        h_z, g_z, tie = _coupled_system(hxx, hxb, hbb, gx, gb, prob, x, ctx.tie)
+        active = np.ones(g_z.size, dtype=bool)
+        active[tie[:S]] = self.free
+        return SparseLinearisation(h_z, g_z, cost, active)
+
+    def apply(self, x: FloatArray, step: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The trial point x + step (expanded through the tie map), clipped to the macro and pose bounds."""
+        if self.problem is None:
+            raise RuntimeError("internal: a step before the first linearisation")
+        tie = self.ctx.tie
+        full = step[tie] if self.coupled and tie is not None else step
+        x_new = _clip(x + full, self.ctx.n_blocks, self.problem.pose_bounds)
+        return x_new, x_new - x
+
+
+def fit_step(
+    x0: FloatArray, ctx: SolveContext, free: BoolArray, use_silhouette: bool, iterations: int
+) -> tuple[FloatArray, int, SolveStatus, float]:
+    """ICP-style Levenberg-Marquardt: re-render and re-match at every linearisation.
+
+    Each linearisation freezes the correspondences (:func:`solvers.target.correspond.build_problem`), takes
+    one damped step on the robust cost with those (the damping raised until the cost drops: λ × 4 per
+    rejected try, at most 10, λ / 3 floored at 1e-9 on the accepted one), then re-matches. CONVERGED after
+    two accepted steps in a row that move no macro by more than ``xtol`` and no pose entry by more than
+    ``10 xtol``; STALLED when no step lowers the cost.
+
+    Returns:
+        x, linearisations, status, and the final robust cost.
+    """
+    xtol = ctx.st.xtol
+
+    def small(step: FloatArray, x: FloatArray) -> bool:
+        return bool(np.max(np.abs(step[:S])) < xtol and np.max(np.abs(step[S:])) < 10.0 * xtol)
+
+    options = fixed_rule_options(iterations, "marquardt", small_steps=2)
+    res = levenberg_marquardt(_ShapeModel(ctx, free, use_silhouette), x0, options, small_step=small)
+    return res.x, res.n_linearisations, res.status, res.cost

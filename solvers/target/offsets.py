@@ -38,9 +38,9 @@ of size N per trial). The data rows each touch one vertex, so their normal matri
 regularisers give the couplings. At the end the offsets are kept only if the mean silhouette IoU over
 all (frame, view) masks did not drop (:attr:`OffsetFit.accepted`); otherwise they are all zero.
 
-On a synthetic skirt the offsets raise the IoU and correlate well with the true ones; on the plain
-body's own masks the IoU check drops them; on real BlazePose masks the gain is real but small, most of
-the in-sample gain being each frame's mask and pose error.
+On a synthetic skirt the offsets raise the IoU and follow the true ones; on the plain body's own masks
+the IoU check drops them; on real BlazePose masks most of the in-sample gain is each frame's mask and
+pose error.
 Not done: the shape is not re-fitted with the offsets (the shape stage may already have grown the
 body into loose clothing); the keypoints' mesh landmarks do not follow the offsets.
 """
@@ -56,7 +56,6 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from scipy import sparse
-from scipy.sparse import linalg as sparse_linalg
 from scipy.spatial import cKDTree
 
 from ..body.body_model import RestBody
@@ -65,6 +64,8 @@ from ..body.kinematics import FloatArray, forward_kinematics, linear_blend_skinn
 from ..body.makehuman import MakeHumanBody
 from ..body.skeleton import JOINT_NAMES, PARENTS, joint_index
 from ..errors import SolverInputError
+from ..optim.linalg import SparseLinearisation
+from ..optim.lm import fixed_rule_options, levenberg_marquardt
 from .data import TargetView, ViewFit
 from .silhouette import (
     MASK_THRESHOLD,
@@ -113,16 +114,10 @@ class OffsetSettings:
         laplacian: λ_L of the umbrella-Laplacian rows, per metre² (the rows are differences of
             offsets). A contour row's normal matrix entry is about (f / z / σ)² ≈ 7·10³ per metre² (f =
             520 px, z = 3.2 m, σ = 2 px), so λ_L above that makes a contour vertex carry its rings
-            along. On the synthetic skirt (4 views): λ_L 10⁴ / 3·10⁴ / 10⁵ / 3·10⁵ / 10⁶ / 3·10⁶ gave IoU
-            0.983 / 0.986 / 0.985 / 0.984 / 0.979 / 0.974 and a correlation with the true offsets of 0.88 /
-            0.94 / 0.97 / 0.97 / 0.97 / 0.95. On real masks (Pose2Sim cam01, offsets fitted on half of the
-            fitted frames, IoU on the other half, two splits) 10⁵ / 10⁶ / 3·10⁶ / 10⁷ gained +0.002 /
-            +0.005 / +0.005 / +0.004 on the held-out frames (+0.011 / +0.009 / +0.008 / +0.006 on the
-            fitted ones): 10⁶ fits less of each frame's mask noise.
-        symmetry: λ_sym of the left/right rows, per metre² (0 on the skirt: correlation 0.89 instead of
-            0.94 at λ_L = 3·10⁴).
-        magnitude: λ_mag of the pull towards no offset, per metre² (100 shrank the skirt: 2.0 cm of 4
-            recovered on average instead of 2.7).
+            along; the default fits less of each frame's mask noise than smaller ones.
+        symmetry: λ_sym of the left/right rows, per metre² (without it the skirt's recovered field is
+            less like the true one).
+        magnitude: λ_mag of the pull towards no offset, per metre² (a strong pull shrinks the skirt).
         max_outward_m: largest offset along the outward normal, metres.
         max_inward_m: largest offset into the body, metres (small: the fitted shape is already the best
             smooth body; larger inward steps fold the mesh).
@@ -671,6 +666,37 @@ def _cost_and_weights(r: FloatArray, problem: OffsetProblem) -> tuple[float, Flo
     return 0.5 * float(np.sum(c2 * np.log1p(rc**2 / c2)) + np.sum(rr**2)), w
 
 
+@dataclass
+class _OffsetModel:
+    """The offsets fit for the LM core: every linearisation re-renders and re-matches (``problem``)."""
+
+    setup: _Setup
+    st: OffsetSettings
+    n_vertices: int
+    problem: OffsetProblem | None = None
+
+    def evaluate(self, x: FloatArray) -> tuple[None, float]:
+        """The robust cost with the current matches (NaN before the first linearisation)."""
+        if self.problem is None:
+            return None, float("nan")
+        cost, _ = _cost_and_weights(residuals(x, self.problem), self.problem)
+        return None, cost
+
+    def linearise(self, x: FloatArray, state: None) -> SparseLinearisation:
+        """Re-render and re-match at x (N,) metres; the IRLS normal equations and the cost there."""
+        prob = _build_problem(_scatter(x, self.setup.free, self.n_vertices), self.setup, self.st)
+        self.problem = prob
+        r = residuals(x, prob)
+        cost, w = _cost_and_weights(r, prob)
+        jw = sparse.diags(np.sqrt(w)) @ jacobian(x, prob)
+        return SparseLinearisation(sparse.csr_matrix(jw.T @ jw), jw.T @ (np.sqrt(w) * r), cost)
+
+    def apply(self, x: FloatArray, step: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The trial point x + step within the bounds ``[−max_inward_m, max_outward_m]``."""
+        x_new = np.clip(x + step, -self.st.max_inward_m, self.st.max_outward_m)
+        return x_new, x_new - x
+
+
 def _ious(setup: _Setup, d: FloatArray) -> list[FloatArray]:
     """Per view, (F_sel,) IoU of the body with offsets d against the observed masks (NaN: no mask)."""
     out = [np.full(n, np.nan) for n in setup.n_frames]
@@ -725,33 +751,14 @@ def fit_offsets(
     timings = {"setup": time.perf_counter() - t_start}
     t0 = time.perf_counter()
     ious0 = _ious(setup, np.zeros(n_v))
-    lo, hi = -st.max_inward_m, st.max_outward_m
-    x = np.zeros(setup.free.size)
-    mu = 1e-3
-    cost = float("nan")
-    n_it = 0
-    for _ in range(st.iterations if setup.units else 0):
-        n_it += 1
-        prob = _build_problem(_scatter(x, setup.free, n_v), setup, st)
-        r = residuals(x, prob)
-        cost, w = _cost_and_weights(r, prob)
-        jac = jacobian(x, prob)
-        jw = sparse.diags(np.sqrt(w)) @ jac
-        h = sparse.csr_matrix(jw.T @ jw)
-        g = jw.T @ (np.sqrt(w) * r)
-        diag = h.diagonal()
-        for _trial in range(6):
-            step = sparse_linalg.spsolve(sparse.csc_matrix(h + sparse.diags(mu * (diag + 1.0))), -g)
-            x_new = np.clip(x + step, lo, hi)
-            new_cost, _ = _cost_and_weights(residuals(x_new, prob), prob)
-            if new_cost < cost:
-                x, cost = x_new, new_cost
-                mu = max(mu / 3.0, 1e-6)
-                break
-            mu *= 4.0
-        else:
-            break
-    d = _scatter(x, setup.free, n_v)
+    fit = _OffsetModel(setup, st, n_v)
+    # λ on diag H + 1, at least 1e-6, at most 6 tries; no tolerance test (each linearisation re-matches)
+    options = fixed_rule_options(
+        st.iterations if setup.units else 0, "shifted", min_damping=1e-6, max_tries=6
+    )
+    res = levenberg_marquardt(fit, np.zeros(setup.free.size), options)
+    n_it, cost = res.n_linearisations, res.cost
+    d = _scatter(res.x, setup.free, n_v)
     timings["fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ious1 = _ious(setup, d)

@@ -90,7 +90,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -116,7 +116,7 @@ from .correspond import (
 from .data import HOLD_MODES, TargetFit, TargetSettings, TargetView, ViewFit
 from .initial import PoseGroup, attached_landmarks, initial_poses, linear_translation, triangulated_start
 from .label_swaps import LabelSwaps
-from .lm import levenberg_marquardt
+from .lm import fit_step
 from .offsets import OffsetSettings, fit_offsets
 from .prepare import (
     check_view,
@@ -260,20 +260,20 @@ def fit_target_shape(
     timings["keypoints"] = time.perf_counter() - t0
     shifts = np.zeros((len(views), 2))
     refinable = _refinable_views(views, groups, st)
-    if refinable is not None:  # alternate: shift by the residuals, refit the keypoints
-        x, ctx, units, n_more = _principal_rounds(
-            x, ctx, units, shifts, refinable, free, views, st, held, context
-        )
+    principal = None if refinable is None else _PrincipalPoints(shifts, refinable, views, st, held, context)
+    if principal is not None:  # alternate: shift by the residuals, refit the keypoints
+        x, ctx, units, n_more = principal.rounds(x, ctx, units, free)
         n_kp += n_more
     t0 = time.perf_counter()
-    x, n_pose, _, _ = levenberg_marquardt(x, ctx, np.zeros(S, dtype=bool), True, st.pose_iterations)
-    if refinable is not None:
-        ctx, units = _last_principal_shift(x, ctx, units, shifts, refinable, views, st, held, context)
+    x, n_pose, _, _ = fit_step(x, ctx, np.zeros(S, dtype=bool), True, st.pose_iterations)
+    if principal is not None:
+        ctx, units = principal.shift(x, ctx, units, last=True)
+        log.info("target shape: principal points shifted by %s px", np.round(shifts, 1).tolist())
     timings["pose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    x, n_shape, converged, cost = levenberg_marquardt(x, ctx, free, True, st.iterations)
+    x, n_shape, lm_status, cost = fit_step(x, ctx, free, True, st.iterations)
     timings["shape"] = time.perf_counter() - t0
-    beta, pose_all, tau, status = _final_shape(model, x, n_blocks, height_m, converged)
+    beta, pose_all, tau, status = _final_shape(model, x, n_blocks, height_m, lm_status)
 
     t0 = time.perf_counter()
     rest = model.rest(beta)
@@ -492,12 +492,10 @@ def _keypoint_stage(
     held = list(held)
     n_kp = 0
     if any(held):
-        x_held, n_kp, _, _ = levenberg_marquardt(x_held, context(held), free, False, st.keypoint_iterations)
+        x_held, n_kp, _, _ = fit_step(x_held, context(held), free, False, st.keypoint_iterations)
     if st.hold_pose == "auto" and any(held):
         n_groups = len(group_blocks)
-        x, n_free, _, _ = levenberg_marquardt(
-            x, context([False] * n_groups), free, False, st.keypoint_iterations
-        )
+        x, n_free, _, _ = fit_step(x, context([False] * n_groups), free, False, st.keypoint_iterations)
         n_kp += n_free
         ctx_free = context([False] * n_groups)
         for gi, blocks in enumerate(group_blocks):
@@ -529,7 +527,7 @@ def _keypoint_stage(
     elif any(held):
         x = x_held
     else:
-        x, n_kp, _, _ = levenberg_marquardt(x, context(held), free, False, st.keypoint_iterations)
+        x, n_kp, _, _ = fit_step(x, context(held), free, False, st.keypoint_iterations)
     return x, n_kp, held
 
 
@@ -553,53 +551,58 @@ def _refinable_views(
     return refinable
 
 
-def _principal_rounds(
-    x: FloatArray,
-    ctx: SolveContext,
-    units: list[ObservationUnit],
-    shifts: FloatArray,
-    refinable: BoolArray,
-    free: BoolArray,
-    views: tuple[TargetView, ...],
-    st: TargetSettings,
-    held: list[bool],
-    context: Callable[[list[ObservationUnit], list[bool]], SolveContext],
-) -> tuple[FloatArray, SolveContext, list[ObservationUnit], int]:
-    """``principal_rounds`` times: shift the refinable views' principal points, refit the keypoint stage.
+@dataclass
+class _PrincipalPoints:
+    """The principal-point refinement of a synchronised calibrated group (``refine_principal_point``).
 
-    ``shifts`` (n_views, 2) pixels is updated in place. Returns x, the context and units with the
-    shifted intrinsics, and the linearisations.
+    Attributes:
+        shifts: (n_views, 2) float64 pixels, the total shift of each view so far (updated in place).
+        refinable: (n_views,) bool, the views that are shifted.
+        views: the views.
+        st: the settings.
+        held: per pose group, whether it holds one limb pose.
+        context: the solve context of shifted units.
     """
-    n_kp = 0
-    for _ in range(st.principal_rounds):
-        step = _principal_shifts(x, ctx, views, st) * refinable[:, None]
-        shifts += step
+
+    shifts: FloatArray
+    refinable: BoolArray
+    views: tuple[TargetView, ...]
+    st: TargetSettings
+    held: list[bool]
+    context: Callable[[list[ObservationUnit], list[bool]], SolveContext]
+
+    def shift(
+        self, x: FloatArray, ctx: SolveContext, units: list[ObservationUnit], *, last: bool = False
+    ) -> tuple[SolveContext, list[ObservationUnit]]:
+        """Shift the refinable views by the median residuals at x; the context and units that follow.
+
+        ``last``: the shift after the pose stage, the total clipped to ``max_principal_shift``.
+        """
+        st, views = self.st, self.views
+        if last:
+            lim = st.max_principal_shift * np.array([max(v.image_size) for v in views])[:, None]
+            shifts = self.shifts
+            step = np.clip(shifts + _principal_shifts(x, ctx, views, st), -lim, lim) * self.refinable[:, None]
+            step = step - shifts
+        else:
+            step = _principal_shifts(x, ctx, views, st) * self.refinable[:, None]
+        self.shifts += step
         units = _shift_units(units, step)
-        ctx = context(units, held)
-        x, n_more, _, _ = levenberg_marquardt(x, ctx, free, False, st.keypoint_iterations)
-        n_kp += n_more
-    return x, ctx, units, n_kp
+        return self.context(units, self.held), units
 
+    def rounds(
+        self, x: FloatArray, ctx: SolveContext, units: list[ObservationUnit], free: BoolArray
+    ) -> tuple[FloatArray, SolveContext, list[ObservationUnit], int]:
+        """``principal_rounds`` times: shift, then refit the keypoint stage.
 
-def _last_principal_shift(
-    x: FloatArray,
-    ctx: SolveContext,
-    units: list[ObservationUnit],
-    shifts: FloatArray,
-    refinable: BoolArray,
-    views: tuple[TargetView, ...],
-    st: TargetSettings,
-    held: list[bool],
-    context: Callable[[list[ObservationUnit], list[bool]], SolveContext],
-) -> tuple[SolveContext, list[ObservationUnit]]:
-    """The shift after the pose stage, the total clipped to ``max_principal_shift`` (``shifts`` in place)."""
-    lim = st.max_principal_shift * np.array([max(v.image_size) for v in views])[:, None]
-    step = np.clip(shifts + _principal_shifts(x, ctx, views, st), -lim, lim) * refinable[:, None] - shifts
-    shifts += step
-    units = _shift_units(units, step)
-    ctx = context(units, held)
-    log.info("target shape: principal points shifted by %s px", np.round(shifts, 1).tolist())
-    return ctx, units
+        Returns x, the context and units with the shifted intrinsics, and the linearisations.
+        """
+        n_kp = 0
+        for _ in range(self.st.principal_rounds):
+            ctx, units = self.shift(x, ctx, units)
+            x, n_more, _, _ = fit_step(x, ctx, free, False, self.st.keypoint_iterations)
+            n_kp += n_more
+        return x, ctx, units, n_kp
 
 
 def _unmeasured_warning(rest: RestBody, unmeasured: str) -> str:
@@ -614,7 +617,7 @@ def _unmeasured_warning(rest: RestBody, unmeasured: str) -> str:
 
 
 def _final_shape(
-    model: MakeHumanBody, x: FloatArray, n_blocks: int, height_m: float | None, converged: bool
+    model: MakeHumanBody, x: FloatArray, n_blocks: int, height_m: float | None, status: SolveStatus
 ) -> tuple[FloatArray, FloatArray, FloatArray, SolveStatus]:
     """β (6,) (the height macro re-solved to a given height), pose (B, 24, 3), τ (B, 3) and the status."""
     beta, pose_all, tau = unpack(x, n_blocks)
@@ -624,7 +627,6 @@ def _final_shape(
             beta = model.solve_height(float(height_m), beta).shape
         except SolverInputError as err:  # the fitted other macros cannot reach it: keep the penalised fit
             log.warning("target shape: height not re-solved exactly (%s)", err)
-    status = SolveStatus.CONVERGED if converged else SolveStatus.MAX_ITERATIONS
     if not np.all(np.isfinite(x)):
         status = SolveStatus.FAILED
     return beta, pose_all, tau, status

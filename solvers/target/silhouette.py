@@ -36,8 +36,7 @@ def render_silhouette(
 
     A pixel is set when its centre lies inside (or on an edge of) a projected triangle; triangles with a
     vertex behind ``MIN_DEPTH_M`` are skipped. Vectorised edge-function rasterisation (cv2.fillPoly with
-    many polygons fills by parity, so overlapping triangles would cancel). About 10 ms for the MakeHuman
-    body at 180 x 240 with ``closed=True`` (2 cores).
+    many polygons fills by parity, so overlapping triangles would cancel).
 
     Args:
         vertices_cam: (V, 3) float, metres, OpenCV camera frame.

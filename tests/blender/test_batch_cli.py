@@ -1,28 +1,19 @@
 """The batch entry point as pipelines run it: a subprocess, exit codes, one-line errors, no overwrites."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
+from tests.helpers.batch import one_error_line, run_batch
+from tests.helpers.bvh import write_step_bvh
+
 pytest.importorskip("bpy")
-BATCH = Path(__file__).resolve().parents[2] / "doasido_addon" / "batch.py"
-
-
-def run(*args, cwd=None):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    return subprocess.run(
-        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=300, cwd=cwd, env=env
-    )
 
 
 @pytest.mark.slow
 def test_body_command_saves_renders_and_refuses_to_overwrite(tmp_path, doasido):
     out, png = tmp_path / "dir with space é" / "scene.blend", tmp_path / "dir with space é" / "still.png"
-    r = run("body", "--height", "1.80", "--gender", "1.0", "--out", str(out), "--render", str(png),
+    r = run_batch("body", "--height", "1.80", "--gender", "1.0", "--out", str(out), "--render", str(png),
             "--samples", "2", "--resolution", "96x72")  # fmt: skip
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout[r.stdout.index("{") :])
@@ -31,12 +22,12 @@ def test_body_command_saves_renders_and_refuses_to_overwrite(tmp_path, doasido):
     assert out.stat().st_size > 100_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary files left
     stamp = out.stat().st_mtime_ns
-    again = run("body", "--height", "1.70", "--out", str(out))
+    again = run_batch("body", "--height", "1.70", "--out", str(out))
     assert again.returncode == 2
     assert again.stderr.strip().count("\n") == 0 and "--overwrite" in again.stderr
     assert out.stat().st_mtime_ns == stamp
     # The Blender form `-- <command>` parses the same way.
-    r = run("--", "body", "--out", str(out), "--overwrite")
+    r = run_batch("--", "body", "--out", str(out), "--overwrite")
     assert r.returncode == 0, r.stderr
 
 
@@ -54,22 +45,18 @@ def test_body_command_saves_renders_and_refuses_to_overwrite(tmp_path, doasido):
     ],
 )
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path, args, message, doasido):
-    r = run(*args, cwd=tmp_path)
+    r = run_batch(*args, cwd=tmp_path)
     assert r.returncode == 2
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
-    assert message in lines[0]
+    assert message in one_error_line(r)
     assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.slow
-def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, doasido):
-    from test_bench_motion import write_bvh
-
+def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, doasido, model):
     motion = tmp_path / "step.bvh"
-    write_bvh(motion, n=40)
+    write_step_bvh(motion, model.rest(None).joints, n=40)
     src = tmp_path / "src.blend"
-    r = run("bvh", "--motion", str(motion), "--out", str(src))
+    r = run_batch("bvh", "--motion", str(motion), "--out", str(src))
     assert r.returncode == 0, r.stderr
     # A hand held still at a spot 4 cm from where the source's is (world space, Z up; scene frames 10-20).
     spot = [0.2, -0.04, 0.9]
@@ -77,7 +64,7 @@ def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, d
     contacts.write_text(json.dumps({"contacts": [
         {"joint": "left_hand", "start": 10, "end": 20, "kind": "fixed", "position": spot}]}))  # fmt: skip
     out = tmp_path / "out é.blend"
-    r = run("retarget", "--scene", str(src), "--source-body", "Body", "--height", "1.5",
+    r = run_batch("retarget", "--scene", str(src), "--source-body", "Body", "--height", "1.5",
             "--contacts", str(contacts), "--out", str(out))  # fmt: skip
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)  # nothing but the JSON on stdout
@@ -102,7 +89,7 @@ def test_retarget_command_holds_a_json_contact_and_refuses_bad_input(tmp_path, d
         (["--out", str(tmp_path / "y.blend")], "no doasido body named 'Source'"),
     ):
         named = ["--source-body", "Body"] if "Source" not in message else []
-        r = run("retarget", "--scene", str(src), *named, *args)
+        r = run_batch("retarget", "--scene", str(src), *named, *args)
         lines = [ln for ln in r.stderr.splitlines() if ln.startswith("doasido: error: ")]
         assert r.returncode == 2 and len(lines) == 1 and message in lines[0], r.stderr
     assert out.stat().st_mtime_ns == stamp

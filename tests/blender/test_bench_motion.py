@@ -6,19 +6,17 @@ the render; rescore() reproduces the scores from arrays.npz without Blender.
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import bench_module
 
+from tests.helpers.batch import one_error_line, run_batch
+from tests.helpers.bvh import write_step_bvh
+
 pytest.importorskip("bpy")
 
-ROOT = Path(__file__).resolve().parents[2]
-BATCH = ROOT / "doasido_addon" / "batch.py"
 KEYS = (
     "command", "motion", "out_dir", "video", "frames", "fps", "size", "samples", "focal_mm", "azimuth_deg",
     "pose_model", "actor_height_m", "joints", "alignment",
@@ -36,54 +34,11 @@ NUMBERS = (
 SPLIT = ("pa_mpjpe_mm_occluded", "pa_mpjpe_mm_visible", "pa_mpjpe_mm_occluded_raw", "pa_mpjpe_mm_visible_raw")
 
 
-def run(*args, cwd=None):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    return subprocess.run(
-        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=600, cwd=cwd, env=env
-    )
-
-
-def write_bvh(path, n=8, fps=30.0):
-    """A short SMPL-named BVH (centimetres): arms down, a small step, the root moving 0.3 m along +X."""
-    from doasido.doasido_addon import body
-    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
-    from doasido.solvers.io import bvh
-    from scipy.spatial.transform import Rotation
-
-    rest = body.get_model().rest(None).joints
-    pose = np.zeros((n, 24, 3))
-    s = np.sin(np.linspace(0.0, math.pi, n))
-    pose[:, JOINT_NAMES.index("left_shoulder"), 2] = -1.2
-    pose[:, JOINT_NAMES.index("right_shoulder"), 2] = 1.2
-    pose[:, JOINT_NAMES.index("left_hip"), 0] = -0.3 * s
-    pose[:, JOINT_NAMES.index("left_knee"), 0] = 0.4 * s
-    root = np.tile(rest[0], (n, 1))
-    root[:, 0] += np.linspace(0.0, 0.3, n)
-    local = Rotation.from_rotvec(pose.reshape(-1, 3)).as_euler("ZXY", degrees=True).reshape(n, 24, 3)
-    offsets = 100.0 * (rest - np.where(PARENTS[:, None] >= 0, rest[np.maximum(PARENTS, 0)], 0.0))
-    channels = [("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")] + [
-        ("Zrotation", "Xrotation", "Yrotation")
-    ] * 23
-    ends = np.full((24, 3), np.nan)
-    ends[~np.isin(np.arange(24), PARENTS)] = [0.0, 5.0, 0.0]
-    clip = bvh.BvhClip(
-        names=tuple(JOINT_NAMES),
-        parents=PARENTS.copy(),
-        offsets=offsets,
-        channels=tuple(channels),
-        channel_start=np.array([0, *range(6, 6 + 3 * 23, 3)]),
-        values=np.concatenate([100.0 * root, local.reshape(n, -1)], axis=1),
-        frame_time=1.0 / fps,
-        end_sites=ends,
-    )
-    Path(path).write_text(bvh.format_bvh(clip, precision=8))
-
-
 @pytest.mark.slow
-def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, pose_models):
+def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, model, pose_models):
     motion, out = tmp_path / "step.bvh", tmp_path / "bench out"
-    write_bvh(motion)
-    r = run("bench-motion", "--motion", str(motion), "--out", str(out), "--frames", "8",
+    write_step_bvh(motion, model.rest(None).joints)
+    r = run_batch("bench-motion", "--motion", str(motion), "--out", str(out), "--frames", "8",
             "--size", "160x120", "--samples", "2")  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     report = json.loads(r.stdout[r.stdout.index("{") :])
@@ -96,7 +51,6 @@ def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, pose_models):
         assert isinstance(report[k], float) and math.isfinite(report[k]), k
     for k in SPLIT:
         assert report[k] is None or (isinstance(report[k], float) and math.isfinite(report[k])), k
-    assert 0.0 <= report["occluded_fraction"] <= 1.0
     assert (report["pa_mpjpe_mm_occluded"] is None) == (report["occluded_fraction"] == 0.0)
     assert (report["pa_mpjpe_mm_visible"] is None) == (report["occluded_fraction"] == 1.0)
     assert report["render_reused"] is False and report["render_s"] > 0.0
@@ -107,6 +61,9 @@ def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, pose_models):
     with np.load(out / "arrays.npz") as arrays:
         assert set(bm.RESCORE_ARRAYS) <= set(arrays.files)
         assert arrays["true_joints_world"].shape == (8, 24, 3) and arrays["keypoints_2d"].shape == (8, 33, 2)
+        # Known answer: the share of the 12 scored joints' landmarks (shoulders to ankles) seen below 0.5.
+        vis = arrays["visibility"][:, [11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28]]
+        assert report["occluded_fraction"] == round(float(np.mean(vis < 0.5)), 4)
     # The saved arrays reproduce the estimate and its scores without Blender.
     again = bm.rescore(out / "arrays.npz")
     assert tuple(again)[: len(bm.SCORE_KEYS)] == bm.SCORE_KEYS
@@ -115,11 +72,11 @@ def test_tiny_bench_writes_a_finite_report(tmp_path, doasido, pose_models):
     for k in ("pa_mpjpe_mm_raw", "root_err_mm_raw", "pa_mpjpe_mm_visible_raw", "occluded_fraction"):
         assert again[k] == report[k], k
     # The report is never replaced without --overwrite.
-    refused = run("bench-motion", "--motion", str(motion), "--out", str(out))
+    refused = run_batch("bench-motion", "--motion", str(motion), "--out", str(out))
     assert refused.returncode == 2 and "--overwrite" in refused.stderr
     # With --overwrite the identical render is reused; the estimate runs again.
     clip_time = (out / "clip.avi").stat().st_mtime_ns
-    r = run("bench-motion", "--motion", str(motion), "--out", str(out), "--frames", "8",
+    r = run_batch("bench-motion", "--motion", str(motion), "--out", str(out), "--frames", "8",
             "--size", "160x120", "--samples", "2", "--overwrite")  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     second = json.loads(r.stdout[r.stdout.index("{") :])
@@ -154,16 +111,17 @@ def test_bad_azimuth_is_one_line_and_writes_nothing(tmp_path, doasido, azimuth):
     motion = tmp_path / "in" / "step.bvh"
     motion.parent.mkdir()
     motion.write_text("HIERARCHY\n")  # never read: the azimuth is checked first
-    r = run("bench-motion", "--motion", str(motion), "--out", "bench", "--azimuth", azimuth, cwd=tmp_path)
+    r = run_batch(
+        "bench-motion", "--motion", str(motion), "--out", "bench", "--azimuth", azimuth, cwd=tmp_path
+    )
     assert r.returncode == 2, r.stderr[-2000:]
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("doasido: error: --azimuth ") and "360" in lines[0]
+    line = one_error_line(r)
+    assert line.startswith("doasido: error: --azimuth ") and "360" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]
 
 
 def test_missing_bvh_is_one_line_and_writes_nothing(tmp_path, doasido):
-    r = run("bench-motion", "--motion", "nope.bvh", "--out", "bench", cwd=tmp_path)
+    r = run_batch("bench-motion", "--motion", "nope.bvh", "--out", "bench", cwd=tmp_path)
     assert r.returncode == 2
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("doasido: error: ") and "does not exist" in lines[0]
+    assert "does not exist" in one_error_line(r)
     assert list(tmp_path.iterdir()) == []

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from tests.helpers.ui import fake_panel
+
 bpy = pytest.importorskip("bpy")
 
 
@@ -160,46 +162,18 @@ def test_write_motion_rejects_bad_arrays(doasido):
     assert len(bpy.data.actions) == n_actions
 
 
-class _Layout:
-    """Records what a panel draws and checks every property it names exists."""
-
-    def __init__(self, log):
-        self.log = log
-
-    def _child(self, *a, **k):
-        return _Layout(self.log)
-
-    column = row = box = split = _child
-
-    def prop(self, data, name, **kwargs):
-        assert name in data.bl_rna.properties, name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kwargs):
-        assert hasattr(getattr(bpy.ops, idname.split(".")[0]), idname.split(".")[1]), idname
-        self.log.append(("operator", idname))
-
-    def label(self, **kwargs):
-        self.log.append(("label", kwargs.get("text", "")))
-
-    def template_list(self, list_id, _name, data, propname, active_data, active_propname, **kwargs):
-        assert hasattr(bpy.types, list_id), list_id
-        assert hasattr(data, propname) and active_propname in active_data.bl_rna.properties
-        self.log.append(("list", list_id))
-
-
 def test_panels_draw_existing_properties_and_operators(doasido):
     from doasido.doasido_addon import panels
 
     log = []
     for cls in panels.CLASSES:
         if issubclass(cls, bpy.types.Panel):
-            cls.draw(type("P", (), {"layout": _Layout(log)})(), bpy.context)
+            cls.draw(fake_panel(log), bpy.context)
     assert ("operator", "doasido.add_body") in log
     assert ("list", "DOASIDO_UL_contacts") in log and ("operator", "doasido.retarget") in log
     _add()
     log.clear()
-    panels.DOASIDO_PT_body.draw(type("P", (), {"layout": _Layout(log)})(), bpy.context)
+    panels.DOASIDO_PT_body.draw(fake_panel(log), bpy.context)
     assert ("prop", "proportions") in log and ("operator", "doasido.set_body_height") in log
 
 

@@ -5,6 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers.clips import write_first_frames, write_grey_clip
+
 bpy = pytest.importorskip("bpy")
 CLIP = (
     Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"
@@ -15,17 +17,7 @@ CLIP = (
 def test_build_target_from_real_footage(doasido, pose_models, tmp_path):
     if not CLIP.is_file():
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
-    import cv2
-
-    cap = cv2.VideoCapture(str(CLIP))
-    frames = [cap.read()[1] for _ in range(30)]
-    cap.release()
-    short = tmp_path / "target first 30 é.avi"
-    h, w = frames[0].shape[:2]
-    out = cv2.VideoWriter(str(short), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (w, h))
-    for f in frames:
-        out.write(f)
-    out.release()
+    short = write_first_frames(CLIP, tmp_path / "target first 30 é.avi", 30)
     assert bpy.ops.doasido.build_target(filepath=str(short), height=1.75) == {"FINISHED"}
     arm = bpy.data.objects["Target"]
     assert abs(arm.doasido.standing_height - 1.75) < 0.005
@@ -51,15 +43,10 @@ def test_build_target_from_real_footage(doasido, pose_models, tmp_path):
     ],
 )
 def test_bad_settings_are_one_line_errors(doasido, tmp_path, kwargs, message):
-    import cv2
     from doasido.doasido_addon.target import BuildTargetJob
     from doasido.solvers.errors import FootageError, SolverInputError
 
-    clip = tmp_path / "grey.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
-    for i in range(4):
-        out.write(np.full((48, 64, 3), 40 * i, np.uint8))
-    out.release()
+    clip = write_grey_clip(tmp_path / "grey.avi")
     with pytest.raises(SolverInputError, match=message):
         BuildTargetJob([clip], **kwargs)
     with pytest.raises(FootageError, match="video file not found"):

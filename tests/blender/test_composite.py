@@ -1,11 +1,17 @@
-"""Render + composite over a plate (issue #6 §2): lighting, shadow catcher, compositor, MP4/PNG, Poisson."""
+"""Render + composite over a plate (issue #6 §2): lighting, shadow catcher, compositor, MP4/PNG.
+
+The bpy-free parts (the lighting estimate, the Poisson post-pass) are tested in tests/unit/test_plate_*.py.
+"""
 
 import dataclasses
+import importlib
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tests.helpers.clips import read_frames
 
 bpy = pytest.importorskip("bpy")
 cv2 = pytest.importorskip("cv2")
@@ -25,142 +31,20 @@ def _strip_blue(f):
     return 40 + 50 * f
 
 
-@pytest.fixture()
-def composite(doasido):
-    from doasido.doasido_addon import composite
+def _addon_module_fixture(name):
+    """A fixture that gives ``doasido.doasido_addon.<name>`` (the add-on loaded and registered first)."""
 
-    return composite
+    @pytest.fixture(name=name)
+    def module(doasido):
+        return importlib.import_module(f"doasido.doasido_addon.{name}")
 
-
-@pytest.fixture()
-def composite_lighting(doasido):
-    from doasido.doasido_addon import composite_lighting
-
-    return composite_lighting
+    return module
 
 
-@pytest.fixture()
-def composite_nodes(doasido):
-    from doasido.doasido_addon import composite_nodes
-
-    return composite_nodes
-
-
-@pytest.fixture()
-def composite_border(doasido):
-    from doasido.doasido_addon import composite_border
-
-    return composite_border
-
-
-# ------------------------------------------------------------------ estimate_lighting (numpy only)
-
-
-def _encode_srgb(lin):
-    lin = np.clip(lin, 0.0, 1.0)
-    return np.where(lin <= 0.0031308, lin * 12.92, 1.055 * lin ** (1 / 2.4) - 0.055)
-
-
-def test_uniform_grey_plate_is_neutral_ambient_light(composite_lighting):
-    plate = np.full((48, 64, 3), GREY, np.uint8)
-    est = composite_lighting.estimate_lighting(plate)
-    np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
-    assert est.sun_strength == pytest.approx(0.0, abs=1e-9)
-    y = float(composite_lighting.srgb_to_linear(GREY / 255))
-    assert est.mean_luminance == pytest.approx(y)
-    assert est.ambient == pytest.approx(y / 0.18)
-    assert est.fit_r2 == pytest.approx(1.0)
-    # No gradient: the default key, above and in front of the camera.
-    np.testing.assert_allclose(est.sun_direction_cam, composite_lighting.DEFAULT_LIGHT_DIR_CAM)
-
-
-@pytest.mark.parametrize(
-    ("axis", "bright_first", "expect"),
-    [(1, True, (-1, 0)), (1, False, (1, 0)), (0, True, (0, 1)), (0, False, (0, -1))],
-    ids=["left", "right", "top", "bottom"],
-)
-def test_brightness_gradient_gives_the_light_side(composite_lighting, axis, bright_first, expect):
-    ramp = np.linspace(200, 60, (48, 64)[axis])
-    if not bright_first:
-        ramp = ramp[::-1]
-    img = np.broadcast_to(ramp[:, None] if axis == 0 else ramp[None, :], (48, 64))
-    plate = np.repeat(img[..., None], 3, axis=2).astype(np.uint8)
-    est = composite_lighting.estimate_lighting(plate)
-    d = est.sun_direction_cam
-    assert d[0] * expect[0] + d[1] * expect[1] > 0.9, d
-    assert est.sun_strength > 0.1
-    np.testing.assert_allclose(est.illuminant_rgb, 1.0, atol=1e-9)
-
-
-def test_known_answer_from_the_shading_model(composite_lighting):
-    """A float plate made by the order-1 model itself gives its ambient, sun and direction back."""
-    h, w, albedo, ambient, sun = 48, 64, 0.3, 0.4, 1.5
-    light = np.array([-0.5, 0.6, 0.62])
-    light /= np.linalg.norm(light)
-    half = w / 2
-    u = ((np.arange(w) + 0.5) - w / 2) / half
-    v = (h / 2 - (np.arange(h) + 0.5)) / half
-    uu, vv = np.meshgrid(u, v)
-    n = np.stack([uu, vv, np.ones_like(uu)], -1) / np.sqrt(uu**2 + vv**2 + 1)[..., None]
-    y = albedo * (ambient + sun / math.pi * (0.25 + 0.5 * n @ light))
-    warm = np.array([1.2, 1.0, 0.7]) / (np.array([1.2, 1.0, 0.7]) @ composite_lighting.LUMA)
-    plate = _encode_srgb(y[..., None] * warm)
-    est = composite_lighting.estimate_lighting(plate, mean_albedo=albedo, minkowski_p=1.0)
-    assert est.ambient == pytest.approx(ambient, rel=1e-6)
-    assert est.sun_strength == pytest.approx(sun, rel=1e-6)
-    np.testing.assert_allclose(est.sun_direction_cam, light, atol=1e-6)
-    assert est.fit_r2 == pytest.approx(1.0)
-    np.testing.assert_allclose(est.illuminant_rgb, warm, rtol=1e-6)  # grey world on a grey world
-
-
-def test_estimate_lighting_rejects_bad_plates(composite_lighting):
-    from doasido.solvers.errors import SolverInputError
-
-    with pytest.raises(SolverInputError, match=r"\(H, W, 3\)"):
-        composite_lighting.estimate_lighting(np.zeros((10, 10)))
-    with pytest.raises(SolverInputError, match="black"):
-        composite_lighting.estimate_lighting(np.zeros((10, 10, 3), np.uint8))
-    with pytest.raises(SolverInputError, match="dtype"):
-        composite_lighting.estimate_lighting(np.zeros((10, 10, 3), np.int32))
-
-
-# ------------------------------------------------------------------ poisson_blend (numpy/cv2 only)
-
-
-def _textured(h, w, seed):
-    rng = np.random.default_rng(seed)
-    return cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3)).astype(np.uint8), (0, 0), 2)
-
-
-@pytest.mark.parametrize("mode", ["normal", "mixed"])
-def test_poisson_blend_keeps_the_plate_outside_the_mask(composite, mode):
-    plate = _textured(60, 80, 1)
-    rgba = np.zeros((60, 80, 4), np.uint8)
-    yy, xx = np.mgrid[:60, :80]
-    disc = (yy - 30) ** 2 + (xx - 70) ** 2 < 15**2  # runs off the right edge
-    stripes = np.where((xx // 3) % 2 == 0, 230, 30).astype(np.uint8)  # the "character": strong gradients
-    rgba[..., 0] = rgba[..., 1] = rgba[..., 2] = stripes
-    rgba[disc, 3] = 255
-    out = composite.poisson_blend(plate, rgba, mode=mode, dilate_px=2)
-    assert out.shape == plate.shape and out.dtype == np.uint8
-    grown = cv2.dilate(disc.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    np.testing.assert_array_equal(out[~grown], plate[~grown])
-    # Inside, the character's gradients are there (Poisson keeps gradients, not colours).
-    inner = cv2.erode(disc.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    corr = np.corrcoef(out[inner].mean(axis=1), stripes[inner])[0, 1]
-    assert corr > 0.8, corr
-
-
-def test_poisson_blend_of_the_plate_itself_is_the_plate(composite):
-    """A render equal to the plate clones back in place, unshifted (seamlessClone's centring)."""
-    plate = _textured(61, 79, 2)  # odd sizes: the bounding-box centre rounds
-    rgba = np.zeros((61, 79, 4), np.uint8)
-    rgba[..., :3] = plate[..., ::-1]
-    rgba[8:40, 10:33, 3] = 255
-    out = composite.poisson_blend(plate, rgba)
-    assert np.abs(out.astype(int) - plate).max() <= 3
-    empty = composite.poisson_blend(plate, np.zeros_like(rgba))
-    np.testing.assert_array_equal(empty, plate)
+composite = _addon_module_fixture("composite")
+composite_lighting = _addon_module_fixture("composite_lighting")
+composite_nodes = _addon_module_fixture("composite_nodes")
+composite_border = _addon_module_fixture("composite_border")
 
 
 # ------------------------------------------------------------------ the Blender pipeline
@@ -188,6 +72,7 @@ def _pixel(scene, cam, xyz):
 
 def _scene_with_body(doasido, tmp_path):
     from doasido.doasido_addon import body, composite, composite_lighting, composite_nodes
+    from doasido.solvers.plate.lighting import estimate_lighting
 
     first, plates = _write_plate(tmp_path)
     body.add_body(bpy.context)  # T-pose, soles at z = 0, facing −Y
@@ -200,7 +85,7 @@ def _scene_with_body(doasido, tmp_path):
     sc.frame_start, sc.frame_end = 1, 3
     composite.setup_render(sc, resolution=(W, H), samples=2, denoise=False)
     bpy.context.view_layer.update()
-    est = composite_lighting.estimate_lighting(plates[0][STRIP_ROWS:, :, ::-1])
+    est = estimate_lighting(plates[0][STRIP_ROWS:, :, ::-1])
     # A sun 30° high behind the body: its shadow falls towards the camera, onto open floor.
     to_light_world = np.array(SUN_TO_LIGHT_WORLD) / np.linalg.norm(SUN_TO_LIGHT_WORLD)
     rot_world_from_cam = np.array(cam.matrix_world.to_3x3())
@@ -244,16 +129,9 @@ def test_render_composite_over_plate_to_mp4_and_pngs(doasido, composite, composi
     lit = [img[_pixel(sc, cam, p)].mean() for p in IN_LIGHT]
     assert min(lit) > GREY - 4, lit
 
-    cap = cv2.VideoCapture(str(mp4))
-    n, first = 0, None
-    while True:
-        ok, fr = cap.read()
-        if not ok:
-            break
-        first = fr if first is None else first
-        n += 1
-    cap.release()
-    assert n == 3 and first.shape == (H, W, 3)
+    decoded = read_frames(mp4)
+    first = decoded[0]
+    assert len(decoded) == 3 and first.shape == (H, W, 3)
     assert abs(int(first[2, 5, 0]) - _strip_blue(1)) < 10  # lossy H.264, but the same picture
 
     # Never overwrite without overwrite=True; nothing is touched.
@@ -311,6 +189,21 @@ def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, c
     assert max(shadow) < GREY - 25, shadow
 
 
+def _failed_render_leaves_nothing(composite, monkeypatch, sc, folder, ops, error, match):
+    """A render into ``folder/out`` through ``ops`` (for ``bpy.ops.render``) fails and leaves nothing.
+
+    ``render_video`` raises ``error`` (its message matching ``match``); no new file is left in ``folder``
+    and ``folder/out`` is empty.
+    """
+    before = sorted(folder.rglob("*"))
+    monkeypatch.setattr(composite.bpy.ops, "render", ops)
+    with pytest.raises(error, match=match):
+        composite.render_video(sc, folder / "out" / "v.mp4", png_dir=folder / "out" / "png")
+    monkeypatch.undo()
+    assert sorted(p for p in folder.rglob("*") if p.name != "out") == before
+    assert not list((folder / "out").iterdir())
+
+
 def test_failed_render_leaves_nothing(doasido, composite, composite_nodes, tmp_path, monkeypatch):
     first, _plates = _write_plate(tmp_path, n=1)
     sc = bpy.context.scene
@@ -318,19 +211,13 @@ def test_failed_render_leaves_nothing(doasido, composite, composite_nodes, tmp_p
     sc.collection.objects.link(sc.camera)
     composite.setup_render(sc, resolution=(W, H), samples=1, denoise=False)
     composite_nodes.build_compositor(sc, first, 1)
-    before = sorted(tmp_path.rglob("*"))
 
     class _Ops:  # a render that writes part of its output, then fails
         def render(self, **_kw):
             Path(bpy.context.scene.render.filepath + "0001-0001.mp4").write_bytes(b"partial")
             raise RuntimeError("Error: simulated render failure")
 
-    monkeypatch.setattr(composite.bpy.ops, "render", _Ops())
-    with pytest.raises(RuntimeError, match="simulated"):
-        composite.render_video(sc, tmp_path / "out" / "v.mp4", png_dir=tmp_path / "out" / "png")
-    monkeypatch.undo()
-    assert sorted(p for p in tmp_path.rglob("*") if p.name != "out") == before
-    assert not list((tmp_path / "out").iterdir())
+    _failed_render_leaves_nothing(composite, monkeypatch, sc, tmp_path, _Ops(), RuntimeError, "simulated")
     assert sc.render.image_settings.media_type == "IMAGE" and len(sc.compositing_node_group.nodes) == 11
 
 
@@ -419,14 +306,7 @@ def test_per_frame_borders_follow_a_moving_body(doasido, composite, composite_bo
         r, c = _pixel(sc, cam, (arm.location.x, 0.0, 1.3))
         assert img[r, c, 2] > img[r, c, 0] + 15, (f, img[r, c])  # the body where it is in this frame
     sc.frame_set(1)
-    cap = cv2.VideoCapture(str(res.mp4))
-    decoded = []
-    while True:
-        ok, fr = cap.read()
-        if not ok:
-            break
-        decoded.append(fr)
-    cap.release()
+    decoded = read_frames(res.mp4)
     assert len(decoded) == 3 and decoded[0].shape == (H, W, 3)
     for fr, path in zip(decoded, res.png_paths, strict=True):  # the MP4 shows the PNGs (lossy)
         assert np.abs(fr.astype(int) - cv2.imread(str(path)).astype(int)).mean() < 6
@@ -451,7 +331,6 @@ def test_failed_frame_by_frame_render_leaves_nothing(
     mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")
     assert composite_border.fit_render_border(sc, [mesh], margin_px=2) is not None
     keep = (sc.render.use_border, sc.render.border_min_x, sc.frame_current)
-    before = sorted(tmp_path.rglob("*"))
     real = composite.bpy.ops.render
 
     class _Ops:  # frame 1 renders, frame 2 is cancelled
@@ -460,11 +339,6 @@ def test_failed_frame_by_frame_render_leaves_nothing(
                 return {"CANCELLED"}
             return real.render(**kw)
 
-    monkeypatch.setattr(composite.bpy.ops, "render", _Ops())
-    with pytest.raises(OutputError, match="frame 2"):
-        composite.render_video(sc, tmp_path / "out" / "v.mp4", png_dir=tmp_path / "out" / "png")
-    monkeypatch.undo()
-    assert sorted(p for p in tmp_path.rglob("*") if p.name != "out") == before
-    assert not list((tmp_path / "out").iterdir())
+    _failed_render_leaves_nothing(composite, monkeypatch, sc, tmp_path, _Ops(), OutputError, "frame 2")
     assert (sc.render.use_border, sc.render.border_min_x, sc.frame_current) == keep
     assert sc.render.image_settings.media_type == "IMAGE" and "doasido encode" not in bpy.data.scenes

@@ -5,6 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers.clips import write_first_frames, write_grey_clip
+
 bpy = pytest.importorskip("bpy")
 CLIP = (
     Path(__file__).resolve().parents[3] / "shared" / "data" / "video" / "pose2sim_single_person" / "cam01.mp4"
@@ -21,20 +23,10 @@ def test_estimate_needs_footage(doasido):
 def test_estimate_motion_on_real_footage(doasido, pose_models, tmp_path):
     if not CLIP.is_file():
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
-    import cv2
     from doasido.doasido_addon import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
-    # The first 12 frames, re-encoded (a short clip keeps the test fast).
-    cap = cv2.VideoCapture(str(CLIP))
-    frames = [cap.read()[1] for _ in range(12)]
-    cap.release()
-    short = tmp_path / "cam01 first 12.avi"
-    h, w = frames[0].shape[:2]
-    out = cv2.VideoWriter(str(short), cv2.VideoWriter_fourcc(*"MJPG"), 60.0, (w, h))
-    for f in frames:
-        out.write(f)
-    out.release()
+    short = write_first_frames(CLIP, tmp_path / "cam01 first 12.avi", 12)  # a short clip keeps it fast
     assert bpy.ops.doasido.import_source_video(filepath=str(short)) == {"FINISHED"}
     assert bpy.ops.doasido.estimate_motion(height=1.75) == {"FINISHED"}
     arm = bpy.data.objects["Source"]
@@ -67,13 +59,7 @@ def test_estimate_motion_on_real_footage(doasido, pose_models, tmp_path):
 
 
 def test_a_late_pick_is_a_one_line_error(doasido, tmp_path):
-    import cv2
-
-    clip = tmp_path / "grey.avi"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 48))
-    for i in range(4):
-        out.write(np.full((48, 64, 3), 40 * i, np.uint8))
-    out.release()
+    clip = write_grey_clip(tmp_path / "grey.avi")
     assert bpy.ops.doasido.import_source_video(filepath=str(clip)) == {"FINISHED"}
     n_objects = len(bpy.data.objects)
     with pytest.raises(RuntimeError, match="pick the person within the first 48 frames"):

@@ -6,19 +6,10 @@ import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
-cv2 = pytest.importorskip("cv2")
+pytest.importorskip("cv2")
 
-
-def write_clip(path, n=24, size=(160, 96), fps=25.0, fourcc="mp4v"):
-    w, h = size
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-    assert vw.isOpened()
-    for i in range(n):
-        img = np.full((h, w, 3), (10 * i) % 250, np.uint8)
-        img[:12, :12] = 255
-        vw.write(img)
-    vw.release()
-    return Path(path)
+from tests.helpers.clips import write_clip  # noqa: E402
+from tests.helpers.ui import MODAL_START, Recorder, fake_panel  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -195,22 +186,10 @@ def test_failure_during_scene_setup_removes_what_was_built(doasido, tmp_path, mo
     assert _snapshot() == before
 
 
-class _FakeWM:
-    def __init__(self):
-        self.calls = []
-
-    def __getattr__(self, name):
-        def record(*args, **kw):
-            self.calls.append(name)
-            return "timer" if name == "event_timer_add" else None
-
-        return record
-
-
 class _FakeContext:
     def __init__(self):
         self.window = "window"
-        self.window_manager = _FakeWM()
+        self.window_manager = Recorder()
         self.workspace = None
         self.scene = bpy.context.scene
 
@@ -242,7 +221,7 @@ def test_modal_import_runs_on_timer_ticks(doasido, tmp_path, monkeypatch):
     op = _modal_operator(monkeypatch, write_clip(tmp_path / "a.mp4", n=20))
     ctx = _FakeContext()
     assert op.execute(ctx) == {"RUNNING_MODAL"}
-    assert ctx.window_manager.calls == ["progress_begin", "event_timer_add", "modal_handler_add"]
+    assert ctx.window_manager.names() == MODAL_START
     assert op.modal(ctx, _Event("MOUSEMOVE")) == {"PASS_THROUGH"}
     result = {"RUNNING_MODAL"}
     for _ in range(1000):
@@ -250,7 +229,8 @@ def test_modal_import_runs_on_timer_ticks(doasido, tmp_path, monkeypatch):
         if result != {"RUNNING_MODAL"}:
             break
     assert result == {"FINISHED"}, op.reports
-    assert "event_timer_remove" in ctx.window_manager.calls and ctx.window_manager.calls[-1] == "progress_end"
+    assert ("event_timer_remove", "timer") in ctx.window_manager.calls
+    assert ctx.window_manager.calls[-1] == ("progress_end",)
     assert bpy.context.scene.frame_end == 20 and bpy.context.scene.camera.name == "Source Camera"
     assert op.reports[-1][0] == "INFO" and op.reports[-1][1].startswith("Imported 20 frames")
 
@@ -269,32 +249,20 @@ def test_modal_import_esc_cancels_and_leaves_cache_clean(doasido, tmp_path, monk
     assert op.modal(ctx, _Event("ESC")) == {"CANCELLED"}
     assert op.reports[-1][0] == "WARNING" and "cancelled" in op.reports[-1][1]
     assert list(private_cache.iterdir()) == [] and _snapshot() == before
-    assert ctx.window_manager.calls[-1] == "progress_end"
-
-
-class _FakeLayout:
-    def __init__(self, log):
-        self.log = log
-
-    def __getattr__(self, name):
-        def call(*args, **kw):
-            self.log.append((name, args, kw))
-            return self
-
-        return call
+    assert ctx.window_manager.calls[-1] == ("progress_end",)
 
 
 def test_source_panel_draws_the_footage_numbers(doasido, tmp_path):
     """Panels never draw headless; call draw() on a stand-in layout to check it runs and what it shows."""
     from doasido.doasido_addon.panels import DOASIDO_PT_source
 
-    log = []
-    panel = type("P", (), {"layout": _FakeLayout(log)})()
+    log, props = [], []
+    panel = fake_panel(log, props)
     DOASIDO_PT_source.draw(panel, bpy.context)
-    assert [c[0] for c in log] == ["operator"]
-    assert _import(write_clip(tmp_path / "a.mp4", n=10)) == {"FINISHED"}
+    assert log == [("operator", "doasido.import_source_video")]
+    assert _import(write_clip(tmp_path / "a.mp4", n=10, fps=25.0)) == {"FINISHED"}
     log.clear()
     DOASIDO_PT_source.draw(panel, bpy.context)
-    texts = [c[2].get("text") for c in log if c[0] == "label"]
+    texts = [c[1] for c in log if c[0] == "label"]
     assert texts == ["a.mp4", "160×96, 10 frames", "25 fps, 0.40 s"]
-    assert ("prop", (bpy.context.scene.doasido, "source_focal_mm"), {}) in log
+    assert ("prop", "source_focal_mm") in log and (bpy.context.scene.doasido, "source_focal_mm") in props

@@ -1,16 +1,14 @@
 """Mocap in and out: Import BVH onto a body, Export BVH / FBX with Blender's exporters, the batch command."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.helpers.batch import run_batch
+from tests.helpers.bvh import write_smpl_bvh
+
 bpy = pytest.importorskip("bpy")
-BATCH = Path(__file__).resolve().parents[2] / "doasido_addon" / "batch.py"
 N_FRAMES = 20
 
 
@@ -22,37 +20,6 @@ def _walk(seed=0, n=N_FRAMES):
     trans[:, 0] = np.linspace(0.0, 1.0, n)
     trans[:, 1] = 0.02 * np.sin(np.linspace(0.0, 6.0, n))
     return pose, trans
-
-
-def write_bvh(path, rest, pose, trans, *, names=None, units_per_m=100.0, fps=30.0):
-    """A BVH of our skeleton (Euler ZXY channels), in centimetres by default."""
-    from doasido.solvers.body.kinematics import forward_kinematics
-    from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
-    from doasido.solvers.io import bvh
-    from scipy.spatial.transform import Rotation
-
-    fk = forward_kinematics(PARENTS, rest, pose, trans)
-    local = Rotation.from_rotvec(pose.reshape(-1, 3)).as_euler("ZXY", degrees=True).reshape(len(pose), 24, 3)
-    offsets = units_per_m * (rest - np.where(PARENTS[:, None] >= 0, rest[np.maximum(PARENTS, 0)], 0.0))
-    channels = [("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")] + [
-        ("Zrotation", "Xrotation", "Yrotation")
-    ] * 23
-    values = np.concatenate([units_per_m * fk.joints[:, 0], local.reshape(len(pose), -1)], axis=1)
-    leaf = ~np.isin(np.arange(24), PARENTS)
-    ends = np.full((24, 3), np.nan)
-    ends[leaf] = [0.0, 5.0, 0.0]
-    clip = bvh.BvhClip(
-        names=tuple(names or JOINT_NAMES),
-        parents=PARENTS.copy(),
-        offsets=offsets,
-        channels=tuple(channels),
-        channel_start=np.array([0, *range(6, 6 + 3 * 23, 3)]),
-        values=values,
-        frame_time=1.0 / fps,
-        end_sites=ends,
-    )
-    Path(path).write_text(bvh.format_bvh(clip, precision=8))
-    return fk.joints
 
 
 def _import(path, **kw):
@@ -76,7 +43,7 @@ def test_import_bvh_adds_a_body_and_keys_rotations_and_root_motion(doasido, mode
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk()
-    ref = write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
+    ref = write_smpl_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
     arm = _import(tmp_path / "walk.bvh")
     scene = bpy.context.scene
     assert (scene.render.fps, scene.render.fps_base) == (30, 1.0)
@@ -98,7 +65,7 @@ def test_import_reuses_the_selected_body_and_its_skeleton(doasido, model, tmp_pa
     assert bpy.ops.doasido.add_body(height=1.85, gender=1.0) == {"FINISHED"}
     tall = bpy.context.view_layer.objects.active
     pose, trans = _walk(seed=1)
-    write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
+    write_smpl_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
     n_objects = len(bpy.data.objects)
     arm = _import(tmp_path / "walk.bvh", fps=60.0)
     assert arm == tall and len(bpy.data.objects) == n_objects
@@ -121,11 +88,11 @@ def test_import_errors_are_one_line_and_leave_nothing(doasido, model, tmp_path):
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk(n=4)
-    write_bvh(tmp_path / "ok.bvh", model.rest().joints, pose, trans)
+    write_smpl_bvh(tmp_path / "ok.bvh", model.rest().joints, pose, trans)
     text = (tmp_path / "ok.bvh").read_text()
     (tmp_path / "cut.bvh").write_text(text[: len(text) // 2])
     names = [f"J{k:02d}" for k in range(24)]
-    write_bvh(tmp_path / "odd.bvh", model.rest().joints, pose, trans, names=names)
+    write_smpl_bvh(tmp_path / "odd.bvh", model.rest().joints, pose, trans, names=names)
     for bad, match in (("cut.bvh", "truncated"), ("odd.bvh", "joint map"), ("none.bvh", "does not exist")):
         with pytest.raises(RuntimeError, match=match) as err:
             bpy.ops.doasido.import_bvh(filepath=str(tmp_path / bad))
@@ -143,7 +110,7 @@ def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, t
     from doasido.solvers.io import bvh_retarget
 
     pose, trans = _walk(seed=2)
-    write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
+    write_smpl_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
     arm = _import(tmp_path / "walk.bvh")
     blender = bridge.read_joints(arm, JOINT_NAMES, range(1, N_FRAMES + 1))
     out = tmp_path / "out" / "export.bvh"
@@ -171,7 +138,7 @@ def test_export_fbx_and_reimport(doasido, model, tmp_path):
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk(seed=3)
-    write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
+    write_smpl_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
     arm = _import(tmp_path / "walk.bvh")
     frames = [1, 7, 14, N_FRAMES]
     mw = np.array(arm.matrix_world)
@@ -211,20 +178,13 @@ def test_export_needs_a_body_with_motion(doasido):
         bpy.ops.doasido.export_fbx(filepath="/tmp/x.fbx")
 
 
-def _run(*args):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    return subprocess.run(
-        [sys.executable, str(BATCH), *args], capture_output=True, text=True, timeout=300, env=env
-    )
-
-
 @pytest.mark.slow
 def test_batch_bvh_command(doasido, model, tmp_path):
     pose, trans = _walk(seed=4)
-    write_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
+    write_smpl_bvh(tmp_path / "walk.bvh", model.rest().joints, pose, trans)
     out, xb, xf = tmp_path / "scene.blend", tmp_path / "x.bvh", tmp_path / "x.fbx"
     args = ["bvh", "--motion", str(tmp_path / "walk.bvh"), "--out", str(out), "--height", "1.7"]
-    r = _run(*args, "--export-bvh", str(xb), "--export-fbx", str(xf))
+    r = run_batch(*args, "--export-bvh", str(xb), "--export-fbx", str(xf))
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout[r.stdout.index("{") :])
     assert report["frames"] == N_FRAMES and report["fps"] == 30.0
@@ -236,8 +196,8 @@ def test_batch_bvh_command(doasido, model, tmp_path):
     joints, _clip = _bvh_joints(xb)
     assert joints.shape == (N_FRAMES, 24, 3)
     stamp = out.stat().st_mtime_ns
-    again = _run(*args)
+    again = run_batch(*args)
     assert again.returncode == 2 and again.stderr.strip().count("\n") == 0 and "--overwrite" in again.stderr
     assert out.stat().st_mtime_ns == stamp
-    bad = _run("bvh", "--motion", str(tmp_path / "none.bvh"), "--out", str(tmp_path / "b.blend"))
+    bad = run_batch("bvh", "--motion", str(tmp_path / "none.bvh"), "--out", str(tmp_path / "b.blend"))
     assert bad.returncode == 2 and "does not exist" in bad.stderr and not (tmp_path / "b.blend").exists()

@@ -9,23 +9,13 @@ from types import SimpleNamespace
 
 import pytest
 
+from tests.helpers.ui import MODAL_START, Recorder
+
 bpy = pytest.importorskip("bpy")
 
 
-class _Recorder:
-    def __init__(self):
-        self.calls = []
-
-    def __getattr__(self, name):
-        def record(*args, **kw):
-            self.calls.append((name, *args))
-            return "timer" if name == "event_timer_add" else None
-
-        return record
-
-
 def _context():
-    return SimpleNamespace(window="window", window_manager=_Recorder(), workspace=_Recorder())
+    return SimpleNamespace(window="window", window_manager=Recorder(), workspace=Recorder())
 
 
 class _Job:
@@ -71,11 +61,7 @@ def test_worker_modal_polls_the_thread_and_finishes(doasido, monkeypatch):
     op, finished = _operator(modal_job, job, monkeypatch)
     ctx = _context()
     assert op.execute(ctx) == {"RUNNING_MODAL"}
-    assert [c[0] for c in ctx.window_manager.calls] == [
-        "progress_begin",
-        "event_timer_add",
-        "modal_handler_add",
-    ]
+    assert ctx.window_manager.names() == MODAL_START
     assert op.modal(ctx, SimpleNamespace(type="MOUSEMOVE")) == {"PASS_THROUGH"}
     assert op.modal(ctx, SimpleNamespace(type="TIMER")) == {"RUNNING_MODAL"}
     assert ("progress_update", 25) in ctx.window_manager.calls

@@ -3,25 +3,9 @@
 import numpy as np
 import pytest
 
+from tests.helpers.scenes import source_and_target_bodies
+
 bpy = pytest.importorskip("bpy")
-
-
-def _bodies(doasido):
-    from doasido.doasido_addon import body
-    from doasido.solvers.body.poses import demo_motion
-
-    ctx = bpy.context
-    model = body.get_model(ctx)
-    src = body.add_body(ctx, model.shape_default, name="Source").armature
-    body.apply_motion(src, demo_motion(36, fps=24.0), frame_start=1)
-    scene = ctx.scene
-    scene.frame_start, scene.frame_end = 1, 36
-    scene.render.fps, scene.render.fps_base = 24, 1.0
-    short = model.solve_height(1.50, model.shape_default).shape
-    tgt = body.add_body(ctx, short, name="Target", location=(1.0, 0.0, 0.0)).armature
-    scene.doasido.retarget_source = src
-    scene.doasido.retarget_target = tgt
-    return src, tgt
 
 
 def test_retarget_needs_two_bodies(doasido):
@@ -33,7 +17,7 @@ def test_retarget_needs_two_bodies(doasido):
 def test_contacts_then_retarget_holds_the_hand_and_replaces_the_action(doasido):
     from doasido.doasido_addon import bridge, retarget
 
-    src, tgt = _bodies(doasido)
+    src, tgt = source_and_target_bodies()
     assert bpy.ops.doasido.detect_contacts() == {"FINISHED"}
     feet = [o for o in retarget.contacts_of(bpy.context.scene) if o.doasido.contact.kind == "FLOOR"]
     assert feet, "the demo motion stands on both feet: foot contacts expected"
@@ -65,7 +49,7 @@ def test_contacts_then_retarget_holds_the_hand_and_replaces_the_action(doasido):
 def test_add_contact_at_the_current_frame(doasido):
     from doasido.doasido_addon import bridge
 
-    _src, tgt = _bodies(doasido)
+    _src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
     scene.frame_set(10)
     assert bpy.ops.doasido.add_contact(joint="right_foot", kind="FLOOR", frames=5) == {"FINISHED"}
@@ -108,7 +92,7 @@ def _state(tgt):
 def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, setup, message):
     from doasido.doasido_addon import retarget
 
-    src, tgt = _bodies(doasido)
+    src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
     if setup == "frames_outside":
         retarget.add_contact(scene, tgt, "left_hand", 30, 50, (0.3, 0.0, 1.0))
@@ -155,7 +139,8 @@ def test_contacts_per_support_level_plant_the_feet_on_the_box_and_the_ground(doa
     from doasido.solvers.body.kinematics import forward_kinematics
     from doasido.solvers.body.poses import Motion, demo_motion
     from doasido.solvers.body.skeleton import PARENTS, joint_index
-    from doasido.solvers.retarget.contacts import FOOT_JOINTS, support_levels
+    from doasido.solvers.retarget.contacts import FOOT_JOINTS
+    from doasido.solvers.retarget.support import support_levels
 
     ctx = bpy.context
     model = body.get_model(ctx)

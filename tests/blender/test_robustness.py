@@ -5,7 +5,6 @@ footage share test_transfer.py's session clips (tiny Cycles renders, once per se
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,40 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.helpers.batch import BATCH, batch_env, one_error_line, run_batch
+from tests.helpers.bvh import write_step_bvh
+from tests.helpers.clips import write_grey_clip
+from tests.helpers.scenes import source_and_target_bodies
+
 bpy = pytest.importorskip("bpy")
-ROOT = Path(__file__).resolve().parents[2]
-BATCH = ROOT / "doasido_addon" / "batch.py"
-
-
-def _env(cache=None):
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    if cache is not None:
-        env["XDG_CACHE_HOME"] = str(cache)
-    return env
-
-
-def run(*args, cwd=None, cache=None):
-    return subprocess.run(
-        [sys.executable, str(BATCH), *map(str, args)], capture_output=True, text=True, timeout=600, cwd=cwd,
-        env=_env(cache),
-    )  # fmt: skip
-
-
-def one_error_line(r):
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
-    return lines[0]
-
-
-def _clip(path, n=4, size=(64, 48), fourcc="MJPG"):
-    import cv2
-
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 30.0, size)
-    for i in range(n):
-        out.write(np.full((size[1], size[0], 3), 40 * i, np.uint8))
-    out.release()
-    assert path.stat().st_size > 0
-    return path
 
 
 # --------------------------------------------------------------------------- 1. machine-independent keys
@@ -88,8 +59,8 @@ def test_the_transfer_never_writes_over_its_inputs(doasido, tmp_path):
     from doasido.doasido_addon import transfer as tf
     from doasido.solvers.errors import OutputError
 
-    source = _clip(tmp_path / "source.mp4", fourcc="mp4v")
-    target = _clip(tmp_path / "target.avi", n=5)
+    source = write_grey_clip(tmp_path / "source.mp4", fourcc="mp4v")
+    target = write_grey_clip(tmp_path / "target.avi", n=5)
     contacts = tmp_path / "contacts.json"
     contacts.write_text('{"contacts": []}')
     data = {p: p.read_bytes() for p in (source, target, contacts)}
@@ -108,13 +79,13 @@ def test_the_transfer_never_writes_over_its_inputs(doasido, tmp_path):
     assert len(bpy.data.objects) == 0
 
 
-def test_bvh_export_over_its_own_motion_is_refused(doasido, tmp_path):
-    from test_bench_motion import write_bvh
-
+def test_bvh_export_over_its_own_motion_is_refused(doasido, model, tmp_path):
     motion = tmp_path / "walk.bvh"
-    write_bvh(motion, n=10)
+    write_step_bvh(motion, model.rest(None).joints, n=10)
     before = motion.read_bytes()
-    r = run("bvh", "--motion", motion, "--out", tmp_path / "w.blend", "--export-bvh", motion, "--overwrite")
+    r = run_batch(
+        "bvh", "--motion", motion, "--out", tmp_path / "w.blend", "--export-bvh", motion, "--overwrite"
+    )
     assert r.returncode == 2
     assert "--export-bvh" in one_error_line(r) and "never an input" in r.stderr
     assert motion.read_bytes() == before and not (tmp_path / "w.blend").exists()
@@ -172,7 +143,7 @@ def test_bvh_export_over_its_own_motion_is_refused(doasido, tmp_path):
 )
 def test_numbers_out_of_range_are_one_line_errors(doasido, tmp_path, args, message):
     """Regression for #12.6: --fps 0 kept the file's rate, --fps 100000 took 3 GB, --samples 0 rendered."""
-    r = run(*args, cwd=tmp_path)
+    r = run_batch(*args, cwd=tmp_path)
     assert r.returncode == 2
     assert message in one_error_line(r)
     assert list(tmp_path.iterdir()) == []
@@ -205,7 +176,7 @@ def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_ro
     from doasido.doasido_addon import target
     from doasido.solvers.errors import ModelFileError
 
-    video = _clip(tmp_path / "person.avi")
+    video = write_grey_clip(tmp_path / "person.avi")
     garbage = tmp_path / "face.onnx"
     garbage.write_bytes(b"\x00 not a model \xff" * 64)
     footage = _cache_root / "doasido" / "footage"
@@ -246,9 +217,8 @@ def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido)
 # ----------------------------------------------------------------------- 10. an unreachable contact warns
 def test_an_unreachable_contact_is_a_warning_naming_it(doasido, capfd):
     from doasido.doasido_addon import retarget
-    from test_retarget_in_blender import _bodies
 
-    _src, tgt = _bodies(doasido)
+    _src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
     assert bpy.ops.doasido.detect_contacts() == {"FINISHED"}  # the feet stay on the floor
     far = retarget.add_contact(scene, tgt, "left_hand", 10, 14, (0.3, 0.0, 3.0))  # 3 m up
@@ -267,7 +237,7 @@ def _start(args, cache):
 
     proc = subprocess.Popen(
         [sys.executable, str(BATCH), *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True, env=_env(cache),
+        text=True, env=batch_env(cache),
     )  # fmt: skip
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
@@ -325,7 +295,7 @@ def test_ctrl_c_in_the_render_stops_within_a_frame_and_a_rerun_resumes(doasido, 
     assert at_signal <= done <= at_signal + 1 and done < 24  # stopped within a frame
     assert not out.exists() or not any(out.iterdir())  # no video, no report
     # Run again: the frames already rendered come from the cache.
-    r = run(*args, cache=_cache_root)
+    r = run_batch(*args, cache=_cache_root)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout[r.stdout.index("{") :])
     assert report["render"]["frames_from_cache"] >= done and report["frames"] == 24
@@ -363,7 +333,7 @@ def test_a_pin_on_nobody_says_so_and_a_pin_outside_the_video_is_refused(
             pass
     with pytest.raises(SolverInputError, match="2 person pins for 1 videos"):
         target.BuildTargetJob([clip], pins=[None, None])
-    r = run("transfer", "--source", source, "--target", clip, "--person", "900,100@2", "--out",
+    r = run_batch("transfer", "--source", source, "--target", clip, "--person", "900,100@2", "--out",
             tmp_path / "o.mp4", "--report", tmp_path / "r.json", cache=_cache_root)  # fmt: skip
     assert r.returncode == 2
     assert "the pinned point 900,100 in frame 2 lies outside the 320x240 video" in one_error_line(r)

@@ -6,6 +6,7 @@ clip renderer, tiny and once per session. Caches go to the session's temporary X
 (conftest.py), never the user's.
 """
 
+import itertools
 import json
 import os
 import subprocess
@@ -17,9 +18,12 @@ import pytest
 from conftest import CLIP_SIZE as SIZE  # the session clips (conftest.py's ``clips`` fixture)
 from conftest import SOURCE_FRAMES
 
+from tests.helpers.batch import batch_env, one_error_line, run_batch
+from tests.helpers.clips import read_frames, write_grey_clip
+from tests.helpers.images import reference_luma_ssim
+from tests.helpers.ui import Recorder, fake_panel
+
 bpy = pytest.importorskip("bpy")
-ROOT = Path(__file__).resolve().parents[2]
-BATCH = ROOT / "doasido_addon" / "batch.py"
 
 OUT_FRAMES, OUT_HEIGHT = 6, 120
 #: report.json keys every transfer writes (the contract of issue #6 §3).
@@ -55,20 +59,6 @@ def _check_limb_agreement(report, n_frames):
         assert la["visible_median_deg"] is not None or la["occluded_median_deg"] is not None, la
 
 
-def _decode(mp4):
-    import cv2
-
-    cap = cv2.VideoCapture(str(mp4))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
-    cap.release()
-    return frames
-
-
 @pytest.mark.slow
 def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cache_root):
     from doasido.doasido_addon import transfer as tf
@@ -81,7 +71,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     job = tf.TransferJob(source, [target], _settings(tf), outputs)
     report = job.run_blocking(bpy.context)
 
-    frames = _decode(out / "x.mp4")
+    frames = read_frames(out / "x.mp4")
     w, h = report["resolution"]
     assert (w, h) == (160, OUT_HEIGHT)  # 4:3 source, even sizes
     assert len(frames) == OUT_FRAMES == report["frames"]
@@ -92,8 +82,18 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert [k for k in REPORT_KEYS if k not in on_disk] == []
     assert set(on_disk["timings_s"]) == {*tf.STAGES, "total"}
     assert all(v >= 0 for v in on_disk["timings_s"].values())
-    assert 0.0 < on_disk["ssim_consecutive_min"] <= on_disk["ssim_consecutive_mean"] <= 1.0
-    assert 0.0 <= on_disk["missed_detection_rate"] <= 1.0
+    # Known answers: the SSIM is the rendered frames' (the reference SSIM of consecutive frames' luma), below
+    # 1 as the body moves; the missed-detection rate is the mean missing keypoints over BlazePose's 33.
+    import cv2
+
+    pngs = [cv2.imread(str(p)) for p in job.state.frame_pngs]
+    assert len(pngs) == OUT_FRAMES and pngs[0].shape == (h, w, 3)
+    ref = [reference_luma_ssim(a, b) for a, b in itertools.pairwise(pngs)]
+    assert on_disk["ssim_consecutive_mean"] == pytest.approx(np.mean(ref), abs=2e-5)
+    assert on_disk["ssim_consecutive_min"] == pytest.approx(min(ref), abs=2e-5) and min(ref) < 1.0
+    missing = on_disk["mean_missing_keypoints"]
+    assert on_disk["missed_detection_rate"] == pytest.approx(missing / 33, abs=3e-5)
+    assert 33 * on_disk["frames_without_person"] <= missing * OUT_FRAMES + 0.01  # a frame without: 33 missing
     _check_limb_agreement(on_disk, OUT_FRAMES)
     assert on_disk["lpips"] == LPIPS_UNAVAILABLE
     assert isinstance(on_disk["constraint_residuals"], list)
@@ -120,7 +120,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert report2["render"]["frames_from_cache"] == report2["frames"] == OUT_FRAMES
     assert report2["render"]["frames_rendered"] == 0
     assert (out / "x.mp4").stat().st_mtime_ns != stamp
-    assert len(_decode(out / "x.mp4")) == OUT_FRAMES
+    assert len(read_frames(out / "x.mp4")) == OUT_FRAMES
     rows = tf.stage_rows(again)
     assert [r[0] for r in rows] == [tf.STAGE_LABELS[n] for n in tf.STAGES]
 
@@ -184,8 +184,7 @@ def _check_self_contained(blend, source, moved):
     for p in blend.parent.iterdir():
         if p.name.startswith(blend.stem):
             (shutil.copytree if p.is_dir() else shutil.copy2)(p, moved / p.name)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["XDG_CACHE_HOME"] = str(moved / "no cache")
+    env = batch_env(moved / "no cache")
     r = subprocess.run([sys.executable, "-c", _LIST_FILES, str(moved / blend.name)], capture_output=True,
                        text=True, timeout=300, env=env)  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -201,20 +200,10 @@ def _check_self_contained(blend, source, moved):
 
 
 # ----------------------------------------------------------------------------------------- bad input
-def _tiny_clip(path, n=4, size=(64, 48)):
-    import cv2
-
-    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, size)
-    for i in range(n):
-        out.write(np.full((size[1], size[0], 3), 40 * i, np.uint8))
-    out.release()
-    return path
-
-
 @pytest.fixture()
 def two_clips(tmp_path):
     """Two tiny, different grey clips (only their existence matters before any work)."""
-    return _tiny_clip(tmp_path / "source.avi"), _tiny_clip(tmp_path / "target.avi", n=5)
+    return write_grey_clip(tmp_path / "source.avi"), write_grey_clip(tmp_path / "target.avi", n=5)
 
 
 def test_an_existing_output_is_refused_before_any_work(doasido, two_clips, tmp_path):
@@ -307,16 +296,11 @@ def test_cli_refuses_an_existing_output_without_overwrite(doasido, two_clips, tm
     source, target = two_clips
     mp4 = tmp_path / "result.mp4"
     mp4.write_bytes(b"keep me")
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    r = subprocess.run(
-        [sys.executable, str(BATCH), "transfer", "--source", str(source), "--target", str(target),
-         "--out", str(mp4), "--report", str(tmp_path / "r.json")],
-        capture_output=True, text=True, timeout=300, env=env,
-    )  # fmt: skip
+    r = run_batch(
+        "transfer", "--source", source, "--target", target, "--out", mp4, "--report", tmp_path / "r.json"
+    )
     assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("doasido: error: "), r.stderr
-    assert "--overwrite" in lines[0]
+    assert "--overwrite" in one_error_line(r)
     assert mp4.read_bytes() == b"keep me" and not (tmp_path / "r.json").exists()
 
 
@@ -370,13 +354,16 @@ def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
     assert all(r.state in ("done", "cached", "skipped") and r.label and r.summary for r in rows.values())
     res = d.transfer_result
     assert res.frames == OUT_FRAMES and res.s_per_frame > 0
-    assert 0 < res.ssim_min <= res.ssim_mean <= 1 and 0 <= res.missed_rate <= 1 and res.foot_skate_mm >= 0
-    assert len(_decode(out)) == OUT_FRAMES
+    assert len(read_frames(out)) == OUT_FRAMES
     report = Path(d.transfer_report)
-    assert (
-        report == out.with_name("result_report.json")
-        and json.loads(report.read_text())["frames"] == OUT_FRAMES
-    )
+    on_disk = json.loads(report.read_text())
+    assert report == out.with_name("result_report.json") and on_disk["frames"] == OUT_FRAMES
+    # The panel's numbers are the report's (single-precision properties).
+    for prop, key in (("ssim_mean", "ssim_consecutive_mean"), ("ssim_min", "ssim_consecutive_min"),
+                      ("missed_rate", "missed_detection_rate"), ("foot_skate_mm", "foot_skate_mm_per_frame"),
+                      ("s_per_frame", "render_s_per_frame")):  # fmt: skip
+        assert getattr(res, prop) == pytest.approx(on_disk[key], rel=1e-6, abs=1e-7), prop
+    assert 0 < res.ssim_min <= res.ssim_mean < 1  # the body moves: no two frames are the same
     assert res.summary.startswith(f"Transfer: {OUT_FRAMES} frames") and "wrote" in res.summary
 
     # Run All again, with a body left over from the Body panel at the origin: only the Target renders
@@ -400,38 +387,13 @@ def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
     assert tgt is not None and body.body_of(tgt) is tgt
 
 
-class _Layout:
-    """Stands in for bpy.types.UILayout: records labels, checks props and operator ids."""
-
-    def __init__(self, log):
-        self.log, self.enabled = log, True
-
-    def column(self, **_kw):
-        return self
-
-    row = box = column
-
-    def label(self, *, text="", icon="NONE"):
-        self.log.append(("label", text, icon))
-
-    def prop(self, data, name, **_kw):
-        assert name in data.bl_rna.properties, name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **_kw):
-        mod, op = idname.split(".")
-        assert hasattr(getattr(bpy.ops, mod), op), idname
-        self.log.append(("operator", idname))
-
-
 def _draw_transfer_panel(doasido):
-    from types import SimpleNamespace
 
     from doasido.doasido_addon import panels
     from doasido.doasido_addon import transfer as tf
 
     log: list = []
-    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    panels.DOASIDO_PT_transfer.draw(fake_panel(log), bpy.context)
     texts = [e[1] for e in log if e[0] == "label"]
     for name in tf.STAGES:
         assert tf.STAGE_LABELS[name] in texts
@@ -443,8 +405,6 @@ def _draw_transfer_panel(doasido):
 
 def test_transfer_panel_shows_the_limb_agreement(doasido):
     """#13.1: the report's limb agreement reaches the panel (no transfer run: a report is given)."""
-    from types import SimpleNamespace
-
     from doasido.doasido_addon import panels
     from doasido.doasido_addon import transfer as tf
 
@@ -457,7 +417,7 @@ def test_transfer_panel_shows_the_limb_agreement(doasido):
     assert res.limb_over_45_rate == pytest.approx(0.125) and res.limb_frames == 40
     res.summary = "Transfer: 40 frames"
     log: list = []
-    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    panels.DOASIDO_PT_transfer.draw(fake_panel(log), bpy.context)
     texts = [e[1] for e in log if e[0] == "label"]
     assert "Limb angle off: 8.3° visible, – occluded" in texts
     assert "Frames with a limb > 45° off: 12.5% of 40" in texts
@@ -466,26 +426,17 @@ def test_transfer_panel_shows_the_limb_agreement(doasido):
 
 
 def test_transfer_panel_draws_before_any_run(doasido):
-    from types import SimpleNamespace
 
     from doasido.doasido_addon import panels
 
     log: list = []
-    panels.DOASIDO_PT_transfer.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+    panels.DOASIDO_PT_transfer.draw(fake_panel(log), bpy.context)
     assert ("operator", "doasido.run_all") in log and ("prop", "transfer_output") in log
     icons = [e[2] for e in log if e[0] == "label" and e[2] != "NONE"]
     assert icons and set(icons) == {"RADIOBUT_OFF"}  # every stage pending
 
 
 # ------------------------------------------------------------------------- the modal (UI) path, faked
-class _Recorder:
-    def __init__(self):
-        self.calls = []
-
-    def __getattr__(self, name):
-        return lambda *args, **kw: self.calls.append((name, *args))
-
-
 def _modal_op(doasido, two_clips, n_steps):
     """An object with Run All's modal methods around a real (unstarted) job and a fake step generator."""
     import time
@@ -518,7 +469,7 @@ def _modal_op(doasido, two_clips, n_steps):
     op.job, op.steps, op.t0, op.replaced, op.timer = job, steps(), time.perf_counter(), True, "timer"
     op.reports = []
     op.report = lambda kind, msg: op.reports.append((set(kind).pop(), msg))
-    wm, ws = _Recorder(), _Recorder()
+    wm, ws = Recorder(), Recorder()
     ctx = SimpleNamespace(scene=bpy.context.scene, window_manager=wm, workspace=ws, screen=None)
     run_all._ACTIVE.append(op)
     return op, ctx, cleaned

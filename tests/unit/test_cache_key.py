@@ -77,16 +77,25 @@ def _write(root, rel, text):
     p.write_text(text)
 
 
+def _write_package(root, modules):
+    """A package at ``root``: its ``__init__.py``, ``glue/__init__.py`` and ``modules`` (path: text)."""
+    for rel, text in {"__init__.py": "", "glue/__init__.py": "", **modules}.items():
+        _write(root, rel, text)
+
+
 def test_code_digest_follows_imports_lazy_and_nested(tmp_path):
     """A module imported inside a function two packages away still changes the key."""
-    _write(tmp_path, "__init__.py", "")
-    _write(tmp_path, "glue/__init__.py", "")
-    _write(tmp_path, "glue/job.py", "from . import helper\n\ndef run():\n    from ..core.fit import fit\n")
-    _write(tmp_path, "glue/helper.py", "X = 1\n")
-    _write(tmp_path, "core/__init__.py", "")
-    _write(tmp_path, "core/fit.py", "from .landmarks import names\n")
-    _write(tmp_path, "core/landmarks.py", "names = ['a']\n")
-    _write(tmp_path, "core/unused.py", "Y = 2\n")
+    _write_package(
+        tmp_path,
+        {
+            "glue/job.py": "from . import helper\n\ndef run():\n    from ..core.fit import fit\n",
+            "glue/helper.py": "X = 1\n",
+            "core/__init__.py": "",
+            "core/fit.py": "from .landmarks import names\n",
+            "core/landmarks.py": "names = ['a']\n",
+            "core/unused.py": "Y = 2\n",
+        },
+    )
     closure = module_closure(["glue/job.py"], root=tmp_path)
     assert closure == (
         "core/fit.py",
@@ -137,19 +146,22 @@ def test_a_change_in_a_deep_solver_changes_the_estimate_digest(tmp_path):
 
 def test_a_solver_subpackage_counts_as_a_whole(tmp_path):
     """Issue #14: one module of ``solvers/<pkg>/`` imported brings every module of that subpackage in."""
-    _write(tmp_path, "__init__.py", "")
-    _write(tmp_path, "glue/__init__.py", "")
-    _write(tmp_path, "glue/job.py", "def run():\n    from ..solvers.body.fit import fit\n")
-    _write(tmp_path, "solvers/__init__.py", "")
-    _write(tmp_path, "solvers/errors.py", "class E(Exception): ...\n")
-    _write(tmp_path, "solvers/body/__init__.py", "")
-    _write(tmp_path, "solvers/body/fit.py", "X = 1\n")
-    _write(tmp_path, "solvers/body/unimported.py", "from ..io.video import read\n")
-    _write(tmp_path, "solvers/body/deep/more.py", "Z = 1\n")
-    _write(tmp_path, "solvers/io/__init__.py", "")
-    _write(tmp_path, "solvers/io/video.py", "read = None\n")
-    _write(tmp_path, "solvers/io/unused.py", "W = 1\n")
-    _write(tmp_path, "solvers/plate/build.py", "V = 1\n")
+    _write_package(
+        tmp_path,
+        {
+            "glue/job.py": "def run():\n    from ..solvers.body.fit import fit\n",
+            "solvers/__init__.py": "",
+            "solvers/errors.py": "class E(Exception): ...\n",
+            "solvers/body/__init__.py": "",
+            "solvers/body/fit.py": "X = 1\n",
+            "solvers/body/unimported.py": "from ..io.video import read\n",
+            "solvers/body/deep/more.py": "Z = 1\n",
+            "solvers/io/__init__.py": "",
+            "solvers/io/video.py": "read = None\n",
+            "solvers/io/unused.py": "W = 1\n",
+            "solvers/plate/build.py": "V = 1\n",
+        },
+    )
     closure = module_closure(["glue/job.py"], root=tmp_path)
     assert closure == (
         "glue/job.py",

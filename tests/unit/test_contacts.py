@@ -12,7 +12,9 @@ import pytest
 
 from solvers.body.skeleton import joint_index
 from solvers.errors import SolverInputError
+from solvers.io import opensim
 from solvers.retarget import contacts as ct
+from solvers.retarget import support
 
 REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "contact" / "opensim_gait2354"
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "bench_contacts.py"
@@ -188,7 +190,9 @@ def test_auto_mode_plants_feet_and_fixes_the_still_hand():
     assert_intervals_close(fixed[joint_index("right_hand")], [(40, 69)], tol=2)
     for c in contacts:
         assert c.position.shape == (3,) and not c.position.flags.writeable
-        assert 0.0 < c.weight <= 1.0 and c.n_frames == c.end - c.start + 1
+        # Known answer: the feet stand still and the hand is held through every frame of their contacts,
+        # so each frame meets the start conditions itself (none is held by hysteresis): weight 1.
+        assert c.weight == 1.0 and c.n_frames == c.end - c.start + 1
         assert c.position == pytest.approx(joints[c.start : c.end + 1, c.joint].mean(axis=0))
     mask = ct.contact_mask(contacts, joints.shape[0])
     assert mask.shape == (joints.shape[0], 24) and mask[50, joint_index("right_hand")]
@@ -316,7 +320,7 @@ def test_read_trc_tiny_file(tmp_path):
     xyz = np.arange(18, dtype=float).reshape(3, 2, 3) * 100.0
     xyz[1, 1] = np.nan  # marker B missing in frame 2
     p = write_trc(tmp_path / "tiny.trc", ["A", "B"], xyz, 100.0)
-    tr = ct.read_trc(p)
+    tr = opensim.read_trc(p)
     assert tr.names == ("A", "B") and tr.fps == 100.0
     assert tr.positions_m.shape == (3, 2, 3)
     assert tr.positions_m[2, 0] == pytest.approx(xyz[2, 0] / 1000)
@@ -325,7 +329,7 @@ def test_read_trc_tiny_file(tmp_path):
     assert tr.marker_index("b") == 1
     with pytest.raises(SolverInputError, match="available: A, B"):
         tr.marker_index("C")
-    in_m = ct.read_trc(
+    in_m = opensim.read_trc(
         write_trc(tmp_path / "m.trc", ["A", "B"], xyz / 1000, 100.0, units="m", blank_line=False)
     )
     assert np.allclose(in_m.positions_m, tr.positions_m, equal_nan=True)
@@ -333,7 +337,7 @@ def test_read_trc_tiny_file(tmp_path):
 
 def test_read_mot_tiny_file(tmp_path):
     data = np.array([[0.0, 1.0, 2.0], [0.1, 3.0, 4.0]])
-    table = ct.read_mot(write_mot(tmp_path / "f.mot", ["time", "fy", "1_fy"], data))
+    table = opensim.read_mot(write_mot(tmp_path / "f.mot", ["time", "fy", "1_fy"], data))
     assert table.columns == ("time", "fy", "1_fy") and table.header["inDegrees"] == "yes"
     assert np.array_equal(table.data, data)
     assert np.array_equal(table.column("1_FY"), [2.0, 4.0])
@@ -360,16 +364,16 @@ TRC_HEAD = "PathFileType\t4\nDataRate\tNumMarkers\tUnits\n60\t{n}\t{units}\nFram
 def test_readers_reject_bad_files(tmp_path, name, text, message):
     p = tmp_path / name
     p.write_text(text)
-    reader = ct.read_mot if name.endswith(".mot") else ct.read_trc
+    reader = opensim.read_mot if name.endswith(".mot") else opensim.read_trc
     with pytest.raises(SolverInputError, match=message):
         reader(p)
 
 
 def test_readers_reject_missing_files(tmp_path):
     with pytest.raises(SolverInputError, match="does not exist"):
-        ct.read_trc(tmp_path / "none.trc")
+        opensim.read_trc(tmp_path / "none.trc")
     with pytest.raises(SolverInputError, match="does not exist"):
-        ct.read_mot(tmp_path / "none.mot")
+        opensim.read_mot(tmp_path / "none.mot")
 
 
 # --------------------------------------------------------------------------------------- bad input
@@ -430,9 +434,14 @@ def test_bench_on_synthetic_files_and_no_overwrite(tmp_path, capsys):
     args = ["--trc", str(trc), "--grf", str(mot), "--out", str(out)]
     assert bench.main(args) == 0
     report = json.loads((out / "report.json").read_text())
-    assert report["f1"] >= 0.95 and report["frames"] == 240 and report["fps"] == 60.0
+    assert report["frames"] == 240 and report["fps"] == 60.0 and report["duration_s"] == round(239 / 60, 4)
     assert report["ground_velocity_mps"][0] == pytest.approx(-1.0, abs=0.05)
-    assert {"precision", "recall", "per_foot", "thresholds", "timings"} <= report.keys()
+    # Known answer: the synthetic stances start and end sharply (gait()), and the force plate says exactly
+    # when: every contact is found, none extra, each boundary to the frame.
+    assert report["f1"] == report["precision"] == report["recall"] == report["f1_exact"] == 1.0
+    assert report["boundary_error_ms_max_abs"] == 0.0
+    assert set(report["per_foot"]) == {"right", "left"}
+    assert {"thresholds", "timings"} <= report.keys()
     before = (out / "report.json").read_text()
     capsys.readouterr()
     assert bench.main(args) == 2
@@ -453,10 +462,10 @@ def test_bench_on_synthetic_files_and_no_overwrite(tmp_path, capsys):
 
 @pytest.mark.skipif(not REAL.is_dir(), reason=f"real OpenSim gait2354 data not found at {REAL}")
 def test_real_opensim_walk_files_and_force_plate_f1():
-    tr = ct.read_trc(REAL / "subject01_walk1.trc")
+    tr = opensim.read_trc(REAL / "subject01_walk1.trc")
     assert len(tr.names) == 41 and tr.positions_m.shape == (151, 41, 3) and tr.fps == 60.0
     assert tr.positions_m[:, tr.marker_index("Top.Head"), 1].mean() == pytest.approx(1.77, abs=0.05)  # Y up
-    grf = ct.read_mot(REAL / "subject01_walk1_grf.mot")
+    grf = opensim.read_mot(REAL / "subject01_walk1_grf.mot")
     assert grf.data.shape == (1501, 19) and grf.columns[0] == "time"
     truth = np.stack(
         [
@@ -489,7 +498,7 @@ def box_then_ground(n=200, fps=FPS, top=1.2, noise=0.01, seed=0):
 
 
 def test_support_levels_find_the_box_and_the_ground():
-    lv = ct.support_levels(box_then_ground(), FPS, up="z")
+    lv = support.support_levels(box_then_ground(), FPS, up="z")
     np.testing.assert_allclose([x.height for x in lv], [0.0, 1.2], atol=0.025)  # ground: 5th percentile
     ground, box = lv
     assert ground.frames[130:].all() and not ground.frames[:90].any()
@@ -501,12 +510,12 @@ def test_support_levels_find_the_box_and_the_ground():
 def test_support_levels_subtract_the_sole_offsets_and_merge_one_floor():
     p = box_then_ground(top=0.1)  # a 10 cm step is the same floor within split_m
     p[:, :, 2] += 0.08
-    lv = ct.support_levels(p, FPS, up="z", sole_offsets=[0.08, 0.08])
+    lv = support.support_levels(p, FPS, up="z", sole_offsets=[0.08, 0.08])
     assert len(lv) == 1 and abs(lv[0].height - 0.05) < 0.06 and lv[0].frames.all()
 
 
 def test_support_levels_reject_bad_input():
     with pytest.raises(SolverInputError):
-        ct.support_levels(np.zeros((10, 2, 3)), FPS, sole_offsets=[0.0])
+        support.support_levels(np.zeros((10, 2, 3)), FPS, sole_offsets=[0.0])
     with pytest.raises(SolverInputError):
-        ct.support_levels(np.zeros((10, 2, 3)), FPS, split_m=0.0)
+        support.support_levels(np.zeros((10, 2, 3)), FPS, split_m=0.0)

@@ -12,13 +12,7 @@ from solvers.body.kinematic_jacobian import (
 )
 from solvers.body.kinematics import forward_kinematics, rotvec_to_matrix
 from solvers.body.skeleton import PARENTS, joint_index
-
-
-def _skeleton(rng):
-    rest = np.zeros((24, 3))
-    for j in range(1, 24):
-        rest[j] = rest[PARENTS[j]] + rng.normal(0.0, 0.15, 3)
-    return rest
+from tests.helpers.rigs import random_skeleton
 
 
 def _flat(pose, trans):
@@ -32,7 +26,7 @@ def _unflat(x):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_point_jacobian_matches_finite_differences(seed):
     rng = np.random.default_rng(seed)
-    rest = _skeleton(rng)
+    rest = random_skeleton(rng)
     pose = rng.normal(0.0, 0.8, (1, 24, 3))
     pose[0, 5] = 1e-7  # a joint at (almost) zero rotation exercises the series branch
     trans = rng.normal(0.0, 1.0, (1, 3))
@@ -60,7 +54,7 @@ def test_point_jacobian_matches_finite_differences(seed):
 
 def test_orientation_jacobian_matches_finite_differences():
     rng = np.random.default_rng(5)
-    rest = _skeleton(rng)
+    rest = random_skeleton(rng)
     pose = rng.normal(0.0, 0.8, (1, 24, 3))
     trans = np.zeros((1, 3))
     joint = joint_index("right_hand")

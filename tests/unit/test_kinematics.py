@@ -14,13 +14,7 @@ from solvers.body.kinematics import (
 )
 from solvers.body.skeleton import JOINT_NAMES, PARENTS, check_parents, joint_index
 from solvers.errors import SolverInputError
-
-
-def _skeleton(rng):
-    rest = np.zeros((24, 3))
-    for j in range(1, 24):
-        rest[j] = rest[PARENTS[j]] + rng.normal(0.0, 0.15, 3)
-    return rest
+from tests.helpers.rigs import random_skeleton
 
 
 def _mesh(rng, rest, n=400):
@@ -32,9 +26,18 @@ def _mesh(rng, rest, n=400):
     return verts, idx, w / w.sum(axis=1, keepdims=True)
 
 
+def _random_fk(seed, n, pose_sd, trans_sd):
+    """A random skeleton, ``n`` frames of random pose and root translation, and their FK."""
+    rng = np.random.default_rng(seed)
+    rest = random_skeleton(rng)
+    pose = rng.normal(0.0, pose_sd, (n, 24, 3))
+    trans = rng.normal(0.0, trans_sd, (n, 3))
+    return rest, pose, trans, forward_kinematics(PARENTS, rest, pose, trans)
+
+
 def test_rest_pose_is_exact():
     rng = np.random.default_rng(0)
-    rest = _skeleton(rng)
+    rest = random_skeleton(rng)
     verts, idx, w = _mesh(rng, rest)
     fk = forward_kinematics(PARENTS, rest, np.zeros((3, 24, 3)), np.zeros((3, 3)))
     assert np.array_equal(fk.joints, np.broadcast_to(rest, (3, 24, 3)))
@@ -44,11 +47,7 @@ def test_rest_pose_is_exact():
 
 
 def test_random_pose_keeps_bone_lengths_and_translation():
-    rng = np.random.default_rng(1)
-    rest = _skeleton(rng)
-    pose = rng.normal(0.0, 1.0, (50, 24, 3))
-    trans = rng.normal(0.0, 2.0, (50, 3))
-    fk = forward_kinematics(PARENTS, rest, pose, trans)
+    rest, _, trans, fk = _random_fk(1, 50, 1.0, 2.0)
     child = np.arange(1, 24)
     rest_len = np.linalg.norm(rest[child] - rest[PARENTS[child]], axis=-1)
     posed_len = np.linalg.norm(fk.joints[:, child] - fk.joints[:, PARENTS[child]], axis=-1)
@@ -60,11 +59,7 @@ def test_random_pose_keeps_bone_lengths_and_translation():
 
 
 def test_fk_matches_per_frame_chain_of_4x4_matrices():
-    rng = np.random.default_rng(2)
-    rest = _skeleton(rng)
-    pose = rng.normal(0.0, 0.8, (4, 24, 3))
-    trans = rng.normal(0.0, 1.0, (4, 3))
-    fk = forward_kinematics(PARENTS, rest, pose, trans)
+    rest, pose, trans, fk = _random_fk(2, 4, 0.8, 1.0)
     for f in range(4):
         g = [None] * 24
         for j in range(24):
@@ -78,7 +73,7 @@ def test_fk_matches_per_frame_chain_of_4x4_matrices():
 def test_single_joint_rotation_matches_analytic_rotation():
     """Rotating only the left knee moves every vertex skinned to the shin/foot rigidly about the knee."""
     rng = np.random.default_rng(3)
-    rest = _skeleton(rng)
+    rest = random_skeleton(rng)
     knee = joint_index("left_knee")
     below = [knee, joint_index("left_ankle"), joint_index("left_foot")]
     n = 300
@@ -107,7 +102,7 @@ def test_single_joint_rotation_matches_analytic_rotation():
 @pytest.mark.parametrize("chunk", [1, 7, 64])
 def test_skinning_chunks_agree(chunk):
     rng = np.random.default_rng(4)
-    rest = _skeleton(rng)
+    rest = random_skeleton(rng)
     verts, idx, w = _mesh(rng, rest, 50)
     fk = forward_kinematics(PARENTS, rest, rng.normal(0, 1, (20, 24, 3)), rng.normal(0, 1, (20, 3)))
     w_mat = skinning_matrix(idx, w, 24)

@@ -11,6 +11,7 @@ from solvers.target import multiview as mv
 from solvers.target.data import TargetSettings, TargetView
 from solvers.target.label_swaps import FIRST_LOWER_LANDMARK, MIRROR_LANDMARKS, LabelSwaps
 from solvers.target.prepare import fix_label_swaps
+from tests.helpers.rigs import camera_rig
 
 LOWER = np.arange(33) >= FIRST_LOWER_LANDMARK
 
@@ -55,28 +56,6 @@ BODY_M = np.array(
 
 #: Body space (x left, y up, z forward) -> the rig's world (Z up).
 R_WORLD_FROM_BODY = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-
-
-def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """R_cam_from_world (OpenCV: z forward, y down) for a camera at centre looking at target, world Z up."""
-    z = target - centre
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z])
-
-
-def _rig(n: int) -> tuple[mv.CameraCalibration, ...]:
-    """Cameras (n) round the origin, 3.5 m away, world millimetres, with lens distortion."""
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n + 0.3
-        c = np.array([3500.0 * np.cos(a), 3500.0 * np.sin(a), 1700.0 + 100 * i])
-        r = _look_at(c, np.array([0.0, 0.0, 900.0]))
-        k = np.array([[1680.0 + 5 * i, 0.0, 540.0 - i], [0.0, 1680.0, 960.0 + i], [0.0, 0.0, 1.0]])
-        dist = np.array([-0.04, 0.12, 6e-4, 7e-4, 0.0])
-        cams.append(mv.CameraCalibration(f"cam{i + 1:02d}", (1088, 1920), k, dist, r, -r @ c))
-    return tuple(cams)
 
 
 def _motion(n_frames: int, seed: int = 0) -> np.ndarray:
@@ -128,7 +107,7 @@ def _resolve(cams, kp, vis, valid=None, **kw) -> la.LabelAgreement:
 @pytest.mark.parametrize("n_views", [3, 4])
 def test_agreement_finds_the_swapped_cells(n_views: int) -> None:
     n_f = 40
-    cams = _rig(n_views)
+    cams = camera_rig(n_views, height_mm=1700.0)
     kp, vis = _observe(cams, _motion(n_f))
     truth_u = [np.zeros(n_f, dtype=bool) for _ in cams]
     truth_l = [np.zeros(n_f, dtype=bool) for _ in cams]
@@ -149,7 +128,7 @@ def test_agreement_finds_the_swapped_cells(n_views: int) -> None:
 
 
 def test_agreement_without_swaps_finds_none() -> None:
-    cams = _rig(4)
+    cams = camera_rig(4, height_mm=1700.0)
     kp, vis = _observe(cams, _motion(30, seed=3), seed=4)
     res = _resolve(cams, kp, vis)
     assert res.n_swapped == (0, 0, 0, 0)
@@ -160,7 +139,7 @@ def test_agreement_without_swaps_finds_none() -> None:
 
 def test_agreement_two_views() -> None:
     n_f = 30
-    cams = _rig(4)[:2]
+    cams = camera_rig(4, height_mm=1700.0)[:2]
     kp, vis = _observe(cams, _motion(n_f, seed=5), seed=6)
     truth_u = [np.zeros(n_f, dtype=bool), _cells(n_f, range(8, 13))]
     truth_l = [_cells(n_f, [20]), _cells(n_f, range(8, 13))]  # view 0: legs only
@@ -178,7 +157,7 @@ def test_agreement_two_views() -> None:
 def test_agreement_common_frames_and_lost_frames() -> None:
     """Views of different lengths use their common frames; a lost frame is never judged."""
     n_f = 30
-    cams = _rig(3)
+    cams = camera_rig(3, height_mm=1700.0)
     kp, vis = _observe(cams, _motion(n_f, seed=7), seed=8)
     swap = _cells(n_f, [12, 26])
     kp[1], vis[1] = _swap(kp[1], vis[1], swap, swap)
@@ -196,7 +175,7 @@ def test_agreement_common_frames_and_lost_frames() -> None:
 
 
 def test_agreement_bad_input() -> None:
-    cams = _rig(2)
+    cams = camera_rig(2, height_mm=1700.0)
     kp, vis = _observe(cams, _motion(4))
     with pytest.raises(SolverInputError, match="2 to"):
         _resolve(cams[:1], kp[:1], vis[:1])
@@ -233,7 +212,7 @@ def _target_views(
 def test_fix_label_swaps_uses_the_calibrated_views() -> None:
     """Regression for #5: one view's labels swapped in most frames, which one view alone cannot tell."""
     n_f = 30
-    cams = _rig(4)
+    cams = camera_rig(4, height_mm=1700.0)
     truth_kp, vis = _observe(cams, _motion(n_f, seed=9), seed=10)
     swap = _cells(n_f, [*range(4, 20), *range(21, 26, 2)])
     legs = _cells(n_f, [25])

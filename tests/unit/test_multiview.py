@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from solvers.errors import ModelFileError, SolverInputError
 from solvers.target import multiview as mv
+from tests.helpers.rigs import camera_rig
 
 SHARED_CALIB = (
     Path(__file__).resolve().parents[3]
@@ -19,28 +20,6 @@ SHARED_CALIB = (
     / "pose2sim_single_person"
     / "Calib.qca.txt"
 )
-
-
-def _look_at(centre: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """R_cam_from_world (OpenCV: z forward, y down) for a camera at centre looking at target, world Z up."""
-    z = target - centre
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z])
-
-
-def _rig(n: int = 4, radius_mm: float = 3500.0) -> tuple[mv.CameraCalibration, ...]:
-    cams = []
-    for i in range(n):
-        a = 2 * np.pi * i / n + 0.3
-        c = np.array([radius_mm * np.cos(a), radius_mm * np.sin(a), 1800.0 + 100 * i])
-        r = _look_at(c, np.array([0.0, 0.0, 900.0]))
-        k = np.array([[1680.0 + 5 * i, 0.0, 540.0 - i], [0.0, 1680.0, 960.0 + i], [0.0, 0.0, 1.0]])
-        dist = np.array([-0.04, 0.12, 6e-4, 7e-4, 0.0])
-        cams.append(mv.CameraCalibration(f"cam{i + 1:02d}", (1088, 1920), k, dist, r, -r @ c))
-    return tuple(cams)
 
 
 def _qca_xml(cams: tuple[mv.CameraCalibration, ...]) -> str:
@@ -74,7 +53,7 @@ def _qca_xml(cams: tuple[mv.CameraCalibration, ...]) -> str:
 
 
 def test_parse_qca_known_answer(tmp_path: Path) -> None:
-    cams = _rig()
+    cams = camera_rig()
     path = tmp_path / "Calib.qca.txt"
     path.write_text(_qca_xml(cams), encoding="ascii")
     for source in (path, path.read_text()):
@@ -99,13 +78,13 @@ def test_parse_qca_errors(tmp_path: Path) -> None:
         mv.parse_qca("<calibration><cameras>")
     with pytest.raises(ModelFileError, match="no active"):
         mv.parse_qca("<calibration><cameras/></calibration>")
-    text = _qca_xml(_rig(1)).replace('focalLengthU="', 'focalLengthX="')
+    text = _qca_xml(camera_rig(1)).replace('focalLengthU="', 'focalLengthX="')
     with pytest.raises(ModelFileError, match="focalLengthU"):
         mv.parse_qca(text)
 
 
 def test_undistort_round_trip() -> None:
-    cam = _rig(1)[0]
+    cam = camera_rig(1)[0]
     rng = np.random.default_rng(1)
     pts = rng.uniform([-600, -600, 500], [600, 600, 1900], size=(200, 3))
     uv = mv.project_points(cam, pts)
@@ -119,7 +98,7 @@ def _observe(cams: tuple[mv.CameraCalibration, ...], pts: np.ndarray) -> np.ndar
 
 
 def test_triangulate_dlt_exact() -> None:
-    cams = _rig()
+    cams = camera_rig()
     rng = np.random.default_rng(2)
     pts = rng.uniform([-500, -500, 0], [500, 500, 1800], size=(7, 5, 3))
     uv = np.stack([mv.project_points(c, pts, with_distortion=False) for c in cams], axis=-2)
@@ -135,7 +114,7 @@ def test_triangulate_dlt_exact() -> None:
 
 
 def test_triangulate_robust_noise_and_outlier_view() -> None:
-    cams = _rig()
+    cams = camera_rig()
     rng = np.random.default_rng(3)
     pts = rng.uniform([-500, -500, 0], [500, 500, 1800], size=(20, 12, 3))
     uv = _observe(cams, pts)

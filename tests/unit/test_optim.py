@@ -32,6 +32,8 @@ def _exp_jacobian(p):
 class _Dense:
     """Dense normal equations of a small problem (cost ``0.5 |r|²``); ``flip`` reports the wrong gradient."""
 
+    cost = None
+
     def __init__(self, jac, r, flip=False, singular=False):
         self.h = jac.T @ jac
         self.gradient = (-1.0 if flip else 1.0) * (jac.T @ r)
@@ -113,6 +115,32 @@ def test_status_max_iterations_stalled_and_failed():
     failed = levenberg_marquardt(_Model(_exp_residuals, _exp_jacobian, singular=True), start, LMOptions())
     assert failed.status is SolveStatus.FAILED
     np.testing.assert_array_equal(failed.x, start)
+
+
+def test_fixed_update_rule_stalls_after_its_tries_and_converges_on_small_steps():
+    """The target fits' rule: accept whenever the cost drops, λ / 3 or × 4, a try count, a step test."""
+    start = np.array([1.0, 0.5, 0.0])
+    fixed = LMOptions(ftol=0.0, xtol=0.0, gtol=0.0, update="fixed", max_tries=6, damping="shifted")
+    stalled = levenberg_marquardt(_Model(_exp_residuals, _exp_jacobian, flip=True), start, fixed)
+    assert stalled.status is SolveStatus.STALLED
+    assert stalled.n_linearisations == 1 and stalled.n_evaluations == 1 + 6
+    failed = levenberg_marquardt(_Model(_exp_residuals, _exp_jacobian, singular=True), start, fixed)
+    assert failed.status is SolveStatus.STALLED and failed.n_evaluations == 1
+    calls = []
+
+    def small(step, x):
+        calls.append(step)
+        return bool(np.max(np.abs(step)) < 1e-9)
+
+    def noisy(p):  # a minimum of nonzero cost: the steps shrink but the cost keeps dropping
+        return _exp_residuals(p) + 0.01 * np.sin(7.0 * T)
+
+    res = levenberg_marquardt(
+        _Model(noisy, _exp_jacobian), start, fixed._replace(small_steps=2), small_step=small
+    )
+    assert res.status is SolveStatus.CONVERGED
+    np.testing.assert_allclose(res.x, TRUTH, atol=0.05)
+    assert all(np.max(np.abs(s)) < 1e-9 for s in calls[-2:]) and np.max(np.abs(calls[-3])) >= 1e-9
 
 
 @dataclass

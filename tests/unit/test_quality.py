@@ -16,12 +16,12 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from scipy import ndimage
 
 from solvers.errors import ModelFileError, SolverInputError
 from solvers.quality.frames import missed_detections, ssim_consecutive
 from solvers.quality.skate import FootSkate, foot_skate
 from solvers.source.blazepose import NUM_LANDMARKS, Detection, LandmarkResult, Roi
+from tests.helpers.images import reference_luma_ssim
 
 ROOT = Path(__file__).resolve().parents[2]
 RNG_SEED = 6
@@ -29,31 +29,6 @@ RNG_SEED = 6
 
 # --------------------------------------------------------------------------------------------------
 # SSIM
-
-
-def _reference_ssim(a_bgr: np.ndarray, b_bgr: np.ndarray) -> float:
-    """SSIM of Wang et al. 2004 on luma, written out with scipy.ndimage.
-
-    11-tap Gaussian (sigma 1.5, radius 5), window truncated at the border and renormalised, K1 = 0.01,
-    K2 = 0.03, L = 255, the map averaged over the image.
-    """
-
-    def luma(img: np.ndarray) -> np.ndarray:
-        f = img.astype(np.float64)
-        return f if f.ndim == 2 else 0.114 * f[..., 0] + 0.587 * f[..., 1] + 0.299 * f[..., 2]
-
-    def g(img: np.ndarray) -> np.ndarray:
-        return ndimage.gaussian_filter(img, 1.5, truncate=5.0 / 1.5, mode="constant", cval=0.0)
-
-    x, y = luma(a_bgr), luma(b_bgr)
-    norm = g(np.ones_like(x))
-    mx, my = g(x) / norm, g(y) / norm
-    sxx = g(x * x) / norm - mx * mx
-    syy = g(y * y) / norm - my * my
-    sxy = g(x * y) / norm - mx * my
-    c1, c2 = (0.01 * 255) ** 2, (0.03 * 255) ** 2
-    smap = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-    return float(smap.mean())
 
 
 def _textured(h: int = 48, w: int = 64, seed: int = RNG_SEED) -> np.ndarray:
@@ -81,7 +56,7 @@ def test_known_change_matches_reference() -> None:
     b[10:30, 20:50] = np.clip(b[10:30, 20:50].astype(int) + 40, 0, 255).astype(np.uint8)  # brighter patch
     b[:, :8] = 0  # a dark band at the border
     r = ssim_consecutive([a, b])
-    ref = _reference_ssim(a, b)
+    ref = reference_luma_ssim(a, b)
     assert ref < 0.95
     assert r.per_pair[0] == pytest.approx(ref, abs=1e-6)
 
@@ -91,7 +66,7 @@ def test_gray_frames_match_reference() -> None:
     a = rng.integers(0, 256, (40, 30), dtype=np.uint8)
     b = np.clip(a.astype(int) + rng.integers(-30, 30, a.shape), 0, 255).astype(np.uint8)
     r = ssim_consecutive([a, b])
-    assert r.per_pair[0] == pytest.approx(_reference_ssim(a, b), abs=1e-6)
+    assert r.per_pair[0] == pytest.approx(reference_luma_ssim(a, b), abs=1e-6)
 
 
 def test_argmin_finds_an_inserted_cut_and_streams_from_a_generator() -> None:
@@ -124,7 +99,7 @@ def test_max_side_downscales_before_comparing() -> None:
         y = 0.114 * img[..., 0] + 0.587 * img[..., 1] + 0.299 * img[..., 2]
         return np.asarray(cv2.resize(y.astype(np.float64), (64, 48), interpolation=cv2.INTER_AREA))
 
-    assert r.per_pair[0] == pytest.approx(_reference_ssim(small(a), small(b)), abs=1e-6)
+    assert r.per_pair[0] == pytest.approx(reference_luma_ssim(small(a), small(b)), abs=1e-6)
     # a max_side above the size changes nothing
     full = ssim_consecutive([a, b])
     assert ssim_consecutive([a, b], max_side=500).per_pair[0] == full.per_pair[0]

@@ -136,7 +136,18 @@ def test_render_texture_known_answer():
         supersample=3,
     )
     assert set(np.unique(half.image[half.mask == 255])) == {90}
-    assert 0 < half.mask.mean() < 255
+    # x in [-0.25, 0.25] is pixel columns 6..17 exactly (u = 24 x + 12): whole pixels, nothing partial.
+    want = np.zeros((size, size), np.uint8)
+    want[:, 6:18] = 255
+    np.testing.assert_array_equal(half.mask, want)
+    # x in [-0.225, 0.225] is u in [6.6, 17.4]: of the 3 x 3 samples at 1/6, 1/2, 5/6 of a pixel, one
+    # column of three is inside in columns 6 and 17 (coverage 85 = 255 / 3).
+    narrow = render_texture(
+        v * [0.45, 1, 1], tris, corner_uv[tris], np.full((4, 4, 3), 90, np.uint8), k, (size, size),
+        supersample=3,
+    )  # fmt: skip
+    want[:, [6, 17]] = 85
+    np.testing.assert_array_equal(narrow.mask, want)
 
 
 def test_bad_input_is_reported():

@@ -28,9 +28,9 @@ from solvers.retarget.spacetime_window import (
     jacobian,
     jacobian_sparsity,
     normal_equations,
-    pack,
     residuals,
 )
+from solvers.source.motion_problem import pack
 
 FPS = 30.0
 TALL = np.array([0.5, 0.5, 0.5, 0.5, 1.0, 0.0])  # height macro up, proportions down: s ≈ 1.5

@@ -11,15 +11,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solvers.body.camera import R_CAM_FROM_BODY, intrinsics, project
-from solvers.body.kinematic_jacobian import attached_positions
-from solvers.body.kinematics import forward_kinematics
-from solvers.body.landmarks import makehuman_correspondence
-from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
+from solvers.body.camera import intrinsics
+from solvers.body.skeleton import N_JOINTS, joint_index
 from solvers.errors import SolverInputError
 from solvers.target import data as tdata
 from solvers.target import shape as ts
-from solvers.target import silhouette as tsil
+from tests.helpers.targets import render_target_view
 
 log = logging.getLogger(__name__)
 
@@ -49,29 +46,13 @@ def _turnaround(model, width, *, n_frames=8, seed=0, world=True):
     pose[:, joint_index("left_shoulder"), 2] -= np.radians(50.0)
     pose[:, joint_index("right_shoulder"), 2] += np.radians(50.0)
     trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n_frames, 1))
-    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
-    landmarks = attached_positions(fk, makehuman_correspondence(model, rest).points)  # (F, 33, 3) body space
     size = (width, width * 4 // 3)
     k = intrinsics(size[0], size[1], 1.44 * width)
-    q = landmarks @ R_CAM_FROM_BODY.T
     person_px = rest.standing_height * k[1, 1] / 3.2
-    keypoints = project(k, q) + rng.normal(0.0, 0.006 * person_px, (n_frames, 33, 2))
-    scale = MASK_SIZE[0] / size[0]
-    k_mask = np.diag([scale, scale, 1.0]) @ k
-    verts = model.pose(rest, pose, trans).vertices @ R_CAM_FROM_BODY.T
-    masks = np.stack([tsil.render_silhouette(v, model.faces, k_mask, MASK_SIZE) for v in verts])
-    hips = 0.5 * (q[:, 23:24] + q[:, 24:25])
-    view = tdata.TargetView(
-        k_matrix=k,
-        T_cam_from_world=None,
-        keypoints=keypoints,
-        visibility=np.ones((n_frames, 33)),
-        masks=masks,
-        mask_scale=scale,
-        image_size=size,
-        valid=np.ones(n_frames, dtype=bool),
-        world=(q - hips + rng.normal(0.0, 0.01, q.shape)) if world else None,
-    )
+    view = render_target_view(
+        model, rest, pose, trans, k, size, MASK_SIZE[0] / size[0],
+        rng=rng, noise_px=0.006 * person_px, world_noise_m=0.01 if world else None,
+    )  # fmt: skip
     return view, rest
 
 

@@ -13,6 +13,7 @@ from solvers.body.kinematics import forward_kinematics
 from solvers.body.landmarks import makehuman_correspondence
 from solvers.body.skeleton import N_JOINTS, PARENTS, joint_index
 from solvers.errors import SolverInputError, TrackingError
+from solvers.optim.linalg import solve_sparse_damped
 from solvers.target import correspond as tcorr
 from solvers.target import data as tdata
 from solvers.target import initial as tinit
@@ -23,6 +24,7 @@ from solvers.target import problem as tprob
 from solvers.target import shape as ts
 from solvers.target import silhouette as tsil
 from solvers.target.multiview import procrustes
+from tests.helpers.targets import render_target_view
 
 log = logging.getLogger(__name__)
 
@@ -48,32 +50,24 @@ def a_pose(rng, yaw=0.0):
     return p
 
 
+def held_turnaround(rest, n, seed):
+    """One A-pose (its jitter from ``seed``) turning 360° in ``n`` equal steps, 3.2 m in front of the camera.
+
+    Returns:
+        yaw (n,) radians, pose (n, 24, 3) axis-angle, trans (n, 3) metres.
+    """
+    yaw = 2.0 * np.pi * np.arange(n) / n
+    pose = np.stack([a_pose(np.random.default_rng(seed), y) for y in yaw])
+    return yaw, pose, np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+
+
 def render_view(model, rest, pose, trans, T_cam_from_world=None, *, seed=0, noise_px=1.0):  # noqa: N803
     """A TargetView of the posed body: projected landmarks (+ noise) and rendered masks at MASK_SCALE."""
-    rng = np.random.default_rng(seed)
-    n = pose.shape[0]
-    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
-    landmarks = attached_positions(fk, makehuman_correspondence(model, rest).points)
-    verts = model.pose(rest, pose, trans).vertices
-    if T_cam_from_world is None:
-        r, t = R_CAM_FROM_BODY, np.zeros(3)
-    else:
-        r, t = T_cam_from_world[:3, :3], T_cam_from_world[:3, 3]
     k = intrinsics(SIZE[0], SIZE[1], 520.0)
-    keypoints = project(k, landmarks @ r.T + t) + rng.normal(0.0, noise_px, (n, 33, 2))
-    k_mask = np.diag([MASK_SCALE, MASK_SCALE, 1.0]) @ k
-    mask_size = (round(SIZE[0] * MASK_SCALE), round(SIZE[1] * MASK_SCALE))
-    masks = np.stack([tsil.render_silhouette(v @ r.T + t, model.faces, k_mask, mask_size) for v in verts])
-    return tdata.TargetView(
-        k_matrix=k,
-        T_cam_from_world=T_cam_from_world,
-        keypoints=keypoints,
-        visibility=np.ones((n, 33)),
-        masks=masks,
-        mask_scale=MASK_SCALE,
-        image_size=SIZE,
-        valid=np.ones(n, dtype=bool),
-    )
+    return render_target_view(
+        model, rest, pose, trans, k, SIZE, MASK_SCALE,
+        rng=np.random.default_rng(seed), noise_px=noise_px, T_cam_from_world=T_cam_from_world,
+    )  # fmt: skip
 
 
 def turnaround(model, n_frames=12, seed=0):
@@ -239,7 +233,13 @@ def test_turnaround_with_the_height_given(makehuman, turnaround_12, fit_with_hei
     assert vf.frames.tolist() == list(range(12))
     assert vf.pose.shape == (12, N_JOINTS, 3) and vf.trans.shape == (12, 3)
     assert np.all(vf.silhouette_iou_frames >= 0.85)
-    assert fit.offsets is None and fit.iterations > 0 and fit.timings_s["total"] > 0
+    assert fit.offsets is None
+    # At most FAST's keypoint + pose + shape iterations (no principal-point rounds: one uncalibrated view).
+    assert 0 < fit.iterations <= FAST.keypoint_iterations + FAST.pose_iterations + FAST.iterations
+    # The stages are timed one after the other inside the total.
+    stages = {"select", "init", "keypoints", "pose", "shape", "metrics"}
+    assert set(fit.timings_s) == {*stages, "total"}
+    assert sum(fit.timings_s[k] for k in stages) <= fit.timings_s["total"]
 
 
 def test_fitted_poses_reproduce_the_views(makehuman, turnaround_12, fit_with_height):
@@ -412,9 +412,7 @@ def test_label_swaps_of_the_back_views_are_found(makehuman):
     rng = np.random.default_rng(5)
     rest = makehuman.rest(TRUE_SHAPE)
     n = 36
-    yaw = 2.0 * np.pi * np.arange(n) / n
-    pose = np.stack([a_pose(np.random.default_rng(5), y) for y in yaw])  # one A-pose, turning smoothly
-    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    yaw, pose, trans = held_turnaround(rest, n, 5)  # one A-pose, turning smoothly
     kp = _projected_landmarks(makehuman, rest, pose, trans) + rng.normal(0.0, 1.0, (n, 33, 2))
     vis = np.ones((n, 33))
     back = np.flatnonzero(np.abs(np.degrees(yaw) - 180.0) < 40.0)  # 150°..210°: frames 15..21
@@ -481,9 +479,7 @@ def test_back_views_with_swapped_labels_fit_the_right_heading(makehuman):
     """Regression for #5: BlazePose's swapped labels on the back views no longer turn the body round."""
     rest = makehuman.rest(TRUE_SHAPE)
     n = 12
-    yaw = 2.0 * np.pi * np.arange(n) / n
-    pose = np.stack([a_pose(np.random.default_rng(8), y) for y in yaw])
-    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    yaw, pose, trans = held_turnaround(rest, n, 8)
     view = render_view(makehuman, rest, pose, trans, seed=9)
     back = [5, 6, 7]  # 150°, 180°, 210°
     swapped = _with(view, keypoints=_swap_labels(view.keypoints, back))
@@ -577,7 +573,7 @@ def test_coupled_solver_without_coupling_equals_the_schur_step():
     np.testing.assert_allclose(hz.toarray(), np.where(keep, h, 0.0), atol=1e-9)
     active = np.ones(gz.size, dtype=bool)
     active[:6] = free
-    step = tlm._solve_coupled(hz, gz, np.concatenate([damp_b, damp_x.ravel()]), active)
+    step = solve_sparse_damped(hz, gz, np.concatenate([damp_b, damp_x.ravel()]), active)
     np.testing.assert_allclose(step[:6], hb, atol=1e-9)
     np.testing.assert_allclose(step[6:], hx.ravel(), atol=1e-9)
 
@@ -597,9 +593,7 @@ def test_turnaround_with_a_held_pose_shares_one_limb_pose(makehuman, hold):
     """Known answer (#5): a held A-pose turning round is fitted with one limb pose, close to the truth."""
     rest = makehuman.rest(TRUE_SHAPE)
     n = 12
-    yaw = 2.0 * np.pi * np.arange(n) / n
-    pose = np.stack([a_pose(np.random.default_rng(12), y) for y in yaw])
-    trans = np.tile([0.0, -rest.joints[0, 1], -3.2], (n, 1))
+    yaw, pose, trans = held_turnaround(rest, n, 12)
     view = render_view(makehuman, rest, pose, trans, seed=13)
     st = replace(FAST, hold_pose=hold, twist_prior=1.0)
     fit = ts.fit_target_shape(makehuman, [view], height_m=rest.standing_height, settings=st)

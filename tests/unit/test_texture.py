@@ -24,6 +24,7 @@ from solvers.target.uv_layout import (
     sampling_density,
     triangle_uvs_from_quads,
 )
+from tests.helpers.images import reference_ssim
 
 TEX = 512  # texture size of the tests (1024 is the default; 512 keeps the tests fast)
 IMG = 512  # view size, pixels
@@ -398,7 +399,15 @@ def test_ssim_and_psnr_known_values():
     assert ssim(a, b, ~top) == pytest.approx(1.0)  # the changed half is outside the mask, and never enters it
     assert ssim(a, b, top) < 0.0
     noisy = np.clip(a + rng.normal(0, 10, a.shape), 0, 255)
-    assert 0.0 < ssim(a, noisy) < ssim(a, (a + noisy) / 2) < 1.0
+
+    def reference(x, y):  # the per-channel mean of the reference SSIM
+        return np.mean([reference_ssim(x[..., c], y[..., c]) for c in range(3)])
+
+    # Known answers: the reference's value; half the noise is closer to the truth; a uniform brightening
+    # (contrast and structure kept, only the luminance term left) is below 1 by what the reference says.
+    assert ssim(a, noisy) == pytest.approx(reference(a, noisy), abs=1e-6)
+    assert ssim(a, noisy) < ssim(a, (a + noisy) / 2) < 1.0
+    assert ssim(a, a + 20.0) == pytest.approx(reference(a, a + 20.0), abs=1e-6) and ssim(a, a + 20.0) < 1.0
     assert ssim(a, noisy) == pytest.approx(ssim(noisy, a))
 
 

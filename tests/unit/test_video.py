@@ -13,19 +13,7 @@ cv2 = pytest.importorskip("cv2")
 
 from solvers.errors import FootageError, SolverInputError  # noqa: E402
 from solvers.io import video  # noqa: E402
-
-
-def write_clip(path, n=12, size=(160, 96), fps=30.0, fourcc="mp4v"):
-    """A synthetic clip: frame i is grey level 20 * i with a white square in the top-left corner."""
-    w, h = size
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-    assert vw.isOpened()
-    for i in range(n):
-        img = np.full((h, w, 3), (20 * i) % 250, np.uint8)
-        img[:16, :16] = 255
-        vw.write(img)
-    vw.release()
-    return Path(path)
+from tests.helpers.clips import write_clip  # noqa: E402
 
 
 def _tkhd_matrix_offset(data):

@@ -89,9 +89,11 @@ def real(n_frames: int, cache: Path | None) -> dict[str, Any]:
         kp, vis, world, lost, fps = d["keypoints"], d["visibility"], d["world"], d["lost"], float(d["fps"])
     else:
         from solvers.source.blazepose import BlazePose
-        from solvers.source.pose_video import read_video, track_video
+        from solvers.source.pose_video import PoseVideoJob, read_video
 
-        tr = track_video(read_video(CLIP, max_frames=n_frames), BlazePose.from_models("full"), fps=30.0)
+        tr = PoseVideoJob(
+            read_video(CLIP, max_frames=n_frames), BlazePose.from_models("full"), fps=30.0
+        ).run()
         kp, vis, world, lost, fps = tr.keypoints_2d, tr.visibility, tr.world, tr.lost, tr.fps
         if cache is not None:
             np.savez(cache, keypoints=kp, visibility=vis, world=world, lost=lost, fps=fps)

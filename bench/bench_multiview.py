@@ -78,7 +78,7 @@ def run(pkg: Any, args: argparse.Namespace, pins_for: Callable[[int], list | Non
         if track is None:
             model = model or bp.BlazePose.from_models("full")
             frames = pv.read_video(video, max_frames=args.frames)
-            track = pv.track_video(frames, model, fps=_video_fps(video), cache_key=key, pin=pin)
+            track = pv.PoseVideoJob(frames, model, fps=_video_fps(video), cache_key=key, pin=pin).run()
             track.save(cache)
         pose_s[c.name] = round(time.perf_counter() - t, 2)
         tracks.append(track)

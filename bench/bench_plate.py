@@ -47,7 +47,7 @@ from solvers.plate.camera import MotionEstimator
 from solvers.plate.frames import FootageFrames
 from solvers.plate.inpaint import InpaintMethod, hole_psnr, hole_ssim, inpaint
 from solvers.plate.masks import actor_masks
-from solvers.plate.sequence import write_plate_sequence
+from solvers.plate.sequence import PlateSequenceJob
 
 #: bench/bench_common.py, taken by path (the benches load as single files).
 _COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
@@ -88,7 +88,7 @@ def _pose_track(info: video.FootageInfo, out: Path) -> Any:
     from solvers.io.cache_key import code_digest, file_digest
     from solvers.source import blazepose as bp
     from solvers.source.pose_models import model_path
-    from solvers.source.pose_video import load_pose_track, read_video, track_video
+    from solvers.source.pose_video import PoseVideoJob, load_pose_track, read_video
 
     models = "|".join(file_digest(model_path(n)) for n in ("pose_detection", "pose_landmark_full"))
     key = f"{info.hash}|full|{code_digest('solvers/source/pose_video.py')}|{models}"
@@ -98,7 +98,7 @@ def _pose_track(info: video.FootageInfo, out: Path) -> Any:
         return tr, None
     model = bp.BlazePose.from_models("full", threads=2)
     t = time.perf_counter()
-    tr = track_video(read_video(info.path), model, fps=info.fps, cache_key=key)
+    tr = PoseVideoJob(read_video(info.path), model, fps=info.fps, cache_key=key).run()
     wall = time.perf_counter() - t
     tr.save(path)
     return tr, wall
@@ -224,7 +224,7 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
 
     cache = out / "cache" / "plates"
     t0 = time.perf_counter()
-    seq = write_plate_sequence(info, masks, cache_root=cache)
+    seq = PlateSequenceJob(info, masks, cache_root=cache).run()
     rep["write_sequence"] = {
         "wall_s": round(time.perf_counter() - t0, 2),
         "cached": seq.cached,
@@ -233,7 +233,7 @@ def real_clip(path: Path, out: Path) -> tuple[dict[str, Any], np.ndarray | None]
         "disk_bytes_unique": _unique_bytes(seq.frames_dir),
     }
     t0 = time.perf_counter()
-    again = write_plate_sequence(info, masks, cache_root=cache)
+    again = PlateSequenceJob(info, masks, cache_root=cache).run()
     rep["write_sequence_again"] = {"wall_s": round(time.perf_counter() - t0, 3), "cached": again.cached}
     return rep, res.plate
 

@@ -14,11 +14,10 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from ..arrays import FloatArray, IntArray
 from ..errors import SolverInputError
-from .kinematics import FloatArray, forward_kinematics, linear_blend_skinning, rotvec_to_matrix
+from .kinematics import forward_kinematics, linear_blend_skinning, rotvec_to_matrix
 from .skeleton import JOINT_NAMES, N_JOINTS, PARENTS
-
-IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
-from .kinematics import FloatArray
 
 #: Points closer than this (or behind the camera) project as if at this depth, so residuals stay finite.
 MIN_DEPTH_M = 1e-3

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
-from .kinematics import FKResult, FloatArray
+from .kinematics import FKResult
 from .skeleton import check_parents
 
 

@@ -19,10 +19,9 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
 from .skeleton import check_parents
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def rotvec_to_matrix(rotvec: npt.ArrayLike) -> FloatArray:

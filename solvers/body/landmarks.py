@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from .body_model import RestBody
 from .kinematic_jacobian import AttachedPoints
-from .kinematics import FloatArray
 from .makehuman import MakeHumanBody
 from .skeleton import joint_index
 

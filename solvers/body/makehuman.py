@@ -39,10 +39,11 @@ import scipy.sparse as sp
 from scipy.optimize import brentq
 from scipy.spatial.transform import Rotation
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
 from .assets import MakeHumanAssets, load_assets
 from .body_model import BodyModel, RestBody
-from .kinematics import FloatArray, forward_kinematics, linear_blend_skinning, skinning_matrix
+from .kinematics import forward_kinematics, linear_blend_skinning, skinning_matrix
 from .skeleton import N_JOINTS, PARENTS, joint_index
 
 SHAPE_NAMES: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
-from .kinematics import FloatArray
 from .skeleton import N_JOINTS, joint_index
 
 

@@ -25,15 +25,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array, FloatArray, Int32Array, UInt8Array
 from ..errors import SolverInputError
-from .kinematics import FloatArray
 
 #: Triangles with a vertex closer than this (camera z, metres) are dropped, not clipped.
 NEAR_M = 1e-3
-
-Int32Array = npt.NDArray[np.int32]
-Float32Array = npt.NDArray[np.float32]
-UInt8Array = npt.NDArray[np.uint8]
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from ..arrays import FloatArray
 from ..errors import ModelFileError
 from ..io.npz import read_npz
 from .body_model import BodyModel, RestBody
-from .kinematics import FloatArray
 from .skeleton import N_JOINTS, PARENTS
 
 SMPL_KEYS = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")

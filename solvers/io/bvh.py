@@ -22,10 +22,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray, IntArray
 from ..errors import SolverInputError
-
-IntArray = npt.NDArray[np.int64]
 
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")

@@ -23,14 +23,12 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..arrays import BoolArray, FloatArray, IntArray
+from ..body.kinematics import forward_kinematics
 from ..body.poses import Motion
 from ..body.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 from ..errors import SolverInputError
 from .bvh import BvhClip, bvh_forward_kinematics, read_bvh, rest_positions
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: CMU units to metres (2.54 / 45, the CMU FAQ: the thigh of subject 131 is 7.29 units = 0.41 m).
 CMU_UNIT_M = 2.54 / 45.0

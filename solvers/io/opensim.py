@@ -13,11 +13,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
-
-FloatArray = npt.NDArray[np.float64]
 
 
 class MarkerTrajectories(NamedTuple):

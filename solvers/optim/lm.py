@@ -37,10 +37,9 @@ from enum import StrEnum
 from typing import Literal, NamedTuple, Protocol, TypeVar
 
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
+from ..arrays import BoolArray, FloatArray
+
 StateT = TypeVar("StateT")
 DampingMode = Literal["identity", "marquardt", "shifted"]
 UpdateRule = Literal["nielsen", "fixed"]

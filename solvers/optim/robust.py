@@ -7,9 +7,8 @@ No bpy. With ``s = e²`` a squared error and c the scale (same unit as e), the C
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from ..arrays import FloatArray
 
 
 def cauchy_weights(sq_error: FloatArray, scale: float) -> FloatArray:

@@ -15,10 +15,10 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
-import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
-FloatArray = npt.NDArray[np.float64]
+from ..arrays import FloatArray
+
 Crossfade = Literal["smoothstep", "linear"]
 
 

@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import UInt8Array
 from ..errors import SolverInputError
-from .frames import UInt8Array
 
 #: The blend modes and their cv2.seamlessClone flags.
 BLEND_FLAGS = {"normal": cv2.NORMAL_CLONE, "mixed": cv2.MIXED_CLONE}

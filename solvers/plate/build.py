@@ -33,10 +33,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, Int32Array, UInt8Array
 from ..errors import FootageError, SolverInputError
 from ..io.cache_job import StepJob
 from .camera import CameraMotion, MotionEstimator
-from .frames import BoolArray, FrameSequence, IntArray, MaskSequence, UInt8Array, check_frame, check_mask
+from .frames import FrameSequence, MaskSequence, check_frame, check_mask
 from .inpaint import DEFAULT_INPAINT, InpaintMethod, inpaint
 from .masks import ActorMasks
 
@@ -166,10 +167,10 @@ class BackgroundPlate:
     """
 
     plate: UInt8Array
-    seen: IntArray
+    seen: Int32Array
     inpainted: BoolArray
     n_frames: int
-    keyframes: IntArray
+    keyframes: Int32Array
     key_plates: UInt8Array | None
     camera: CameraMotion | None
     warnings: tuple[str, ...] = ()
@@ -257,7 +258,7 @@ class PlateBuild(StepJob[BackgroundPlate]):
             check_mask(masks[0], 0, first.shape[:2])
         self._result = None
 
-    def windows(self) -> tuple[IntArray, list[tuple[int, int]]]:
+    def windows(self) -> tuple[Int32Array, list[tuple[int, int]]]:
         """Keyframe indices (K,) and their [start, end) frame windows; empty for a global plate."""
         n = len(self.frames)
         if self.options.window_s is None:
@@ -393,7 +394,7 @@ def _window_median(
     s: int,
     e: int,
     threads: int,
-) -> tuple[UInt8Array, IntArray]:
+) -> tuple[UInt8Array, Int32Array]:
     """Lower median of the unmasked samples of frames [s, e) per pixel-channel.
 
     Args:

@@ -16,8 +16,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, UInt8Array
 from ..errors import SolverInputError
-from .frames import BoolArray, FloatArray, FrameSequence, MaskSequence, UInt8Array, check_frame, check_mask
+from .frames import FrameSequence, MaskSequence, check_frame, check_mask
 
 #: Default camera-drift threshold as a fraction of the image diagonal (0.25 %: 3.7 px at 720p).
 DEFAULT_DRIFT_FRACTION = 0.0025

@@ -11,15 +11,10 @@ from typing import Any, Protocol
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import BoolArray, UInt8Array
 from ..errors import FootageError, SolverInputError
 from ..io.video import FootageInfo
-
-UInt8Array = npt.NDArray[np.uint8]
-BoolArray = npt.NDArray[np.bool_]
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int32]
 
 #: :class:`FootageFrames` decodes a JPEG at a reduced scale only while it stays this many times the
 #: asked size on both axes (the final ``cv2.INTER_AREA`` step then still averages 4x4 pixels or more).

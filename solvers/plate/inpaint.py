@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, UInt8Array
 from ..errors import FootageError, SolverInputError
-from .frames import BoolArray, FloatArray, UInt8Array
 
 log = logging.getLogger(__name__)
 

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..errors import SolverInputError
-from .frames import BoolArray, FloatArray
 
 #: Rec.709 / sRGB-primaries luminance weights for linear RGB, (3,) float64.
 LUMA = np.array([0.2126, 0.7152, 0.0722])

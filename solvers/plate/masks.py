@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, UInt8Array
 from ..errors import SolverInputError
-from .frames import BoolArray, MaskSequence, UInt8Array, check_image_size
+from .frames import MaskSequence, check_image_size
 
 #: Default dilation margin of the actor mask, as a fraction of the image's long side (1 % is 13 px
 #: at 1280x720 and 18 px at 1768x994): covers the segmentation's soft edge, hair and motion blur.

@@ -1,6 +1,6 @@
 """The plate image sequence in the cache: keyed by the masks, size, settings and code, built once.
 
-No bpy; numpy and OpenCV. :func:`write_plate_sequence` (:class:`PlateSequenceJob`, as steps) writes
+No bpy; numpy and OpenCV. :class:`PlateSequenceJob` (``run()``, or as steps) writes
 the per-frame plates as an image sequence in the cache, ``cache_dir()/plates/<footage hash>-<key>/``,
 numbered from 1 like the footage cache (``frame_000001.jpg``), content-addressed by the masks, size
 and settings (:func:`plate_cache_key`), built in a temporary folder and renamed into place. A global
@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import UInt8Array
 from ..body.assets import cache_dir
 from ..errors import FootageError, SolverInputError
 from ..io.cache_job import StepJob, part_folder
@@ -36,7 +37,6 @@ from .frames import (
     FootageFrames,
     FrameSequence,
     MaskSequence,
-    UInt8Array,
     check_frame,
     check_image_size,
     check_mask,
@@ -376,36 +376,3 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         os.link(src, dst)
     except OSError:
         shutil.copyfile(src, dst)
-
-
-def write_plate_sequence(
-    footage: FootageInfo,
-    masks: MaskSequence,
-    *,
-    options: PlateOptions | None = None,
-    cache_root: str | os.PathLike[str] | None = None,
-    frames: FrameSequence | None = None,
-    size: tuple[int, int] | None = None,
-) -> PlateSequence:
-    """Write the per-frame background plates of the footage into the cache (or reuse them).
-
-    Args:
-        footage: the imported footage (its hash keys the cache; its frames are read unless given).
-        masks: F actor masks, (H, W) bool each at ``size``, True on the actor (:func:`actor_masks`).
-        options: settings (part of the cache key); None for the defaults.
-        cache_root: None for ``cache_dir()/plates``.
-        frames: the footage's frames if already in memory (at ``size``); None reads them from the
-            footage cache.
-        size: (width, height) of the plate, pixels, at most the footage's; None for the footage's
-            (see :class:`PlateSequenceJob`).
-
-    Returns:
-        :class:`PlateSequence`; ``cached`` is True when nothing was built or written.
-
-    Raises:
-        SolverInputError: masks not matching the footage. FootageError: no visible background, an
-            unreadable footage frame, or an unwritable cache.
-    """
-    return PlateSequenceJob(
-        footage, masks, options=options, cache_root=cache_root, frames=frames, size=size
-    ).run()

@@ -26,13 +26,10 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..errors import SolverInputError
 from ..source.blazepose import NUM_LANDMARKS, Detection, LandmarkResult, Roi, check_image, detection_roi
 from .ssim import ssim
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Gaussian window of the SSIM: 11 × 11 taps at sigma 1.5 pixels (Wang et al. 2004).
 SSIM_SIGMA = 1.5

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..errors import SolverInputError, TrackingError
 from ..source.blazepose import NUM_LANDMARKS, BlazePose, Session
 from ..source.pose_video import PoseTrack, PoseVideoJob, PoseVideoOptions
@@ -45,9 +46,6 @@ from .frames import (
 )
 
 log = logging.getLogger(__name__)
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 # ------------------------------------------------------------------------------------ output pose pass

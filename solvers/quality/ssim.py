@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray
 from ..errors import SolverInputError
 
 

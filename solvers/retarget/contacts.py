@@ -37,11 +37,9 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..body.skeleton import N_JOINTS, joint_index
 from ..errors import SolverInputError
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Which coordinate is up: ``"y"`` (SMPL body frame, OpenSim) or ``"z"`` (Blender world).
 UpAxis = Literal["y", "z"]

@@ -26,7 +26,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..arrays import FloatArray
+from ..body.kinematics import forward_kinematics
 from ..body.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 from ..errors import SolverInputError
 from ..optim.lm import LMOptions

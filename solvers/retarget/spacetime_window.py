@@ -44,8 +44,9 @@ import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.optimize import least_squares
 
+from ..arrays import FloatArray
 from ..body.kinematic_jacobian import AttachedPoints, ancestors, point_jacobian
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..body.kinematics import forward_kinematics
 from ..body.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 from ..errors import SolverInputError
 from ..optim.linalg import BlockLinearisation, solve_block_tridiagonal

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import FloatArray
 from ..errors import SolverInputError
-from .contacts import FloatArray, UpAxis, check_fps, check_points, check_up
+from .contacts import UpAxis, check_fps, check_points, check_up
 
 
 @dataclass(frozen=True)

@@ -32,11 +32,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import Float32Array, FloatArray, UInt8Array
 from ..errors import SolverInputError
-
-FloatArray = npt.NDArray[np.float64]
-Float32Array = npt.NDArray[np.float32]
-UInt8Array = npt.NDArray[np.uint8]
 
 DETECTOR_SIZE = 224
 LANDMARK_SIZE = 256

@@ -19,10 +19,11 @@ import numpy.typing as npt
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
+from ..arrays import FloatArray
 from ..body.body_model import RestBody
 from ..body.camera import R_CAM_FROM_BODY
 from ..body.kinematic_jacobian import AttachedPoints, attached_positions, point_jacobian
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..body.kinematics import forward_kinematics
 from ..body.landmarks import LANDMARK_NAMES, Correspondence
 from ..body.poses import relaxed_pose
 from ..body.skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds

@@ -20,9 +20,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
+from ..arrays import FloatArray
 from ..body.camera import R_CAM_FROM_BODY, project, project_jacobian
 from ..body.kinematic_jacobian import ancestors, attached_positions, skew, so3_left_jacobian
-from ..body.kinematics import FKResult, FloatArray, forward_kinematics
+from ..body.kinematics import FKResult, forward_kinematics
 from ..body.skeleton import N_JOINTS, PARENTS
 from ..errors import SolverInputError
 from ..optim.linalg import BlockLinearisation, solve_schur

@@ -27,9 +27,10 @@ import numpy as np
 import numpy.typing as npt
 import scipy.sparse as sp
 
+from ..arrays import FloatArray
 from ..body.camera import R_CAM_FROM_BODY, project, project_jacobian
 from ..body.kinematic_jacobian import AttachedPoints, ancestors, attached_positions, point_jacobian
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..body.kinematics import forward_kinematics
 from ..body.skeleton import JOINT_NAMES, N_JOINTS, PARENTS
 from ..errors import SolverInputError
 

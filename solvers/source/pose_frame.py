@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 import cv2
 import numpy as np
-import numpy.typing as npt
 
+from ..arrays import FloatArray, UInt8Array
 from .blazepose import (
     BlazePose,
     Detection,
@@ -31,9 +31,6 @@ from .blazepose import (
     weighted_nms,
 )
 from .tracking import Candidate, Source, TrackerParams, check_plausible, keypoint_distance
-
-FloatArray = npt.NDArray[np.float64]
-UInt8Array = npt.NDArray[np.uint8]
 
 
 def hsv_descriptor(hsv_small: UInt8Array, mask_small: UInt8Array, box_small: FloatArray) -> FloatArray | None:

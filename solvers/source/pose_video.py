@@ -3,7 +3,7 @@
 No bpy. Frames are (H, W, 3) uint8 BGR arrays (``cv2.VideoCapture.read`` order), all the same size.
 The work is a generator of steps (house style section 10): :meth:`PoseVideoJob.steps` yields one
 :class:`PoseStep` per processed frame so a UI can show progress and cancel; :meth:`PoseVideoJob.result`
-then builds the track. :func:`track_video` drains it in one call.
+then builds the track. :meth:`PoseVideoJob.run` drains it in one call.
 
 How the person is found and followed:
     1. Start-up scan: the first ``options.init_frames`` frames that contain anyone plausible are
@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, UInt8Array
 from ..errors import SolverInputError, TrackingError
 from ..io.atomic import write_atomically
 from .blazepose import (
@@ -63,9 +64,6 @@ from .tracking import (
 
 log = logging.getLogger(__name__)
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
-UInt8Array = npt.NDArray[np.uint8]
 
 FORMAT_VERSION = 1
 
@@ -519,6 +517,12 @@ class PoseVideoJob:
         self._record(index, work, step.chosen, step.status)
         return step
 
+    def run(self) -> PoseTrack:
+        """Run :meth:`steps` to the end and return :meth:`result` (the headless / test path)."""
+        for _ in self.steps():
+            pass
+        return self.result()
+
     # -- result -----------------------------------------------------------------------------------
 
     def result(self) -> PoseTrack:
@@ -596,34 +600,6 @@ def _fill_roi(roi: FloatArray, observed: BoolArray) -> FloatArray:
     out[:, 3] = np.arctan2(f[:, 4], f[:, 3])
     out[~observed, 4] = 0.0
     return out
-
-
-def track_video(
-    frames: Iterable[npt.NDArray[np.uint8]],
-    model: BlazePose,
-    *,
-    fps: float,
-    cache_key: str = "",
-    pin: Pin | None = None,
-    options: PoseVideoOptions | None = None,
-) -> PoseTrack:
-    """Run :class:`PoseVideoJob` to the end (the headless / test path).
-
-    Args:
-        frames: iterable of (H, W, 3) uint8 BGR frames.
-        model: the BlazePose sessions.
-        fps: frames per second.
-        cache_key: stored on the result.
-        pin: the person to follow, or None.
-        options: settings.
-
-    Returns:
-        The track.
-    """
-    job = PoseVideoJob(frames, model, fps=fps, cache_key=cache_key, pin=pin, options=options)
-    for _ in job.steps():
-        pass
-    return job.result()
 
 
 def read_video(path: str | os.PathLike[str], *, max_frames: int | None = None) -> Iterator[UInt8Array]:

@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray
 from ..body.makehuman import SHAPE_NAMES, MakeHumanBody
 from ..body.skeleton import joint_index
 from ..errors import TrackingError

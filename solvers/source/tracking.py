@@ -29,11 +29,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray
 from ..errors import SolverInputError, TrackingError
 from .blazepose import Roi, box_iou, wrap_angle
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 TORSO = (11, 12, 23, 24)  # shoulders and hips, BlazePose order
 

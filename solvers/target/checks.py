@@ -49,12 +49,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, IntArray, UInt8Array
 from ..errors import SolverInputError, TrackingError
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
-IntArray = npt.NDArray[np.int64]
-UInt8Array = npt.NDArray[np.uint8]
 
 #: Appearance bins per band (H x S x V) and bands (shoulders-hips, hips-ankles).
 HSV_BINS = (8, 4, 4)

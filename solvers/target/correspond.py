@@ -14,8 +14,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from ..arrays import BoolArray, FloatArray, IntArray, UInt8Array
 from ..body.camera import MIN_DEPTH_M, R_CAM_FROM_BODY, project
-from ..body.kinematics import FloatArray
 from ..body.makehuman import MakeHumanBody
 from ..body.skeleton import pose_bounds
 from .data import TargetSettings, TargetView
@@ -30,10 +30,6 @@ from .silhouette import (
     render_silhouette,
     signed_distance,
 )
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-UInt8Array = npt.NDArray[np.uint8]
 
 
 @dataclass(frozen=True)

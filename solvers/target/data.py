@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import BoolArray, FloatArray, IntArray, UInt8Array
 from ..body.makehuman import SHAPE_NAMES
 from ..errors import SolverInputError
 from ..optim.lm import SolveStatus
@@ -20,11 +20,6 @@ from .multiview import CameraCalibration
 
 if TYPE_CHECKING:
     from ..source.pose_video import PoseTrack
-
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-UInt8Array = npt.NDArray[np.uint8]
 
 
 @dataclass(frozen=True)

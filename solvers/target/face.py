@@ -18,12 +18,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
-from ..body.raster import (
-    Float32Array,
-    UInt8Array,
-    check_texture,
-)
+from ..arrays import BoolArray, Float32Array, FloatArray, UInt8Array
+from ..body.raster import check_texture
 from ..errors import ModelFileError, SolverInputError
 from .texture import (
     FUSIONS,
@@ -36,8 +32,6 @@ from .texture import (
     project_observation,
 )
 from .uv_layout import UVLayout
-
-BoolArray = npt.NDArray[np.bool_]
 
 Motion = Literal["none", "translation", "euclidean", "affine"]
 Enhance = Literal["none", "guided", "detail_enhance"]

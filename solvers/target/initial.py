@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..body.body_model import RestBody
 from ..body.camera import R_CAM_FROM_BODY, project
 from ..body.kinematic_jacobian import (
@@ -20,7 +21,7 @@ from ..body.kinematic_jacobian import (
     attached_positions,
     point_jacobian,
 )
-from ..body.kinematics import FKResult, FloatArray, forward_kinematics
+from ..body.kinematics import FKResult, forward_kinematics
 from ..body.makehuman import MakeHumanBody
 from ..body.skeleton import N_JOINTS, PARENTS, joint_index, pose_bounds
 from ..errors import SolverInputError
@@ -32,9 +33,6 @@ from .multiview import triangulate_robust
 from .problem import LandmarkTemplates, rest_array, twist_axes
 
 log = logging.getLogger(__name__)
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray
 from ..errors import SolverInputError
 from .multiview import CameraCalibration, triangulate_robust
 

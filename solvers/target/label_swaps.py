@@ -10,13 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..body.landmarks import N_LANDMARKS
 from ..errors import SolverInputError
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
-
 
 #: BlazePose (left, right) landmark pairs; the nose (0) has no partner.
 LR_PAIRS: tuple[tuple[int, int], ...] = (

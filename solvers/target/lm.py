@@ -11,19 +11,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 from scipy import sparse
 
-from ..body.kinematics import FloatArray
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..errors import Cancelled
 from ..optim.linalg import SparseLinearisation
 from ..optim.lm import SolveStatus, fixed_rule_options, levenberg_marquardt
 from ..source.motion_problem import D
 from .correspond import SolveContext, build_problem
 from .problem import Evaluation, S, ShapeProblem, evaluate, robust_cost, temporal_residuals
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 def _normal_equations(

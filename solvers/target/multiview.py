@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray
 from ..errors import ModelFileError, SolverInputError
 
 #: Qualisys sensor units per image pixel.

@@ -58,31 +58,20 @@ import numpy.typing as npt
 from scipy import sparse
 from scipy.spatial import cKDTree
 
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..body.body_model import RestBody
 from ..body.camera import MIN_DEPTH_M, project
-from ..body.kinematics import FloatArray, forward_kinematics, linear_blend_skinning
+from ..body.kinematics import forward_kinematics, linear_blend_skinning
 from ..body.makehuman import MakeHumanBody
 from ..body.skeleton import JOINT_NAMES, PARENTS, joint_index
 from ..errors import SolverInputError
 from ..optim.linalg import SparseLinearisation
 from ..optim.lm import fixed_rule_options, levenberg_marquardt
+from . import silhouette as silh
 from .data import TargetView, ViewFit
-from .silhouette import (
-    MASK_THRESHOLD,
-    MIN_MASK_PIXELS,
-    bilinear,
-    front_facing,
-    mesh_edges,
-    observed_contour,
-    render_silhouette,
-    signed_distance,
-    silhouette_iou,
-)
 
 log = logging.getLogger(__name__)
 
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Joints whose vertices (skinning weight > ½) keep no offset by default.
 FIXED_JOINTS: tuple[str, ...] = (
@@ -387,7 +376,7 @@ def _contour_rows(x: FloatArray, problem: OffsetProblem, jac: bool) -> tuple[Flo
         s = pr.mask_scale[pr.a_unit]
         for u in np.unique(pr.a_unit):
             rows = np.flatnonzero(pr.a_unit == u)
-            val, grad = bilinear(pr.sdf[u], uv[rows] * s[rows, None] - 0.5)
+            val, grad = silh.bilinear(pr.sdf[u], uv[rows] * s[rows, None] - 0.5)
             ra[rows] = pr.a_scale[rows] * (val / s[rows] - pr.a_offset[rows])
             if jac:
                 dq = np.einsum("na,nab,nb->n", grad, duv[rows], pr.mq[u, pr.a_vertex[rows]])
@@ -418,7 +407,7 @@ def residuals(x: npt.ArrayLike, problem: OffsetProblem) -> FloatArray:
 
 
 def jacobian(x: npt.ArrayLike, problem: OffsetProblem) -> sparse.csr_matrix:
-    """∂ residuals / ∂ x, exact (the signed-distance field bilinear).
+    """∂ residuals / ∂ x, exact (the signed-distance field, bilinearly sampled).
 
     Args:
         x: (N,) float, metres.
@@ -530,11 +519,11 @@ def _setup(
             if not bool(np.asarray(v.valid)[f]):
                 continue
             mask = np.asarray(v.masks)[f]
-            observed = mask >= MASK_THRESHOLD
-            if np.count_nonzero(observed) < MIN_MASK_PIXELS:
+            observed = mask >= silh.MASK_THRESHOLD
+            if np.count_nonzero(observed) < silh.MIN_MASK_PIXELS:
                 continue
-            sdf = signed_distance(observed)
-            contour, cnormal = observed_contour(sdf, st.contour_points)
+            sdf = silh.signed_distance(observed)
+            contour, cnormal = silh.observed_contour(sdf, st.contour_points)
             units.append(
                 _OffsetUnit(
                     view=vi,
@@ -564,7 +553,7 @@ def _setup(
     reg = sparse.vstack(
         [np.sqrt(st.laplacian) * lap, np.sqrt(st.symmetry) * sym, np.sqrt(st.magnitude) * mag], format="csr"
     )
-    edge_vertices, edge_faces = mesh_edges(faces)
+    edge_vertices, edge_faces = silh.mesh_edges(faces)
     return _Setup(
         units=units,
         n_frames=[int(np.size(vf.frames)) for vf in view_fits],
@@ -592,15 +581,15 @@ def _build_problem(d: FloatArray, setup: _Setup, st: OffsetSettings) -> OffsetPr
         v_cam = _posed(un, d)
         s = un.mask_scale
         k_mask = np.diag([s, s, 1.0]) @ un.k_matrix
-        facing = front_facing(v_cam, setup.faces)
-        model_mask = render_silhouette(v_cam, setup.faces[facing], k_mask, un.mask_size)
+        facing = silh.front_facing(v_cam, setup.faces)
+        model_mask = silh.render_silhouette(v_cam, setup.faces[facing], k_mask, un.mask_size)
         sil = (ef[:, 1] < 0) | (facing[ef[:, 0]] != facing[np.maximum(ef[:, 1], 0)])
         cand = np.unique(setup.edge_vertices[sil])
         cand = cand[v_cam[cand, 2] > MIN_DEPTH_M]
         if cand.size == 0:
             continue
         xy = project(k_mask, v_cam[cand]) - 0.5
-        val, _ = bilinear(signed_distance(model_mask), xy)
+        val, _ = silh.bilinear(silh.signed_distance(model_mask), xy)
         on = val > -1.5
         cand, xy, off = cand[on], xy[on], val[on]
         if cand.size == 0:
@@ -703,8 +692,8 @@ def _ious(setup: _Setup, d: FloatArray) -> list[FloatArray]:
     for un in setup.units:
         s = un.mask_scale
         k_mask = np.diag([s, s, 1.0]) @ un.k_matrix
-        m = render_silhouette(_posed(un, d), setup.faces, k_mask, un.mask_size, closed=True)
-        out[un.view][un.index] = silhouette_iou(m > 0, un.observed)
+        m = silh.render_silhouette(_posed(un, d), setup.faces, k_mask, un.mask_size, closed=True)
+        out[un.view][un.index] = silh.silhouette_iou(m > 0, un.observed)
     return out
 
 

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
+from ..arrays import FloatArray, IntArray
 from ..body.landmarks import N_LANDMARKS
 from ..body.makehuman import MakeHumanBody
 from ..errors import SolverInputError, TrackingError
@@ -23,8 +23,6 @@ from .problem import LandmarkTemplates
 from .silhouette import MASK_THRESHOLD, MIN_MASK_PIXELS
 
 log = logging.getLogger(__name__)
-
-IntArray = npt.NDArray[np.int64]
 
 
 def check_view(i: int, v: TargetView) -> None:

@@ -11,22 +11,20 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..body.body_model import RestBody
 from ..body.camera import MIN_DEPTH_M
 from ..body.kinematic_jacobian import (
     ancestors,
     so3_left_jacobian,
 )
-from ..body.kinematics import FKResult, FloatArray, forward_kinematics
+from ..body.kinematics import FKResult, forward_kinematics
 from ..body.landmarks import makehuman_correspondence
 from ..body.makehuman import SHAPE_NAMES, MakeHumanBody
 from ..body.skeleton import N_JOINTS, PARENTS, joint_index
 from ..source.motion_problem import D
 from .data import TWIST_JOINTS
 from .silhouette import bilinear
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 S = len(SHAPE_NAMES)
 _ANCESTORS = ancestors(PARENTS)

@@ -96,10 +96,11 @@ from functools import partial
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, IntArray
 from ..body.body_model import RestBody
 from ..body.camera import project
 from ..body.kinematic_jacobian import attached_positions
-from ..body.kinematics import FloatArray, forward_kinematics
+from ..body.kinematics import forward_kinematics
 from ..body.makehuman import SHAPE_NAMES, MakeHumanBody
 from ..body.skeleton import PARENTS
 from ..errors import SolverInputError, TrackingError
@@ -141,9 +142,6 @@ from .problem import (
 from .silhouette import render_silhouette, silhouette_iou
 
 log = logging.getLogger(__name__)
-
-IntArray = npt.NDArray[np.int64]
-BoolArray = npt.NDArray[np.bool_]
 
 
 def _principal_shifts(

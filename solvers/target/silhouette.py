@@ -11,12 +11,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from ..arrays import BoolArray, FloatArray, UInt8Array
 from ..body.camera import MIN_DEPTH_M, project
-from ..body.kinematics import FloatArray
 from ..errors import SolverInputError
-
-BoolArray = npt.NDArray[np.bool_]
-UInt8Array = npt.NDArray[np.uint8]
 
 #: Observed mask pixels >= this are the person.
 MASK_THRESHOLD = 128

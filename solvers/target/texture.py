@@ -41,22 +41,13 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from ..body.kinematics import FloatArray
-from ..body.raster import (
-    Float32Array,
-    UInt8Array,
-    check_k_matrix,
-    check_texture,
-    rasterize,
-    sample_bilinear,
-    uv_to_texel,
-)
+from ..arrays import BoolArray, Float32Array, FloatArray, UInt8Array
+from ..body.raster import check_k_matrix, check_texture, rasterize, sample_bilinear, uv_to_texel
 from ..errors import SolverInputError
 from .uv_layout import UVLayout, vertex_normals
 
 log = logging.getLogger(__name__)
 
-BoolArray = npt.NDArray[np.bool_]
 
 Fusion = Literal["median", "trimmed_mean", "mean"]
 

@@ -15,13 +15,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from ..body.kinematics import FloatArray
-from ..body.raster import (
-    Float32Array,
-    check_k_matrix,
-    check_triangle_uvs,
-    rasterize_2d,
-)
+from ..arrays import BoolArray, Float32Array, FloatArray, Int64Array
+from ..body.raster import check_k_matrix, check_triangle_uvs, rasterize_2d
 from ..body.skeleton import joint_index
 from ..errors import SolverInputError
 
@@ -29,9 +24,6 @@ if TYPE_CHECKING:
     from ..body.body_model import RestBody
     from ..body.makehuman import MakeHumanBody
 
-
-BoolArray = npt.NDArray[np.bool_]
-Int64Array = npt.NDArray[np.int64]
 
 TEXTURE_SIZES: tuple[int, ...] = (256, 512, 1024, 2048, 4096)
 

@@ -15,7 +15,7 @@ from solvers.errors import SolverInputError
 from solvers.quality.frames import missed_detections
 from solvers.quality.limbs import LIMB_NAMES, LimbAgreement, limb_agreement, output_pose_pass, rescale_pixels
 from solvers.source import blazepose as bp
-from solvers.source.pose_video import track_video
+from solvers.source.pose_video import PoseVideoJob
 from solvers.source.tracking import Pin
 
 F = 10
@@ -300,7 +300,7 @@ def test_one_pass_gives_the_missed_detections_and_the_pinned_track() -> None:
     np.testing.assert_array_equal(r.missed.per_frame_missing, alone.per_frame_missing)
     np.testing.assert_array_equal(r.missed.person_found, alone.person_found)
     assert r.missed.frames_without_person == 1
-    tracked = track_video(frames, fake_model(), fps=30.0, pin=pin)
+    tracked = PoseVideoJob(frames, fake_model(), fps=30.0, pin=pin).run()
     np.testing.assert_array_equal(r.found, ~tracked.lost)
     np.testing.assert_allclose(r.keypoints[r.found], tracked.keypoints_2d[r.found])
     assert r.found.sum() == 19 and not r.found[8]

@@ -27,7 +27,6 @@ from solvers.plate.sequence import (  # noqa: E402
     plate_cache_dir,
     plate_cache_key,
     plate_frame_name,
-    write_plate_sequence,
 )
 
 
@@ -382,7 +381,7 @@ def test_plate_sequence_is_cached_and_reused(tmp_path):
     frames, masks, bg = occluded_clip(n=8)
     info = fake_footage(tmp_path, frames)
     root = tmp_path / "plates"
-    seq = write_plate_sequence(info, masks, cache_root=root)
+    seq = PlateSequenceJob(info, masks, cache_root=root).run()
     assert not seq.cached and seq.n_frames == 8
     assert seq.frames_dir == plate_cache_dir(info.hash, seq.key, cache_root=root)
     assert seq.frames_dir.name == f"{info.hash}-{seq.key}"
@@ -398,12 +397,12 @@ def test_plate_sequence_is_cached_and_reused(tmp_path):
     assert last.read_bytes() == seq.first_frame.read_bytes()
     before = snapshot(seq.frames_dir)
 
-    again = write_plate_sequence(info, masks, cache_root=root)
+    again = PlateSequenceJob(info, masks, cache_root=root).run()
     assert again.cached and again.key == seq.key and again.frames_dir == seq.frames_dir
     assert snapshot(seq.frames_dir) == before  # nothing rewritten
     assert again.seen_fraction == seq.seen_fraction and again.camera == seq.camera
 
-    other = write_plate_sequence(info, masks, cache_root=root, options=PlateOptions(image_format="png"))
+    other = PlateSequenceJob(info, masks, cache_root=root, options=PlateOptions(image_format="png")).run()
     assert not other.cached and other.key != seq.key
     assert other.first_frame.suffix == ".png"
     moved = masks.copy()
@@ -420,10 +419,10 @@ def test_plate_sequence_key_of_actor_masks_hashes_their_inputs(tmp_path):
     b = actor_masks(probs, (80, 48), options=MaskOptions(margin_px=5))
     assert plate_cache_key(a) == plate_cache_key(actor_masks(probs.copy(), (80, 48)))
     assert plate_cache_key(a) != plate_cache_key(b)
-    seq = write_plate_sequence(info, a, cache_root=tmp_path / "plates")
+    seq = PlateSequenceJob(info, a, cache_root=tmp_path / "plates").run()
     assert seq.n_frames == 4 and not seq.cached
     with pytest.raises(SolverInputError, match="3 actor masks for 4 footage frames"):
-        write_plate_sequence(info, a.array()[:3], cache_root=tmp_path / "plates")
+        PlateSequenceJob(info, a.array()[:3], cache_root=tmp_path / "plates").run()
 
 
 def test_windowed_sequence_writes_one_image_per_frame(tmp_path):
@@ -431,7 +430,7 @@ def test_windowed_sequence_writes_one_image_per_frame(tmp_path):
     frames = np.clip(frames.astype(int) + np.arange(10)[:, None, None, None] * 3, 0, 255).astype(np.uint8)
     info = fake_footage(tmp_path, frames)
     opts = PlateOptions(window_s=0.1, keyframe_s=0.1, image_format="png")
-    seq = write_plate_sequence(info, masks, cache_root=tmp_path / "plates", options=opts)
+    seq = PlateSequenceJob(info, masks, cache_root=tmp_path / "plates", options=opts).run()
     files = sorted(seq.frames_dir.glob("frame_*.png"))
     assert len(files) == 10 and len({os.stat(p).st_ino for p in files}) == 10
     first, last = (cv2.imread(str(p)).astype(float).mean() for p in (files[0], files[-1]))
@@ -443,7 +442,7 @@ def test_missing_footage_frame_is_a_footage_error(tmp_path):
     info = fake_footage(tmp_path, frames)
     (info.frames_dir / video.frame_name(3)).unlink()
     with pytest.raises(FootageError, match="import the footage again"):
-        write_plate_sequence(info, masks, cache_root=tmp_path / "plates")
+        PlateSequenceJob(info, masks, cache_root=tmp_path / "plates").run()
     assert not any(Path(tmp_path / "plates").glob(".part-*"))
 
 
@@ -542,7 +541,7 @@ def test_plate_sequence_at_the_output_size(tmp_path, monkeypatch):
     small_px = sum(decoded)
     decoded.clear()
     full_masks = actor_masks(probs, (384, 256), options=mo)
-    full = write_plate_sequence(info, full_masks, options=opts, cache_root=root)
+    full = PlateSequenceJob(info, full_masks, options=opts, cache_root=root).run()
     full_px = sum(decoded)
     assert small_px <= full_px / 4  # 1/2-scale JPEG decodes: a quarter of the pixels
     assert small.frames_dir != full.frames_dir and small.key != full.key

@@ -19,7 +19,6 @@ from solvers.source.pose_video import (
     PoseVideoOptions,
     load_pose_track,
     read_video,
-    track_video,
 )
 from solvers.source.tracking import Pin
 
@@ -123,7 +122,7 @@ def test_fake_clip_is_followed_with_all_outputs():
 
 def test_lost_frames_are_interpolated_and_flagged():
     frames, centres = clip(30, gap=range(12, 16))
-    tr = track_video(frames, fake_model(), fps=25.0)
+    tr = PoseVideoJob(frames, fake_model(), fps=25.0).run()
     assert np.flatnonzero(tr.lost).tolist() == list(range(12, 16))
     assert np.flatnonzero(tr.interpolated).tolist() == list(range(12, 16))
     assert (tr.presence[12:16] == 0).all() and (tr.masks[12:16] == 0).all()
@@ -133,13 +132,13 @@ def test_lost_frames_are_interpolated_and_flagged():
 def test_nobody_raises_tracking_error():
     frames, _ = clip(5, gap=range(5))
     with pytest.raises(TrackingError, match="no person found in any of 5 frames"):
-        track_video(frames, fake_model(), fps=30.0, options=PoseVideoOptions(grid="never"))
+        PoseVideoJob(frames, fake_model(), fps=30.0, options=PoseVideoOptions(grid="never")).run()
 
 
 def test_pin_far_from_the_person_raises():
     frames, _ = clip(6)
     with pytest.raises(TrackingError, match="no person found at the pinned point"):
-        track_video(frames, fake_model(), fps=30.0, pin=Pin(2, point=(300.0, 20.0)))
+        PoseVideoJob(frames, fake_model(), fps=30.0, pin=Pin(2, point=(300.0, 20.0))).run()
 
 
 def test_pinned_person_starts_the_track_at_the_pin():
@@ -155,13 +154,13 @@ def test_pinned_person_starts_the_track_at_the_pin():
 def test_pin_by_box():
     frames, centres = clip(12)
     x, y = centres[5]
-    tr = track_video(frames, fake_model(), fps=30.0, pin=Pin(5, box=(x - 20, y - 50, x + 20, y + 50)))
+    tr = PoseVideoJob(frames, fake_model(), fps=30.0, pin=Pin(5, box=(x - 20, y - 50, x + 20, y + 50))).run()
     np.testing.assert_allclose(tr.hip_centre, centres, atol=2.5)
 
 
 def test_save_load_roundtrip_and_stale_key(tmp_path):
     frames, _ = clip(8)
-    tr = track_video(frames, fake_model(), fps=30.0, cache_key="footage-abc|full")
+    tr = PoseVideoJob(frames, fake_model(), fps=30.0, cache_key="footage-abc|full").run()
     path = tr.save(tmp_path / "pose.npz")
     back = load_pose_track(path, "footage-abc|full")
     assert isinstance(back, PoseTrack)
@@ -226,7 +225,7 @@ def real_model():
 
 def _run(path, model):
     t = time.perf_counter()
-    tr = track_video(read_video(path), model, fps=30.0)
+    tr = PoseVideoJob(read_video(path), model, fps=30.0).run()
     wall = time.perf_counter() - t
     log.info("%s: %s; wall %.1f s", path.name, tr.timings.summary(), wall)
     print(

@@ -83,7 +83,7 @@ def main():
     import bpy
 
     pkg = load_package()
-    from doasido.doasido_addon import body, bridge
+    from doasido.doasido_addon.scene import body, bridge
     from doasido.solvers.body.assets import default_asset_path, load_assets
     from doasido.solvers.body.kinematics import (
         forward_kinematics,

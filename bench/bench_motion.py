@@ -530,8 +530,8 @@ def ground_truth(body, mocap, kin, skel, path, frames):
     """The BVH on a default-shape body in a new empty scene, resampled to 30 fps, and its FK.
 
     Args:
-        body: the ``doasido_addon.body`` module.
-        mocap: the ``doasido_addon.mocap`` module.
+        body: the ``doasido_addon.scene.body`` module.
+        mocap: the ``doasido_addon.scene.mocap`` module.
         kin: the ``solvers.body.kinematics`` module.
         skel: the ``solvers.body.skeleton`` module.
         path: the .bvh file.
@@ -562,9 +562,9 @@ def run(pkg, args, resolution):
     import bpy
 
     errors = _sub(pkg, "solvers.errors")
-    body = _sub(pkg, "doasido_addon.body")
-    mocap = _sub(pkg, "doasido_addon.mocap")
-    motion_mod = _sub(pkg, "doasido_addon.motion")
+    body = _sub(pkg, "doasido_addon.scene.body")
+    mocap = _sub(pkg, "doasido_addon.scene.mocap")
+    motion_mod = _sub(pkg, "doasido_addon.scene.motion")
     video_mod = _sub(pkg, "solvers.io.video")
     kin = _sub(pkg, "solvers.body.kinematics")
     skel = _sub(pkg, "solvers.body.skeleton")

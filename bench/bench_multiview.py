@@ -66,7 +66,7 @@ def run(pkg: Any, args: argparse.Namespace, pins_for: Callable[[int], list | Non
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     model, tracks, pose_s = None, [], {}
-    motion_mod = _sub(pkg, "doasido_addon.motion")
+    motion_mod = _sub(pkg, "doasido_addon.scene.motion")
     for c, pin in zip(cams, pins, strict=True):
         video = args.views / f"{c.name}.mp4"
         st = video.stat()
@@ -101,7 +101,7 @@ def run(pkg: Any, args: argparse.Namespace, pins_for: Callable[[int], list | Non
     v = names.index(view)
     cam, track = cams[v], tracks[v]
     # Height: eye-to-heel height in the world (Z up), scaled by the same distance on the rest body.
-    body_mod = _sub(pkg, "doasido_addon.body")
+    body_mod = _sub(pkg, "doasido_addon.scene.body")
     mh = body_mod.get_model()
     eye, heel = (
         [names33.index(f"{s}_eye") for s in ("left", "right")],

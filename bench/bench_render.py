@@ -148,11 +148,11 @@ def build_scene(
     import bpy
     import cv2
 
-    body = _sub(pkg, "doasido_addon.body")
-    comp = _sub(pkg, "doasido_addon.composite")
-    light = _sub(pkg, "doasido_addon.composite_lighting")
+    body = _sub(pkg, "doasido_addon.scene.body")
+    comp = _sub(pkg, "doasido_addon.render.composite")
+    light = _sub(pkg, "doasido_addon.render.lighting")
     lighting = _sub(pkg, "solvers.plate.lighting")
-    nodes = _sub(pkg, "doasido_addon.composite_nodes")
+    nodes = _sub(pkg, "doasido_addon.render.nodes")
     poses = _sub(pkg, "solvers.body.poses")
     out.mkdir(parents=True, exist_ok=True)
     plates, plate_source = _plate_frames(frames, size, video)
@@ -237,8 +237,8 @@ def build_scene(
 
 
 def _apply_config(pkg: Any, sc: Any, mesh: Any, cfg: dict[str, Any], size: tuple[int, int]) -> dict[str, Any]:
-    comp = _sub(pkg, "doasido_addon.composite")
-    border = _sub(pkg, "doasido_addon.composite_border")
+    comp = _sub(pkg, "doasido_addon.render.composite")
+    border = _sub(pkg, "doasido_addon.render.border")
     kw = {k: v for k, v in cfg.items() if k not in ("border", "png", "compositing")}
     comp.setup_render(sc, resolution=size, **kw)
     sc.render.use_compositing = cfg.get("compositing", True)
@@ -261,7 +261,7 @@ def _apply_config(pkg: Any, sc: Any, mesh: Any, cfg: dict[str, Any], size: tuple
 
 
 def _render(pkg: Any, sc: Any, folder: Path, png: bool) -> dict[str, Any]:
-    comp = _sub(pkg, "doasido_addon.composite")
+    comp = _sub(pkg, "doasido_addon.render.composite")
     load0 = os.getloadavg()[0]
     c0, t0 = time.process_time(), time.perf_counter()
     res = comp.render_video(sc, folder / "out.mp4", png_dir=(folder / "png") if png else None, overwrite=True)

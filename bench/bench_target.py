@@ -5,7 +5,8 @@ known patterned texture on MakeHuman's UV layout (coloured cells with letters, s
 stands in an A-pose and turns once around its vertical axis in front of a fixed camera. Cycles renders it
 unlit (an emission shader: the pixels are the texture's colours, so texture errors are the pipeline's, not
 the lighting's) over a grey background; the alpha channel gives the true person masks. The clip then goes
-the user's way through :class:`doasido_addon.target.BuildTargetJob` (decode, BlazePose tracking, shape fit,
+the user's way through :class:`doasido_addon.scene.target.BuildTargetJob` (decode, BlazePose tracking, shape
+fit,
 texture bake, face fusion), once with the true height given and once without, and is scored:
 
 * ``height_err_mm``: fitted standing height minus the true one (with the height given / estimated);
@@ -147,7 +148,7 @@ def render_turnaround(
     import bpy
     import cv2
 
-    body = _sub(pkg, "doasido_addon.body")
+    body = _sub(pkg, "doasido_addon.scene.body")
     poses = _sub(pkg, "solvers.body.poses")
     video_mod = _sub(pkg, "solvers.io.video")
     bm = _load_bench_motion()
@@ -262,7 +263,7 @@ def _scores(
     sim = _sub(pkg, "solvers.quality.ssim")
     tsil = _sub(pkg, "solvers.target.silhouette")
     raster = _sub(pkg, "solvers.body.raster")
-    body = _sub(pkg, "doasido_addon.body")
+    body = _sub(pkg, "doasido_addon.scene.body")
     model = body.get_model()
     fit = build.fit
     rest = model.rest(fit.shape)
@@ -297,7 +298,7 @@ def _scores(
     out["texture_psnr"] = round(float(sim.psnr(build.texture.image, true_tex, obs)), 2)
     out["texture_observed_fraction"] = round(float(obs.mean() / max(build.texture.covered.mean(), 1e-9)), 4)
     if oracle:
-        target = _sub(pkg, "doasido_addon.target")
+        target = _sub(pkg, "doasido_addon.scene.target")
         t0 = time.perf_counter()
         layout = uvl.makehuman_uv_layout(model, model.rest(truth["shape"]), size=build.texture.image.shape[0])
         frames = target.footage_frames(build.footage[0], vf.frames)
@@ -339,7 +340,7 @@ def run(pkg: Any, args: Any) -> dict:
 
     errors = _sub(pkg, "solvers.errors")
     mh = _sub(pkg, "solvers.body.makehuman")
-    target = _sub(pkg, "doasido_addon.target")
+    target = _sub(pkg, "doasido_addon.scene.target")
     video_mod = _sub(pkg, "solvers.io.video")
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)

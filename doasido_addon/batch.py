@@ -380,7 +380,7 @@ def _target_bench_parsers(sub):
 
 
 def sub(pkg, name):
-    """Import a submodule of the loaded package, e.g. ``sub(pkg, "doasido_addon.render")``."""
+    """Import a submodule of the loaded package, e.g. ``sub(pkg, "doasido_addon.render.still")``."""
     return importlib.import_module(f"{pkg.__name__}.{name}")
 
 
@@ -427,8 +427,8 @@ def cmd_build_target(pkg, args):
     """Decode, track, fit and texture the target person from one or more videos; save the .blend."""
     import bpy
 
-    render = sub(pkg, "doasido_addon.render")
-    target = sub(pkg, "doasido_addon.target")
+    render = sub(pkg, "doasido_addon.render.still")
+    target = sub(pkg, "doasido_addon.scene.target")
     tex_path = texture_path_for(args.out)
     render.check_not_inputs(
         {"--out": args.out, "the .blend's texture": tex_path},
@@ -499,7 +499,7 @@ def cmd_transfer(pkg, args):
     """Run the end-to-end transfer on a new scene; the report is written and returned."""
     import bpy
 
-    tf = sub(pkg, "doasido_addon.transfer")
+    tf = sub(pkg, "doasido_addon.transfer.job")
     settings = tf.TransferSettings(
         target_height_m=args.target_height, calibration=args.calibration,
         contacts=args.contacts,

@@ -12,7 +12,8 @@ import time
 from pathlib import Path
 
 from ..solvers.errors import SceneError, SolverInputError
-from . import body, mocap, render, retarget
+from .render import still as render
+from .scene import body, mocap, retarget
 
 
 def resolution(text):

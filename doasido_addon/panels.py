@@ -3,9 +3,9 @@
 import bpy
 
 from .. import ids
-from . import body
-from .body import SHAPE_SLIDERS
 from .props import STAGE_ICONS
+from .scene import body
+from .scene.body import SHAPE_SLIDERS
 
 
 class _Sidebar:
@@ -134,7 +134,7 @@ class DOASIDO_UL_contacts(bpy.types.UIList):
 
     def filter_items(self, context, data, propname):
         """Only contact empties, sorted by name (the order Retarget and the index use)."""
-        from .retarget import contacts_of
+        from .scene.retarget import contacts_of
 
         objects = getattr(data, propname)
         order = {ob.name: i for i, ob in enumerate(contacts_of(context.scene))}
@@ -190,7 +190,7 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
     def draw(self, context):
         """Stage rows (state icon, seconds, summary), settings, Run All, the last run's quality numbers."""
         from ..solvers.pipeline.report import LPIPS_UNAVAILABLE
-        from .transfer import STAGE_LABELS, STAGES
+        from .transfer.job import STAGE_LABELS, STAGES
 
         layout = self.layout
         d = context.scene.doasido

@@ -17,7 +17,7 @@ from bpy.props import (
     StringProperty,
 )
 
-from .body import SHAPE_SLIDERS
+from .scene.body import SHAPE_SLIDERS
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ FOOT_LOCK_MODES = (
     ("never", "Never", "No foot contacts"),
     ("grounding", "Grounding", "No planting; feet only kept out of the floor (no empties)"),
 )
-#: State of one transfer stage (doasido_addon/transfer.py StageStatus.state), with the panel's icon.
+#: State of one transfer stage (doasido_addon/transfer/job.py StageStatus.state), with the panel's icon.
 STAGE_STATES = (
     ("pending", "Pending", "Not run yet (or cancelled)", "RADIOBUT_OFF", 0),
     ("running", "Running", "Running now", "SORTTIME", 1),
@@ -58,7 +58,7 @@ MODEL_ITEMS = (("MAKEHUMAN", "MakeHuman", "MakeHuman hm08 (CC0) with macro shape
 
 def _on_shape_change(self, context):
     from ..solvers.errors import DoAsIDoError
-    from . import body
+    from .scene import body
 
     arm = self.id_data
     if self.role != "BODY" or body.updates_suspended():
@@ -106,7 +106,7 @@ def _is_body(self, ob):
 
 
 def _on_contact_index(self, context):
-    from .retarget import contacts_of
+    from .scene.retarget import contacts_of
 
     items = contacts_of(self.id_data)
     if not 0 <= self.contact_index < len(items):
@@ -138,7 +138,7 @@ class DOASIDO_ContactProps(bpy.types.PropertyGroup):
 
 
 def _on_source_focal_change(self, context):
-    from . import footage
+    from .scene import footage
 
     footage.apply_focal_length(self.id_data)
 
@@ -220,7 +220,7 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     new_height: height_property(
         "Standing height of new bodies and of Set Height; 0 keeps the height macro at 0.5", default=1.75
     )
-    # Source footage (set by Import Source Video, see doasido_addon/footage.py).
+    # Source footage (set by Import Source Video, see doasido_addon/scene/footage.py).
     source_path: StringProperty(
         name="Source Video", subtype="FILE_PATH", description="The imported video file"
     )
@@ -248,7 +248,7 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     )
     source_camera: PointerProperty(name="Source Camera", type=bpy.types.Object)
     source_status: StringProperty(name="Source Status", default="", description="Warnings of the last import")
-    # Retargeting (doasido_addon/retarget.py).
+    # Retargeting (doasido_addon/scene/retarget.py).
     retarget_source: PointerProperty(
         name="Source Body",
         type=bpy.types.Object,
@@ -269,7 +269,7 @@ class DOASIDO_SceneProps(bpy.types.PropertyGroup):
     target_videos: StringProperty(name="Target Videos", default="", description="JSON list of video paths")
     target_calibration: StringProperty(name="Target Calibration", subtype="FILE_PATH", default="")
     target_height: FloatProperty(name="Target Height", default=0.0, min=0.0, max=2.6, unit="LENGTH")
-    # The end-to-end transfer, Run All (doasido_addon/transfer.py, operators/run_all.py).
+    # The end-to-end transfer, Run All (doasido_addon/transfer/job.py, operators/run_all.py).
     transfer_output: StringProperty(
         name="Output",
         subtype="FILE_PATH",

@@ -1,6 +1,6 @@
 """Shared pieces of the operators: the polls, selecting what one made, the one-shot operators' reports."""
 
-from ..doasido_addon import body
+from ..doasido_addon.scene import body
 from ..solvers.errors import DoAsIDoError
 
 

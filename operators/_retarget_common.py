@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..doasido_addon import body
+from ..doasido_addon.scene import body
 from ._common import poll_object_mode
 
 

@@ -6,8 +6,8 @@ import bpy
 from bpy.props import FloatProperty, StringProperty
 
 from .. import ids
-from ..doasido_addon import body
 from ..doasido_addon.props import height_property
+from ..doasido_addon.scene import body
 from ._common import ReportedOperator, poll_object_mode, select_only
 
 

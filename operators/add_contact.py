@@ -5,8 +5,8 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty
 
 from .. import ids
-from ..doasido_addon import bridge, retarget
 from ..doasido_addon.props import CONTACT_KINDS
+from ..doasido_addon.scene import bridge, retarget
 from ..solvers.body.skeleton import JOINT_NAMES
 from ._common import ReportedOperator
 from ._retarget_common import target_body

@@ -4,7 +4,7 @@ import bpy
 from bpy.props import IntProperty
 
 from .. import ids
-from ..doasido_addon import body
+from ..doasido_addon.scene import body
 from ._common import ReportedOperator
 
 

@@ -9,9 +9,9 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProp
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
-from ..doasido_addon import target
 from ..doasido_addon.modal_job import WorkerModal
 from ..doasido_addon.props import height_property
+from ..doasido_addon.scene import target
 from ._common import poll_object_mode, select_only
 
 

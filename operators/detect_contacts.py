@@ -3,7 +3,7 @@
 import bpy
 
 from .. import ids
-from ..doasido_addon import retarget
+from ..doasido_addon.scene import retarget
 from ._common import ReportedOperator
 from ._retarget_common import poll_bodies, source_body, target_body
 

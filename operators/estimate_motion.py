@@ -6,9 +6,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 
 from .. import ids
-from ..doasido_addon import body, motion
 from ..doasido_addon.modal_job import WorkerModal
 from ..doasido_addon.props import height_property
+from ..doasido_addon.scene import body, motion
 from ..solvers.errors import SolverInputError
 from ._common import poll_object_mode, select_only
 

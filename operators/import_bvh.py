@@ -5,7 +5,7 @@ from bpy.props import BoolProperty, FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
-from ..doasido_addon import body, mocap
+from ..doasido_addon.scene import body, mocap
 from ._common import ReportedOperator, poll_object_mode, select_only
 
 

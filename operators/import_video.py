@@ -8,7 +8,8 @@ from bpy.props import FloatProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 from .. import ids
-from ..doasido_addon import footage, modal_job
+from ..doasido_addon import modal_job
+from ..doasido_addon.scene import footage
 from ..solvers.errors import DoAsIDoError, FootageError
 from ..solvers.io import video
 

@@ -1,6 +1,6 @@
 """Run All: the whole transfer from the scene (issue #6 §3), import → estimate → target → … → render.
 
-Builds a :class:`doasido_addon.transfer.TransferJob` from the Transfer panel's settings that keeps what
+Builds a :class:`doasido_addon.transfer.job.TransferJob` from the Transfer panel's settings that keeps what
 the scene already has (``reuse_scene``): the imported footage, the Source body it estimated, the
 artist's contact empties and the "Target" body of Build Target (when the scene has no Target body,
 it is built from the videos Build Target was last given, ``Scene.doasido.target_videos``). Headless the
@@ -17,8 +17,10 @@ from pathlib import Path
 import bpy
 
 from .. import ids
-from ..doasido_addon import body, modal_job, transfer
-from ..doasido_addon.target import TARGET_NAME
+from ..doasido_addon import modal_job
+from ..doasido_addon.scene import body
+from ..doasido_addon.scene.target import TARGET_NAME
+from ..doasido_addon.transfer import job as transfer
 from ..solvers.errors import DoAsIDoError, OutputError, SceneError
 
 #: Seconds between the modal operator's timer ticks.

@@ -3,8 +3,8 @@
 import bpy
 
 from .. import ids
-from ..doasido_addon import body
 from ..doasido_addon.props import height_property
+from ..doasido_addon.scene import body
 from ._common import ReportedOperator, poll_active_body
 
 

@@ -212,7 +212,7 @@ def module_closure(
     """The package files that ``entries`` need: themselves and every module they import, transitively.
 
     Args:
-        entries: files relative to the package root, e.g. ``"doasido_addon/motion.py"``.
+        entries: files relative to the package root, e.g. ``"doasido_addon/scene/motion.py"``.
         root: the package root (default: this package's).
         whole: folders whose subpackages count as a whole (default :data:`WHOLE_PACKAGES`): a module
             of ``<folder>/<pkg>/`` reached brings every ``.py`` under ``<folder>/<pkg>/`` (and what

@@ -1,6 +1,6 @@
 """The transfer's report (``report.json``), its warnings and its one-line summaries (no bpy).
 
-The stages record their state, time, summary and numbers (``doasido_addon.transfer.StageStatus``);
+The stages record their state, time, summary and numbers (``doasido_addon.transfer.job.StageStatus``);
 :func:`transfer_report` gathers them, with the inputs, outputs and settings, into the report whose keys
 the README documents.
 """
@@ -21,7 +21,7 @@ SOFT_TEXTURE_RATIO = 1.5
 
 
 class StageRecord(Protocol):
-    """What the report reads of one stage (``doasido_addon.transfer.StageStatus``)."""
+    """What the report reads of one stage (``doasido_addon.transfer.job.StageStatus``)."""
 
     state: str
     seconds: float
@@ -30,7 +30,7 @@ class StageRecord(Protocol):
 
 
 class ReportSettings(Protocol):
-    """The settings the report lists (``doasido_addon.transfer.TransferSettings``)."""
+    """The settings the report lists (``doasido_addon.transfer.job.TransferSettings``)."""
 
     target_height_m: float | None
     contacts: str

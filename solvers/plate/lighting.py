@@ -1,7 +1,7 @@
 """A plate's global light from image statistics: colour, ambient level, one sun, black lift (issue #6 §2).
 
 No bpy; numpy only. :func:`estimate_lighting` reads the light of one or more plate frames as a
-:class:`LightingEstimate` of Blender light settings; the glue (``doasido_addon/composite_lighting.py``)
+:class:`LightingEstimate` of Blender light settings; the glue (``doasido_addon/render/lighting.py``)
 puts it in the scene as a world and a sun over a shadow catcher.
 
 Conventions: camera frame = Blender's: x right, y up, +z towards the viewer (the camera looks along

@@ -83,7 +83,7 @@ def empty_room_clip(tmp_path):
 @pytest.fixture()
 def model(doasido):
     """The MakeHuman model the add-on uses."""
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
 
     return body.get_model()
 
@@ -107,7 +107,7 @@ def bench_module(name):
 
 def _render_clip(out_dir, motion, n):
     """A body doing ``motion`` over a checker floor, seen from the front (35 mm): ``out_dir/clip.avi``."""
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
     from doasido.solvers.body.skeleton import JOINT_NAMES
     from doasido.solvers.io import video
 

@@ -25,11 +25,11 @@ def _world_min_z(mesh):
 
 
 def test_add_body_builds_skinned_mesh_and_smpl_armature(doasido, model):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
 
     arm, mesh = _add(height=1.8, gender=1.0)
-    rest = model.rest(doasido.doasido_addon.body.shape_of(arm))
+    rest = model.rest(doasido.doasido_addon.scene.body.shape_of(arm))
     assert abs(rest.standing_height - 1.8) < 5e-4
     assert arm.doasido.standing_height == pytest.approx(1.8, abs=5e-4)
     bones = arm.data.bones
@@ -54,7 +54,7 @@ def test_add_body_builds_skinned_mesh_and_smpl_armature(doasido, model):
 
 def test_blender_deformation_matches_numpy_fk_and_lbs(doasido, model):
     """The issue's acceptance test: Blender-evaluated joints and vertices vs our numpy FK/LBS, 1e-5 m."""
-    from doasido.doasido_addon import body, bridge
+    from doasido.doasido_addon.scene import body, bridge
     from doasido.solvers.body.poses import Motion
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
@@ -75,7 +75,7 @@ def test_blender_deformation_matches_numpy_fk_and_lbs(doasido, model):
 
 
 def test_shape_sliders_rebuild_mesh_and_skeleton_in_place(doasido, model):
-    from doasido.doasido_addon import body, bridge
+    from doasido.doasido_addon.scene import body, bridge
     from doasido.solvers.body.poses import demo_motion
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
@@ -120,7 +120,7 @@ def test_greyed_out_buttons_say_why(doasido):
 
 
 def test_failed_add_leaves_nothing_behind(doasido, monkeypatch):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.errors import SceneError
 
     def boom(*args, **kwargs):
@@ -149,7 +149,7 @@ def test_demo_motion_is_written_as_a_layered_action(doasido):
 
 
 def test_write_motion_rejects_bad_arrays(doasido):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES
     from doasido.solvers.errors import SolverInputError
 
@@ -188,7 +188,7 @@ def test_registration_is_reversible(doasido):
 
 
 def test_slider_names_follow_the_solver_shape_order(doasido):
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
     from doasido.solvers.body.makehuman import SHAPE_NAMES
 
     assert body.SHAPE_NAMES == SHAPE_NAMES

@@ -43,7 +43,7 @@ def test_build_target_from_real_footage(doasido, pose_models, tmp_path):
     ],
 )
 def test_bad_settings_are_one_line_errors(doasido, tmp_path, kwargs, message):
-    from doasido.doasido_addon.target import BuildTargetJob
+    from doasido.doasido_addon.scene.target import BuildTargetJob
     from doasido.solvers.errors import FootageError, SolverInputError
 
     clip = write_grey_clip(tmp_path / "grey.avi")
@@ -111,7 +111,7 @@ def _synthetic_job(tmp_path, monkeypatch, views, calibration=None):
     """A BuildTargetJob over synthetic views whose fit and bake only record what reaches them."""
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
 
     infos, tracks = [], {}
     for name, n, height, people in views:
@@ -189,7 +189,7 @@ def _fake_build_job(warnings, unseen=0.55):
     """A BuildTargetJob stand-in whose steps produce a small finished build."""
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
 
     class FakeJob:
         def __init__(self, videos, **kwargs):
@@ -209,7 +209,7 @@ def _fake_build_job(warnings, unseen=0.55):
 
 
 def test_operator_reports_the_unseen_area_and_the_warnings(doasido, tmp_path, monkeypatch):
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
     from doasido.operators import build_target
 
     warnings = ["cam01.mp4: frames 81–121 (2.67–4.03 s) show a different person; not used", "55% unseen"]
@@ -228,7 +228,7 @@ def test_operator_reports_the_unseen_area_and_the_warnings(doasido, tmp_path, mo
 def test_cli_prints_the_warnings_and_the_unseen_fraction(doasido, tmp_path, monkeypatch, capfd):
     import runpy
 
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
 
     monkeypatch.setattr(target, "BuildTargetJob", _fake_build_job(["55% of the body was never seen"]))
     batch = runpy.run_path(str(Path(doasido.__file__).parent / "doasido_addon" / "batch.py"))
@@ -247,7 +247,7 @@ def test_cli_no_person_is_one_line_and_writes_nothing(doasido, tmp_path, monkeyp
     """The batch command's side (the real tracker finding nobody: test_no_person_is_a_one_line_error)."""
     import runpy
 
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
     from doasido.solvers.errors import TrackingError
 
     def nobody(*args, **kwargs):

@@ -31,20 +31,20 @@ def _strip_blue(f):
     return 40 + 50 * f
 
 
-def _addon_module_fixture(name):
-    """A fixture that gives ``doasido.doasido_addon.<name>`` (the add-on loaded and registered first)."""
+def _addon_module_fixture(name, module_path):
+    """A fixture ``name`` that gives ``doasido.doasido_addon.<module_path>`` (the add-on registered first)."""
 
     @pytest.fixture(name=name)
     def module(doasido):
-        return importlib.import_module(f"doasido.doasido_addon.{name}")
+        return importlib.import_module(f"doasido.doasido_addon.{module_path}")
 
     return module
 
 
-composite = _addon_module_fixture("composite")
-composite_lighting = _addon_module_fixture("composite_lighting")
-composite_nodes = _addon_module_fixture("composite_nodes")
-composite_border = _addon_module_fixture("composite_border")
+composite = _addon_module_fixture("composite", "render.composite")
+composite_lighting = _addon_module_fixture("composite_lighting", "render.lighting")
+composite_nodes = _addon_module_fixture("composite_nodes", "render.nodes")
+composite_border = _addon_module_fixture("composite_border", "render.border")
 
 
 # ------------------------------------------------------------------ the Blender pipeline
@@ -71,7 +71,10 @@ def _pixel(scene, cam, xyz):
 
 
 def _scene_with_body(doasido, tmp_path):
-    from doasido.doasido_addon import body, composite, composite_lighting, composite_nodes
+    from doasido.doasido_addon.render import composite
+    from doasido.doasido_addon.render import lighting as composite_lighting
+    from doasido.doasido_addon.render import nodes as composite_nodes
+    from doasido.doasido_addon.scene import body
     from doasido.solvers.plate.lighting import estimate_lighting
 
     first, plates = _write_plate(tmp_path)
@@ -177,7 +180,7 @@ def test_build_compositor_is_idempotent_and_leaves_other_trees(doasido, composit
 
 
 def test_alpha_shadow_mode_renders_the_shadow_from_the_combined_alpha(doasido, composite_nodes, tmp_path):
-    from doasido.doasido_addon import render
+    from doasido.doasido_addon.render import still as render
 
     sc, cam, plates, *_ = _scene_with_body(doasido, tmp_path)
     composite_nodes.build_compositor(sc, tmp_path / "plate_0001.png", 3, shadow="alpha")
@@ -222,7 +225,7 @@ def test_failed_render_leaves_nothing(doasido, composite, composite_nodes, tmp_p
 
 
 def test_render_border_traces_only_around_body_and_shadow(doasido, composite, composite_border, tmp_path):
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
 
     sc, cam, plates, *_ = _scene_with_body(doasido, tmp_path)
     mesh = next(o for o in sc.objects if o.type == "MESH" and o.doasido.role == "BODY_MESH")

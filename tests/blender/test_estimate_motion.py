@@ -23,7 +23,7 @@ def test_estimate_needs_footage(doasido):
 def test_estimate_motion_on_real_footage(doasido, pose_models, tmp_path):
     if not CLIP.is_file():
         pytest.skip(f"real footage not available ({CLIP}); it lives in ../shared/data")
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     short = write_first_frames(CLIP, tmp_path / "cam01 first 12.avi", 12)  # a short clip keeps it fast
@@ -77,7 +77,7 @@ def test_no_person_in_any_frame_is_a_one_line_error(doasido, pose_models, empty_
 
 
 def test_lost_frames_are_listed_as_ranges(doasido):
-    from doasido.doasido_addon.motion import lost_frame_ranges
+    from doasido.doasido_addon.scene.motion import lost_frame_ranges
 
     assert lost_frame_ranges([False, True, True, False, True, False, True, True, True]) == "2-3, 5, 7-9"
     assert lost_frame_ranges([False, False]) == ""

@@ -173,7 +173,7 @@ def test_bad_input_is_one_line_and_leaves_scene_unchanged(doasido, tmp_path, pri
 
 
 def test_failure_during_scene_setup_removes_what_was_built(doasido, tmp_path, monkeypatch):
-    from doasido.doasido_addon import footage
+    from doasido.doasido_addon.scene import footage
     from doasido.solvers.errors import FootageError
 
     def broken(*_a, **_k):

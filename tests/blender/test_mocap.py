@@ -39,7 +39,7 @@ def _bvh_joints(path):
 
 
 def test_import_bvh_adds_a_body_and_keys_rotations_and_root_motion(doasido, model, tmp_path):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk()
@@ -58,7 +58,7 @@ def test_import_bvh_adds_a_body_and_keys_rotations_and_root_motion(doasido, mode
 
 
 def test_import_reuses_the_selected_body_and_its_skeleton(doasido, model, tmp_path):
-    from doasido.doasido_addon import body, bridge
+    from doasido.doasido_addon.scene import body, bridge
     from doasido.solvers.body.kinematics import forward_kinematics
     from doasido.solvers.body.skeleton import JOINT_NAMES, PARENTS
 
@@ -104,7 +104,7 @@ def test_import_errors_are_one_line_and_leave_nothing(doasido, model, tmp_path):
 
 
 def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, tmp_path):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.kinematics import rotvec_to_matrix
     from doasido.solvers.body.skeleton import JOINT_NAMES
     from doasido.solvers.io import bvh_retarget
@@ -134,7 +134,7 @@ def test_export_bvh_round_trip_keeps_rotations_and_root_motion(doasido, model, t
 
 
 def test_export_fbx_and_reimport(doasido, model, tmp_path):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
     from doasido.solvers.body.skeleton import JOINT_NAMES
 
     pose, trans = _walk(seed=3)

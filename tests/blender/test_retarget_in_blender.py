@@ -15,7 +15,7 @@ def test_retarget_needs_two_bodies(doasido):
 
 
 def test_contacts_then_retarget_holds_the_hand_and_replaces_the_action(doasido):
-    from doasido.doasido_addon import bridge, retarget
+    from doasido.doasido_addon.scene import bridge, retarget
 
     src, tgt = source_and_target_bodies()
     assert bpy.ops.doasido.detect_contacts() == {"FINISHED"}
@@ -47,7 +47,7 @@ def test_contacts_then_retarget_holds_the_hand_and_replaces_the_action(doasido):
 
 
 def test_add_contact_at_the_current_frame(doasido):
-    from doasido.doasido_addon import bridge
+    from doasido.doasido_addon.scene import bridge
 
     _src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
@@ -67,7 +67,7 @@ def test_add_contact_at_the_current_frame(doasido):
 
 def _state(tgt):
     """What Retarget may change: the target's Action and transform, and the contact residuals."""
-    from doasido.doasido_addon import retarget
+    from doasido.doasido_addon.scene import retarget
 
     bpy.context.view_layer.update()
     ad = tgt.animation_data
@@ -90,7 +90,7 @@ def _state(tgt):
     ],
 )
 def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, setup, message):
-    from doasido.doasido_addon import retarget
+    from doasido.doasido_addon.scene import retarget
 
     src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
@@ -120,7 +120,7 @@ def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, se
         return
     elif setup == "one_frame":
         from bpy_extras import anim_utils
-        from doasido.doasido_addon import body
+        from doasido.doasido_addon.scene import body
         from doasido.solvers.body.poses import demo_motion
 
         body.apply_motion(src, demo_motion(2), frame_start=1)  # then drop frame 2: a one-frame motion
@@ -135,7 +135,7 @@ def test_bad_contacts_and_bodies_name_the_problem_and_change_nothing(doasido, se
 
 def test_contacts_per_support_level_plant_the_feet_on_the_box_and_the_ground(doasido):
     """The demo motion played on a 1 m box for its first half, on the ground after: feet found on both."""
-    from doasido.doasido_addon import body, retarget
+    from doasido.doasido_addon.scene import body, retarget
     from doasido.solvers.body.kinematics import forward_kinematics
     from doasido.solvers.body.poses import Motion, demo_motion
     from doasido.solvers.body.skeleton import PARENTS, joint_index

@@ -27,7 +27,7 @@ def test_render_key_parts_of_a_floor_at_minus_zero_and_zero_are_equal(doasido):
     """Regression for #12.1: the floor at round(-1e-6, 4) = -0.0 re-rendered every frame on a re-run."""
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import transfer_keys as tk
+    from doasido.doasido_addon.transfer import keys as tk
 
     def level(height):
         return SimpleNamespace(height=height, lo=np.array([-0.0, 0.1]), hi=np.array([0.5, 0.6]),
@@ -40,7 +40,7 @@ def test_render_key_parts_of_a_floor_at_minus_zero_and_zero_are_equal(doasido):
 
 def test_every_stage_key_covers_the_code_it_runs(doasido):
     """Regression for #12.2: landmarks, kinematics and camera were missing from the estimate's key."""
-    from doasido.doasido_addon import transfer_keys as tk
+    from doasido.doasido_addon.transfer import keys as tk
     from doasido.solvers.io.cache_key import module_closure
 
     est = set(module_closure(tk.STAGE_CODE["estimate"]))
@@ -48,7 +48,7 @@ def test_every_stage_key_covers_the_code_it_runs(doasido):
     assert {"solvers/target/shape.py", "solvers/target/texture.py"} <= set(
         module_closure(tk.STAGE_CODE["target"])
     )
-    assert {"doasido_addon/composite.py", "solvers/body/makehuman.py"} <= set(
+    assert {"doasido_addon/render/composite.py", "solvers/body/makehuman.py"} <= set(
         module_closure(tk.STAGE_CODE["render"])
     )
     assert len({tk.stage_code_digest(s) for s in tk.STAGE_CODE}) == len(tk.STAGE_CODE)
@@ -56,7 +56,7 @@ def test_every_stage_key_covers_the_code_it_runs(doasido):
 
 # ----------------------------------------------------------------------- 3. an output is never an input
 def test_the_transfer_never_writes_over_its_inputs(doasido, tmp_path):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import OutputError
 
     source = write_grey_clip(tmp_path / "source.mp4", fourcc="mp4v")
@@ -150,7 +150,7 @@ def test_numbers_out_of_range_are_one_line_errors(doasido, tmp_path, args, messa
 
 
 def test_an_empty_bvh_path_says_no_file_chosen(doasido):
-    from doasido.doasido_addon import mocap
+    from doasido.doasido_addon.scene import mocap
     from doasido.solvers.errors import SolverInputError
 
     for empty in ("", ".", "  "):
@@ -160,7 +160,7 @@ def test_an_empty_bvh_path_says_no_file_chosen(doasido):
 
 
 def test_a_nan_contact_position_says_not_finite(doasido, tmp_path):
-    from doasido.doasido_addon import body, retarget
+    from doasido.doasido_addon.scene import body, retarget
     from doasido.solvers.errors import SolverInputError
 
     tgt = body.add_body(bpy.context, name="Target").armature
@@ -173,7 +173,7 @@ def test_a_nan_contact_position_says_not_finite(doasido, tmp_path):
 
 
 def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_root):
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
     from doasido.solvers.errors import ModelFileError
 
     video = write_grey_clip(tmp_path / "person.avi")
@@ -190,9 +190,10 @@ def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_ro
 
 # ------------------------------------------------------------ 5. only the Target (and the artist's) render
 def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido):
-    from doasido.doasido_addon import body, transfer_render
-    from doasido.doasido_addon import transfer_keys as tk
-    from doasido.doasido_addon.transfer_state import TransferState
+    from doasido.doasido_addon.scene import body
+    from doasido.doasido_addon.transfer import keys as tk
+    from doasido.doasido_addon.transfer import render as transfer_render
+    from doasido.doasido_addon.transfer.state import TransferState
 
     ctx = bpy.context
     src = body.add_body(ctx, name="Source").armature
@@ -216,7 +217,7 @@ def test_only_the_target_renders_other_bodies_are_hidden_with_a_warning(doasido)
 
 # ----------------------------------------------------------------------- 10. an unreachable contact warns
 def test_an_unreachable_contact_is_a_warning_naming_it(doasido, capfd):
-    from doasido.doasido_addon import retarget
+    from doasido.doasido_addon.scene import retarget
 
     _src, tgt = source_and_target_bodies()
     scene = bpy.context.scene
@@ -319,7 +320,7 @@ def test_ctrl_c_in_build_target_is_one_line_and_writes_nothing(doasido, clips, t
 def test_a_pin_on_nobody_says_so_and_a_pin_outside_the_video_is_refused(
     doasido, clips, tmp_path, _cache_root
 ):
-    from doasido.doasido_addon import target
+    from doasido.doasido_addon.scene import target
     from doasido.solvers.errors import SolverInputError, TrackingError
     from doasido.solvers.source.tracking import Pin
 

@@ -13,7 +13,7 @@ def _coordinates(mesh):
 
 
 def test_target_body_keeps_its_offsets_through_slider_changes(doasido, model):
-    from doasido.doasido_addon import body, target
+    from doasido.doasido_addon.scene import body, target
 
     shape = model.shape_default.copy()
     rest = model.rest(shape)
@@ -36,7 +36,7 @@ def test_target_body_keeps_its_offsets_through_slider_changes(doasido, model):
 
 
 def test_target_body_without_offsets_has_no_attribute(doasido, model):
-    from doasido.doasido_addon import body, target
+    from doasido.doasido_addon.scene import body, target
 
     shape = model.shape_default.copy()
     rgb = np.full((64, 64, 3), 128, dtype=np.uint8)

@@ -61,7 +61,7 @@ def _check_limb_agreement(report, n_frames):
 
 @pytest.mark.slow
 def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cache_root):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.pipeline.report import LPIPS_UNAVAILABLE
 
     assert tf.transfer_cache_dir().is_relative_to(_cache_root)  # never the user's cache
@@ -133,7 +133,7 @@ def test_a_smaller_render_builds_the_plate_at_its_size(doasido, clips, tmp_path)
     plate pixel for pixel: away from the body and its shadow, the output frame is the plate frame.
     """
     import cv2
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
 
     source, target = clips
     png = tmp_path / "png"
@@ -207,7 +207,7 @@ def two_clips(tmp_path):
 
 
 def test_an_existing_output_is_refused_before_any_work(doasido, two_clips, tmp_path):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import OutputError
 
     source, target = two_clips
@@ -221,7 +221,7 @@ def test_an_existing_output_is_refused_before_any_work(doasido, two_clips, tmp_p
 
 
 def test_a_read_only_output_folder_is_refused(doasido, two_clips, tmp_path):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import OutputError
 
     source, target = two_clips
@@ -242,7 +242,7 @@ def test_a_read_only_output_folder_is_refused(doasido, two_clips, tmp_path):
 
 
 def test_a_source_that_is_no_video_is_a_one_line_error(doasido, two_clips, tmp_path):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import DoAsIDoError
 
     _, target = two_clips
@@ -259,7 +259,7 @@ def test_a_source_that_is_no_video_is_a_one_line_error(doasido, two_clips, tmp_p
 
 
 def test_the_source_as_a_target_is_refused(doasido, two_clips, tmp_path):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import FootageError, SolverInputError
 
     source, target = two_clips
@@ -284,7 +284,7 @@ def test_the_source_as_a_target_is_refused(doasido, two_clips, tmp_path):
     ],
 )
 def test_bad_settings_are_refused(doasido, two_clips, kwargs, message):
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.errors import SolverInputError
 
     source, target = two_clips
@@ -317,7 +317,7 @@ def test_run_all_needs_a_source_and_a_target_body(doasido, two_clips):
 
 
 def test_run_all_output_relative_to_an_unsaved_file_is_refused(doasido, two_clips):
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
 
     assert bpy.ops.doasido.import_source_video(filepath=str(two_clips[0])) == {"FINISHED"}
     body.add_body(bpy.context, name="Target")
@@ -327,8 +327,8 @@ def test_run_all_output_relative_to_an_unsaved_file_is_refused(doasido, two_clip
 
 @pytest.mark.slow
 def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
-    from doasido.doasido_addon import body, target
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.scene import body, target
+    from doasido.doasido_addon.transfer import job as tf
 
     source, _ = clips
     scene = bpy.context.scene
@@ -390,7 +390,7 @@ def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
 def _draw_transfer_panel(doasido):
 
     from doasido.doasido_addon import panels
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
 
     log: list = []
     panels.DOASIDO_PT_transfer.draw(fake_panel(log), bpy.context)
@@ -406,7 +406,7 @@ def _draw_transfer_panel(doasido):
 def test_transfer_panel_shows_the_limb_agreement(doasido):
     """#13.1: the report's limb agreement reaches the panel (no transfer run: a report is given)."""
     from doasido.doasido_addon import panels
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
 
     scene = bpy.context.scene
     la = {"visible_median_deg": 8.26, "occluded_median_deg": None, "frames_with_limb_over_45deg": 0.125,
@@ -442,7 +442,7 @@ def _modal_op(doasido, two_clips, n_steps):
     import time
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import transfer as tf
+    from doasido.doasido_addon.transfer import job as tf
     from doasido.operators import run_all
 
     job = tf.TransferJob(*two_clips[:1], two_clips[1:])
@@ -519,7 +519,7 @@ def test_run_all_modal_esc_stops_and_keeps_finished_stages(doasido, two_clips):
 
 
 def test_surface_catchers_render_only_while_the_person_stands_on_them(doasido):
-    from doasido.doasido_addon import transfer_render
+    from doasido.doasido_addon.transfer import render as transfer_render
 
     scene = bpy.context.scene
     ob = bpy.data.objects.new("catcher", bpy.data.meshes.new("catcher"))
@@ -557,9 +557,9 @@ def test_a_target_filmed_small_is_warned_about(doasido):
 def test_a_moving_camera_warning_reaches_the_report(doasido, monkeypatch):
     from types import SimpleNamespace
 
-    from doasido.doasido_addon import transfer as tf
-    from doasido.doasido_addon import transfer_stages
-    from doasido.doasido_addon.transfer_state import TransferState
+    from doasido.doasido_addon.transfer import job as tf
+    from doasido.doasido_addon.transfer import stages as transfer_stages
+    from doasido.doasido_addon.transfer.state import TransferState
     from doasido.solvers.plate import masks as plate_masks
     from doasido.solvers.plate import sequence as plate_sequence
 

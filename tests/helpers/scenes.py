@@ -10,7 +10,7 @@ def source_and_target_bodies():
         (source armature, target armature).
     """
     import bpy
-    from doasido.doasido_addon import body
+    from doasido.doasido_addon.scene import body
     from doasido.solvers.body.poses import demo_motion
 
     ctx = bpy.context

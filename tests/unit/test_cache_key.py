@@ -115,7 +115,7 @@ def test_code_digest_follows_imports_lazy_and_nested(tmp_path):
 
 def test_the_estimate_code_covers_landmarks_kinematics_and_camera():
     """Regression for #12: the estimate's key listed three solver files and reused stale results."""
-    closure = set(module_closure(["doasido_addon/motion.py"]))
+    closure = set(module_closure(["doasido_addon/scene/motion.py"]))
     needed = {
         "solvers/body/landmarks.py", "solvers/body/kinematics.py", "solvers/body/camera.py",
         "solvers/source/motion_estimation.py", "solvers/source/motion_fit.py",
@@ -124,7 +124,7 @@ def test_the_estimate_code_covers_landmarks_kinematics_and_camera():
         "solvers/io/video.py",
     }  # fmt: skip
     assert needed <= closure, needed - closure
-    target = set(module_closure(["doasido_addon/target.py"]))
+    target = set(module_closure(["doasido_addon/scene/target.py"]))
     assert {
         "solvers/target/shape.py",
         "solvers/target/texture.py",
@@ -135,13 +135,13 @@ def test_the_estimate_code_covers_landmarks_kinematics_and_camera():
 
 def test_a_change_in_a_deep_solver_changes_the_estimate_digest(tmp_path):
     root = tmp_path / "pkg"
-    for rel in module_closure(["doasido_addon/motion.py"]):
+    for rel in module_closure(["doasido_addon/scene/motion.py"]):
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(PACKAGE_ROOT / rel, root / rel)
-    before = code_digest("doasido_addon/motion.py", root=root)
+    before = code_digest("doasido_addon/scene/motion.py", root=root)
     with open(root / "solvers" / "body" / "camera.py", "a") as fh:
         fh.write("\n# changed\n")
-    assert code_digest("doasido_addon/motion.py", root=root) != before
+    assert code_digest("doasido_addon/scene/motion.py", root=root) != before
 
 
 def test_a_solver_subpackage_counts_as_a_whole(tmp_path):
@@ -177,6 +177,6 @@ def test_a_solver_subpackage_counts_as_a_whole(tmp_path):
     _write(tmp_path, "solvers/body/unimported.py", "from ..io.video import read\nY = 2\n")
     assert code_digest("glue/job.py", root=tmp_path) != before
     assert "solvers/body/unimported.py" not in module_closure(["glue/job.py"], root=tmp_path, whole=())
-    assert set(module_closure(["doasido_addon/motion.py"])) >= {
+    assert set(module_closure(["doasido_addon/scene/motion.py"])) >= {
         p.relative_to(PACKAGE_ROOT).as_posix() for p in (PACKAGE_ROOT / "solvers" / "source").rglob("*.py")
     }

@@ -16,9 +16,10 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..solvers.body.skeleton import JOINT_NAMES, PARENTS
-from ..solvers.errors import SceneError
-from . import bridge, prefs
+from ...solvers.body.skeleton import JOINT_NAMES, PARENTS
+from ...solvers.errors import SceneError
+from .. import prefs
+from . import bridge
 
 # scipy-backed solvers are imported inside the functions that use them, so that enabling the add-on
 # (Blender start-up) stays fast; see BENCHMARKS.md "import to registered".
@@ -65,8 +66,8 @@ def get_model(context=None):
     path = bpy.path.abspath(p.body_assets) if p is not None and p.body_assets else ""
     model = _models.get(path)
     if model is None:
-        from ..solvers.body.assets import load_assets
-        from ..solvers.body.makehuman import MakeHumanBody
+        from ...solvers.body.assets import load_assets
+        from ...solvers.body.makehuman import MakeHumanBody
 
         model = MakeHumanBody(load_assets(path or None))
         _models[path] = model
@@ -270,7 +271,7 @@ def set_height(arm, height_m, context=None):
 
 def apply_motion(arm, motion, *, frame_start=1, action_name=None):
     """Key a solvers.body.poses.Motion onto a body armature (foreach_set bridge); returns the Action."""
-    from ..solvers.body.kinematics import rotvec_to_quaternion
+    from ...solvers.body.kinematics import rotvec_to_quaternion
 
     quats = rotvec_to_quaternion(motion.pose)
     return bridge.write_motion(

@@ -31,9 +31,9 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..solvers.errors import FootageError, SceneError, SolverInputError
-from ..solvers.plate.lighting import LightingEstimate
-from .composite_lighting import OWNER_KEY, owned
+from ...solvers.errors import FootageError, SceneError, SolverInputError
+from ...solvers.plate.lighting import LightingEstimate
+from .lighting import OWNER_KEY, owned
 
 TREE_NAME = "doasido composite"
 #: The Box Mask node that limits the shadow multiply to the rendered region.

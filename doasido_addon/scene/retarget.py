@@ -16,8 +16,8 @@ import numpy as np
 from bpy_extras import anim_utils
 from mathutils import Matrix
 
-from ..solvers.body.skeleton import JOINT_NAMES
-from ..solvers.errors import SceneError
+from ...solvers.body.skeleton import JOINT_NAMES
+from ...solvers.errors import SceneError
 from . import body, bridge
 from .mocap import animated_range
 
@@ -97,7 +97,7 @@ def read_motion(arm, frame_start, frame_end):
     Raises:
         SceneError: no Action, or a bone channel is missing.
     """
-    from ..solvers.body.kinematics import quaternion_to_rotvec
+    from ...solvers.body.kinematics import quaternion_to_rotvec
 
     ad = arm.animation_data
     if ad is None or ad.action is None:
@@ -147,7 +147,7 @@ def constraints_from_empties(scene, source, target, frame_start, frame_end, *, c
         SceneError: naming the empty: no joint, frames outside the motion, or two contacts holding one joint
             at one frame more than ``conflict_m`` apart.
     """
-    from ..solvers.retarget.constraint import Constraint
+    from ...solvers.retarget.constraint import Constraint
 
     bpy.context.view_layer.update()  # new or moved empties: bring matrix_world up to date
     inv = np.linalg.inv(np.array(source.matrix_world))
@@ -243,8 +243,8 @@ def retarget(context, source, target, *, settings=None, grounding=False):
         SceneError: missing motion or bodies that are not doasido bodies.
         SolverInputError: from the solver (bad contacts).
     """
-    from ..solvers.body.poses import Motion
-    from ..solvers.retarget.spacetime import retarget_grounded, retarget_motion
+    from ...solvers.body.poses import Motion
+    from ...solvers.retarget.spacetime import retarget_grounded, retarget_motion
 
     t0 = time.perf_counter()
     _check_bodies(source, target)
@@ -312,10 +312,10 @@ def detect_contacts(context, source, target, *, mode="auto", replace=True, level
     Returns:
         the new empties.
     """
-    from ..solvers.body.kinematics import forward_kinematics
-    from ..solvers.body.skeleton import PARENTS
-    from ..solvers.retarget.contacts import detect_contacts as detect
-    from ..solvers.retarget.spacetime import leg_length, scaled_source_joints
+    from ...solvers.body.kinematics import forward_kinematics
+    from ...solvers.body.skeleton import PARENTS
+    from ...solvers.retarget.contacts import detect_contacts as detect
+    from ...solvers.retarget.spacetime import leg_length, scaled_source_joints
 
     _check_bodies(source, target)
     lo, hi = animated_range(source)
@@ -385,7 +385,7 @@ def contacts_from_json(scene, target, path):
     import json
     from pathlib import Path
 
-    from ..solvers.errors import SolverInputError
+    from ...solvers.errors import SolverInputError
 
     p = Path(path)
     try:

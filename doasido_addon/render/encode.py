@@ -17,8 +17,8 @@ from pathlib import Path
 
 import bpy
 
-from ..solvers.errors import FootageError, OutputError, SolverInputError
-from ..solvers.io.atomic import temporary_folder_beside
+from ...solvers.errors import FootageError, OutputError, SolverInputError
+from ...solvers.io.atomic import temporary_folder_beside
 
 
 def ffmpeg_settings(scene, crf, preset):
@@ -118,8 +118,8 @@ def encode_mp4(pngs, fps, out_mp4, *, overwrite=False, crf="HIGH", preset="GOOD"
     """
     import cv2
 
-    from ..solvers.io.video import blender_fps
-    from .render import check_output
+    from ...solvers.io.video import blender_fps
+    from .still import check_output
 
     out = check_output(out_mp4, overwrite=overwrite, suffixes=(".mp4",))
     pngs = [Path(p) for p in pngs]

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..solvers.errors import SceneError
-from .composite_lighting import owned, scene_camera
-from .composite_nodes import sync_region_mask
+from ...solvers.errors import SceneError
+from .lighting import owned, scene_camera
+from .nodes import sync_region_mask
 
 
 @dataclass(frozen=True)

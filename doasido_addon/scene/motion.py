@@ -17,7 +17,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from ..solvers.errors import FootageError, SceneError
+from ...solvers.errors import FootageError, SceneError
 from . import body
 
 #: OpenCV camera axes (x right, y down, z forward) -> Blender camera axes (x right, y up, looking down -Z).
@@ -64,7 +64,7 @@ def read_frames(frames_dir, n_frames, cancelled=None, indices=None):
     """
     import cv2
 
-    from ..solvers.io.video import frame_name
+    from ...solvers.io.video import frame_name
 
     for i in range(n_frames) if indices is None else indices:
         if cancelled is not None and cancelled.is_set():
@@ -83,10 +83,10 @@ def pose_cache_key(footage_hash, pose_model, pin=None):
         pose_model: a ``solvers.source.blazepose.VARIANTS`` name ("lite", "full", "heavy", "full_flip", ...).
         pin: the pin (see :func:`pose_track`), or None.
     """
-    from ..solvers.io.cache_key import code_digest, file_digest, library_versions, stable_digest
-    from ..solvers.source.blazepose import split_variant
-    from ..solvers.source.pose_models import model_path
-    from ..solvers.source.tracking import pin_tag
+    from ...solvers.io.cache_key import code_digest, file_digest, library_versions, stable_digest
+    from ...solvers.source.blazepose import split_variant
+    from ...solvers.source.pose_models import model_path
+    from ...solvers.source.tracking import pin_tag
 
     libraries = library_versions("onnxruntime", "opencv-contrib-python-headless")
     landmark = f"pose_landmark_{split_variant(pose_model)[0]}"
@@ -113,10 +113,10 @@ def pose_track(frames_dir, n_frames, footage_hash, fps, pose_model="full", *, pi
     Returns:
         solvers.source.pose_video.PoseTrack, or None when cancelled.
     """
-    from ..solvers.body.assets import cache_dir
-    from ..solvers.source.blazepose import BlazePose
-    from ..solvers.source.pose_video import PoseVideoJob, load_pose_track, prefetch
-    from ..solvers.source.tracking import as_pin, pin_tag
+    from ...solvers.body.assets import cache_dir
+    from ...solvers.source.blazepose import BlazePose
+    from ...solvers.source.pose_video import PoseVideoJob, load_pose_track, prefetch
+    from ...solvers.source.tracking import as_pin, pin_tag
 
     pinned = as_pin(pin)
     key = pose_cache_key(footage_hash, pose_model, pinned)
@@ -177,9 +177,9 @@ class SourceMotionJob:
 
     def steps(self):
         """Run, yielding after each frame / window; sets :attr:`result` (or stops early when cancelled)."""
-        from ..solvers.body.landmarks import makehuman_correspondence
-        from ..solvers.io.video import K_from_focal
-        from ..solvers.source.motion_estimation import EstimateSettings, Observations, estimate_motion
+        from ...solvers.body.landmarks import makehuman_correspondence
+        from ...solvers.io.video import K_from_focal
+        from ...solvers.source.motion_estimation import EstimateSettings, Observations, estimate_motion
 
         t0 = time.perf_counter()
         self.stage = "tracking the person"
@@ -191,7 +191,7 @@ class SourceMotionJob:
         self.stage = "fitting the motion"
         model = body.get_model()
         if self.fit_shape:
-            from ..solvers.source.shape_estimation import estimate_shape
+            from ...solvers.source.shape_estimation import estimate_shape
 
             self.shape_estimate = estimate_shape(
                 model, track.world, track.visibility, ~track.lost, shape0=self.shape
@@ -271,7 +271,7 @@ def apply_source_motion(context, shape, pose, trans, fps, T_world_from_fit, T_wo
     Returns:
         The armature object. On failure the scene keeps its earlier Source body.
     """
-    from ..solvers.body.poses import Motion
+    from ...solvers.body.poses import Motion
 
     scene = context.scene
     old = bpy.data.objects.get("Source")

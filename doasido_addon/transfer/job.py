@@ -43,12 +43,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..solvers.errors import DoAsIDoError, OutputError, SolverInputError
-from ..solvers.pipeline.records import write_json
-from ..solvers.pipeline.report import resolution_warnings, transfer_report
-from . import transfer_render, transfer_stages
-from .transfer_blend import footage_dir_beside, plate_dir_beside, save_self_contained, texture_path_beside
-from .transfer_state import CancelledError, TransferState
+from ...solvers.errors import DoAsIDoError, OutputError, SolverInputError
+from ...solvers.pipeline.records import write_json
+from ...solvers.pipeline.report import resolution_warnings, transfer_report
+from . import render as transfer_render
+from . import stages as transfer_stages
+from .blend import footage_dir_beside, plate_dir_beside, save_self_contained, texture_path_beside
+from .state import CancelledError, TransferState
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +180,7 @@ class TransferOutputs:
 
 def transfer_cache_dir():
     """``cache_dir()/transfer``."""
-    from ..solvers.body.assets import cache_dir
+    from ...solvers.body.assets import cache_dir
 
     return cache_dir() / "transfer"
 
@@ -195,7 +196,7 @@ def check_outputs(outputs: TransferOutputs, inputs=None):
     Raises:
         OutputError: with the fix.
     """
-    from .render import check_not_inputs, check_output
+    from ..render.still import check_not_inputs, check_output
 
     files = {"--out": outputs.mp4, "--report": outputs.report, "--blend": outputs.blend}
     if outputs.blend is not None:
@@ -251,8 +252,8 @@ def check_pins_in_videos(pairs):
     Raises:
         SolverInputError: a pin outside its video, naming both.
     """
-    from ..solvers.io.video import probe_video
-    from ..solvers.source.tracking import check_pin
+    from ...solvers.io.video import probe_video
+    from ...solvers.source.tracking import check_pin
 
     for video, pin in pairs:
         if pin is not None:
@@ -283,7 +284,7 @@ class TransferJob:
     """
 
     def __init__(self, source, targets, settings=None, outputs=None, *, reuse_scene=False):
-        from ..solvers.io.video import validate_video_path
+        from ...solvers.io.video import validate_video_path
 
         settings = settings or TransferSettings()
         settings.check()

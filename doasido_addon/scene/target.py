@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..solvers.errors import Cancelled, DoAsIDoError, TrackingError
+from ...solvers.errors import Cancelled, DoAsIDoError, TrackingError
 from . import body
 from .motion import pose_track, read_frames, run_steps_in_thread
 
@@ -88,8 +88,8 @@ class BuildTargetJob:
     def __init__(self, videos, *, height_m=None, focal_mm=28.0, calibration=None, pose_model="full",
                  texture_size=1024, face_model=None, face_enhance=False, offsets=False,
                  pins=None):  # fmt: skip
-        from ..solvers.errors import SolverInputError
-        from ..solvers.io.video import validate_video_path
+        from ...solvers.errors import SolverInputError
+        from ...solvers.io.video import validate_video_path
 
         self.videos = [validate_video_path(v) for v in videos]
         if not self.videos:
@@ -113,7 +113,7 @@ class BuildTargetJob:
                 f"face model {self.face_model} does not exist (an .onnx file, see the README)"
             )
         if self.face_model is not None:  # a broken model fails now, not after the fit and the bake
-            from ..solvers.target.face import check_face_model
+            from ...solvers.target.face import check_face_model
 
             check_face_model(self.face_model)
         self.pins = [None] * len(self.videos) if pins is None else list(pins)
@@ -121,8 +121,8 @@ class BuildTargetJob:
             raise SolverInputError(
                 f"{len(self.pins)} person pins for {len(self.videos)} videos: give one per video, in order"
             )
-        from ..solvers.io.video import probe_video
-        from ..solvers.source.tracking import check_pin
+        from ...solvers.io.video import probe_video
+        from ...solvers.source.tracking import check_pin
 
         for video, pin in zip(self.videos, self.pins, strict=True):  # a pin outside its video: now
             if pin is not None:
@@ -136,7 +136,7 @@ class BuildTargetJob:
 
     # ------------------------------------------------------------------------------------ stages
     def _decode(self, share):
-        from ..solvers.io.video import FootageImport
+        from ...solvers.io.video import FootageImport
 
         infos = []
         for i, v in enumerate(self.videos):
@@ -187,7 +187,7 @@ class BuildTargetJob:
         """
         from dataclasses import replace
 
-        from ..solvers.target.checks import ViewInput, check_views
+        from ...solvers.target.checks import ViewInput, check_views
 
         inputs = []
         for info, t in zip(infos, tracks, strict=True):
@@ -216,9 +216,9 @@ class BuildTargetJob:
         """(n, 2, 128) appearance of the person in ``frames`` (0-based), read at the masks' resolution."""
         import cv2
 
-        from ..solvers.errors import FootageError
-        from ..solvers.io.video import frame_name
-        from ..solvers.target.checks import appearance_descriptor
+        from ...solvers.errors import FootageError
+        from ...solvers.io.video import frame_name
+        from ...solvers.target.checks import appearance_descriptor
 
         h, w = track.masks.shape[1:]
         reduce = max(r for r in (1, 2, 4, 8) if r <= 1.0 / track.mask_scale + 1e-6)
@@ -294,12 +294,12 @@ class BuildTargetJob:
 
     def _cameras(self, infos):
         """Per view: (K, distortion or None, T_cam_from_world in metres or None)."""
-        from ..solvers.errors import SolverInputError
-        from ..solvers.io.video import K_from_focal
+        from ...solvers.errors import SolverInputError
+        from ...solvers.io.video import K_from_focal
 
         if self.calibration is None:
             return [(K_from_focal(i.width, i.height, self.focal_mm), None, None) for i in infos]
-        from ..solvers.target.multiview import parse_qca
+        from ...solvers.target.multiview import parse_qca
 
         cams = parse_qca(self.calibration)
         if len(cams) != len(self.videos):
@@ -328,9 +328,9 @@ class BuildTargetJob:
     def _fit(self, infos, tracks):
         from dataclasses import replace
 
-        from ..solvers.target.data import TargetSettings, TargetView
-        from ..solvers.target.multiview import undistort_pixels
-        from ..solvers.target.shape import fit_target_shape
+        from ...solvers.target.data import TargetSettings, TargetView
+        from ...solvers.target.multiview import undistort_pixels
+        from ...solvers.target.shape import fit_target_shape
 
         self._cams = self._cameras(infos)
         views = []
@@ -347,10 +347,10 @@ class BuildTargetJob:
     def _bake(self, infos, tracks, fit, views):
         import cv2
 
-        from ..solvers.target.checks import unseen_warning
-        from ..solvers.target.face import fuse_face
-        from ..solvers.target.texture import Observation, bake_texture
-        from ..solvers.target.uv_layout import makehuman_uv_layout
+        from ...solvers.target.checks import unseen_warning
+        from ...solvers.target.face import fuse_face
+        from ...solvers.target.texture import Observation, bake_texture
+        from ...solvers.target.uv_layout import makehuman_uv_layout
 
         model = body.get_model()
         rest = body.offset_rest(model.rest(fit.shape), fit.offsets)  # the free-form offsets, when fitted
@@ -413,7 +413,7 @@ def apply_target(context, job, texture_path=None):
     Raises:
         SceneError: the job has no result.
     """
-    from ..solvers.errors import SceneError
+    from ...solvers.errors import SceneError
 
     build = job.result
     if build is None:
@@ -449,7 +449,7 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary="", offset
     """
     import bpy
 
-    from .render import write_atomically
+    from ..render.still import write_atomically
 
     size = rgb.shape[0]
     made = []

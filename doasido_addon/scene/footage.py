@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import bpy
 
-from ..solvers.errors import FootageError
-from ..solvers.io.video import FootageInfo, blender_camera_settings, blender_fps
+from ...solvers.errors import FootageError
+from ...solvers.io.video import FootageInfo, blender_camera_settings, blender_fps
 
 CAMERA_NAME = "Source Camera"
 #: Where a new Source Camera is placed: metres, world Z up; looking along +Y.

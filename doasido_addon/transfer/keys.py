@@ -16,18 +16,22 @@ from dataclasses import fields
 
 import numpy as np
 
-from . import body
+from ..scene import body
 
 #: The code each cached stage's result depends on: these modules and, through ``solvers.io.cache_key``,
 #: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
 #: stale estimate). The render also hashes ``transfer_render.py`` alone (its stage code lives there).
 STAGE_CODE = {
-    "estimate": ("doasido_addon/motion.py",),
-    "target": ("doasido_addon/target.py",),
-    "render": ("doasido_addon/composite.py", "doasido_addon/render.py", "doasido_addon/body.py"),
+    "estimate": ("doasido_addon/scene/motion.py",),
+    "target": ("doasido_addon/scene/target.py",),
+    "render": (
+        "doasido_addon/render/composite.py",
+        "doasido_addon/render/still.py",
+        "doasido_addon/scene/body.py",
+    ),
 }
 #: Files the render key hashes by content alone (their imports not followed).
-RENDER_SHALLOW = ("doasido_addon/transfer_render.py",)
+RENDER_SHALLOW = ("doasido_addon/transfer/render.py",)
 #: Libraries whose version changes a stage's numbers (decoding, the pose model, the solvers, Cycles).
 KEY_LIBRARIES = ("numpy", "scipy", "opencv-contrib-python-headless", "onnxruntime")
 _CODE_DIGESTS: dict = {}
@@ -44,14 +48,14 @@ KEY_M = 1e-4
 
 def key_digest(*parts):
     """The canonical, machine-independent digest of a cache key's parts (``solvers.io.cache_key``)."""
-    from ..solvers.io.cache_key import stable_digest
+    from ...solvers.io.cache_key import stable_digest
 
     return stable_digest(*parts)
 
 
 def stage_code_digest(stage):
     """Digest of the code (and library versions) a cached stage's result depends on."""
-    from ..solvers.io.cache_key import code_digest, library_versions
+    from ...solvers.io.cache_key import code_digest, library_versions
 
     if stage not in _CODE_DIGESTS:
         shallow = RENDER_SHALLOW if stage == "render" else ()
@@ -63,10 +67,10 @@ def stage_code_digest(stage):
 
 def model_files_digest(pose_model):
     """Digest of the data files the pose pass and the body depend on (ONNX models, body asset)."""
-    from ..solvers.body.assets import default_asset_path
-    from ..solvers.io.cache_key import file_digest
-    from ..solvers.source.blazepose import split_variant
-    from ..solvers.source.pose_models import model_path
+    from ...solvers.body.assets import default_asset_path
+    from ...solvers.io.cache_key import file_digest
+    from ...solvers.source.blazepose import split_variant
+    from ...solvers.source.pose_models import model_path
 
     names = ("pose_detection", f"pose_landmark_{split_variant(pose_model)[0]}")
     return key_digest([file_digest(model_path(n)) for n in names], file_digest(default_asset_path()))[:24]
@@ -77,7 +81,7 @@ def levels_key(levels):
 
     Integers, never ``repr`` of a float: a level at -0.00001 m and one at 0.0 m are the same picture.
     """
-    from ..solvers.io.cache_key import quantised
+    from ...solvers.io.cache_key import quantised
 
     return [
         (int(quantised(lv.height, 1e-4)), quantised(lv.lo, 1e-3), quantised(lv.hi, 1e-3),
@@ -97,8 +101,8 @@ def scene_objects_key(scene):
     vertex count and coordinates; doasido bodies, contact empties and the compositor's floor, sun and
     support catchers are keyed elsewhere or hidden.
     """
-    from ..solvers.io.cache_key import quantised
-    from .composite_lighting import OWNER_KEY
+    from ...solvers.io.cache_key import quantised
+    from ..render.lighting import OWNER_KEY
 
     parts = []
     for ob in sorted(scene.objects, key=lambda o: o.name):
@@ -119,7 +123,7 @@ def scene_objects_key(scene):
 
 def lighting_key(est):
     """A :class:`~solvers.plate.lighting.LightingEstimate` as integer key parts (1e-6 steps), or None."""
-    from ..solvers.io.cache_key import quantised
+    from ...solvers.io.cache_key import quantised
 
     if est is None:
         return None
@@ -136,8 +140,8 @@ def estimate_key(ref, settings):
         ref: the source's ``motion.FootageRef``.
         settings: the ``transfer.TransferSettings``.
     """
-    from ..solvers.io.cache_key import quantised
-    from ..solvers.source.tracking import pin_tag
+    from ...solvers.io.cache_key import quantised
+    from ...solvers.source.tracking import pin_tag
 
     return key_digest(
         "estimate", CACHE_VERSION, ref.hash, int(quantised(ref.focal_mm, 1e-4)), settings.pose_model,
@@ -152,8 +156,8 @@ def target_key(targets, settings):
         targets: the target videos.
         settings: the ``transfer.TransferSettings``.
     """
-    from ..solvers.io.cache_key import file_digest, quantised
-    from ..solvers.source.tracking import pin_tag
+    from ...solvers.io.cache_key import file_digest, quantised
+    from ...solvers.source.tracking import pin_tag
 
     s = settings
     calib = None if s.calibration is None else file_digest(s.calibration)
@@ -182,7 +186,7 @@ def render_keys(scene, state, frames):
     """
     import bpy
 
-    from ..solvers.io.cache_key import quantised
+    from ...solvers.io.cache_key import quantised
 
     tgt = state.target_arm
     mesh = tgt.doasido.mesh

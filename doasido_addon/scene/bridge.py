@@ -18,7 +18,7 @@ from typing import cast
 import bpy
 import numpy as np
 
-from ..solvers.errors import SceneError, SolverInputError
+from ...solvers.errors import SceneError, SolverInputError
 
 #: Length of every bone (display only; bones point +Y), metres.
 BONE_LENGTH = 0.08

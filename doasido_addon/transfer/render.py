@@ -16,12 +16,12 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..solvers.errors import FootageError, OutputError, SceneError
-from ..solvers.pipeline.frames import render_size
-from ..solvers.pipeline.records import write_image
-from . import body
-from .transfer_blend import link_or_copy
-from .transfer_keys import SUPPORT_KEY, render_keys
+from ...solvers.errors import FootageError, OutputError, SceneError
+from ...solvers.pipeline.frames import render_size
+from ...solvers.pipeline.records import write_image
+from ..scene import body
+from .blend import link_or_copy
+from .keys import SUPPORT_KEY, render_keys
 
 #: Margin around the footprint of a raised surface's shadow catcher, metres.
 SUPPORT_MARGIN_M = 0.5
@@ -32,7 +32,7 @@ def render(state, context, st):
 
     Sets ``state.frame_pngs`` (the frames in order) and ``state.render_numbers``.
     """
-    from . import composite_border
+    from ..render import border as composite_border
 
     scene = context.scene
     w, h = _setup(state, context)
@@ -119,8 +119,10 @@ def _setup(state, context):
     """
     import cv2
 
-    from ..solvers.plate.lighting import estimate_lighting
-    from . import composite, composite_lighting, composite_nodes
+    from ...solvers.plate.lighting import estimate_lighting
+    from ..render import composite
+    from ..render import lighting as composite_lighting
+    from ..render import nodes as composite_nodes
 
     scene = context.scene
     info = state.footage
@@ -190,7 +192,7 @@ def _poisson(state, folder, frames, keys):
     """The paper's Poisson post-pass on every rendered frame (cached beside them)."""
     import cv2
 
-    from ..solvers.plate.blend import poisson_blend
+    from ...solvers.plate.blend import poisson_blend
 
     out = []
     for f, path in zip(frames, state.frame_pngs, strict=True):
@@ -210,7 +212,7 @@ def _poisson(state, folder, frames, keys):
 
 def encode(state, context, st):
     """The H.264 MP4 (``--out``) and the PNG sequence (``--png-dir``) from the rendered frames."""
-    from .encode import encode_mp4
+    from ..render.encode import encode_mp4
 
     outputs = state.outputs
     if outputs.mp4 is not None:
@@ -310,7 +312,7 @@ def _add_foreground_output(scene, folder):
 
 def _render_still(scene, path, fg_node, fg_path, frame):
     """Render the current frame through the compositor to ``path`` (and the foreground), atomically."""
-    from .render import write_atomically
+    from ..render.still import write_atomically
 
     def write(tmp):
         scene.render.filepath = str(tmp)

@@ -13,8 +13,8 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from ..solvers.errors import OutputError
-from ..solvers.io import atomic
+from ...solvers.errors import OutputError
+from ...solvers.io import atomic
 
 
 def world_bounds(objects, depsgraph=None):

@@ -11,12 +11,12 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..solvers.errors import FootageError, SceneError
-from ..solvers.pipeline.records import load_npz, read_json, write_image, write_json, write_npz
-from ..solvers.pipeline.report import person_height_px, quality_summary
-from . import body
-from .transfer_keys import estimate_key, target_key
-from .transfer_state import CancelledError, SourceMotion, drain
+from ...solvers.errors import FootageError, SceneError
+from ...solvers.pipeline.records import load_npz, read_json, write_image, write_json, write_npz
+from ...solvers.pipeline.report import person_height_px, quality_summary
+from ..scene import body
+from .keys import estimate_key, target_key
+from .state import CancelledError, SourceMotion, drain
 
 #: Gaussian sigma (frames) of the smoothing applied to the source trajectory before contact detection.
 CONTACT_SMOOTH_FRAMES = 2.0
@@ -25,8 +25,8 @@ CONTACT_SMOOTH_FRAMES = 2.0
 # --------------------------------------------------------------------------------------------- import
 def import_footage(state, context, st):
     """Decode the source video (footage cache); set the scene's rate, range and Source Camera."""
-    from ..solvers.io.video import FootageImport
-    from .footage import setup_scene
+    from ...solvers.io.video import FootageImport
+    from ..scene.footage import setup_scene
 
     scene = context.scene
     job = FootageImport(state.source)
@@ -64,7 +64,7 @@ def estimate(state, context, st):
     Either way its motion is then read once from its Action (:class:`.transfer_state.SourceMotion`)
     and the lowest surface it stands on is put at z = 0 (:func:`ground`).
     """
-    from . import motion
+    from ..scene import motion
 
     scene = context.scene
     ref = motion.FootageRef.from_scene(scene)
@@ -114,7 +114,7 @@ def estimate(state, context, st):
 
 def _estimate_motion(state, context, ref, path):
     """Run the SourceMotionJob in a worker thread; write its record to ``path``; set ``state.track``."""
-    from . import motion
+    from ..scene import motion
 
     s = state.settings
     job = motion.SourceMotionJob(ref, body.get_model(context).shape_default, s.pose_model,
@@ -142,8 +142,8 @@ def _estimate_motion(state, context, ref, path):
 
 def read_source_motion(arm):
     """The Source's motion as its Action holds it (the artist may have edited it): a SourceMotion."""
-    from .mocap import animated_range
-    from .retarget import read_motion
+    from ..scene.mocap import animated_range
+    from ..scene.retarget import read_motion
 
     lo, hi = animated_range(arm)
     pose, trans = read_motion(arm, lo, hi)
@@ -159,10 +159,10 @@ def ground(state, context):
 
     from mathutils import Matrix
 
-    from ..solvers.body.kinematics import forward_kinematics
-    from ..solvers.body.skeleton import PARENTS, joint_index
-    from ..solvers.retarget.contacts import FOOT_JOINTS
-    from ..solvers.retarget.support import support_levels
+    from ...solvers.body.kinematics import forward_kinematics
+    from ...solvers.body.skeleton import PARENTS, joint_index
+    from ...solvers.retarget.contacts import FOOT_JOINTS
+    from ...solvers.retarget.support import support_levels
 
     arm = state.source_arm
     src = state.source_motion
@@ -188,7 +188,7 @@ def ground(state, context):
 
 def source_numbers(state, rec):
     """The estimate stage's numbers: tracking coverage, who was followed, and the fit's figures."""
-    from ..solvers.source.tracking import describe_pin
+    from ...solvers.source.tracking import describe_pin
 
     track = state.track
     n = int(track.lost.shape[0])
@@ -214,7 +214,7 @@ def source_numbers(state, rec):
 
 
 def _pose_track(state, ref):
-    from .motion import pose_track
+    from ..scene.motion import pose_track
 
     return pose_track(ref.frames_dir, ref.n_frames, ref.hash, ref.fps, state.settings.pose_model,
                       pin=state.settings.source_pin, cancelled=state.cancelled)  # fmt: skip
@@ -223,7 +223,7 @@ def _pose_track(state, ref):
 # --------------------------------------------------------------------------------------------- target
 def build_target(state, context, st):
     """The "Target" body: shape and texture from the target video(s) (``target/`` cache), or the scene's."""
-    from . import target as target_mod
+    from ..scene import target as target_mod
 
     if not state.targets:
         arm = bpy.data.objects.get(target_mod.TARGET_NAME)
@@ -262,7 +262,7 @@ def build_target(state, context, st):
     )
     tex_out = None
     if state.outputs.blend is not None:
-        from .transfer_blend import texture_path_beside
+        from .blend import texture_path_beside
 
         tex_out = texture_path_beside(state.outputs.blend)
     arm = target_mod.apply_target_body(context, np.asarray(rec["shape"]), rgb, tex_out, summary)
@@ -277,7 +277,7 @@ def _build_target_record(state, folder):
     """Run the BuildTargetJob in a worker thread; write its texture and record into ``folder``."""
     import cv2
 
-    from . import target as target_mod
+    from ..scene import target as target_mod
 
     s = state.settings
     job = target_mod.BuildTargetJob(
@@ -314,7 +314,7 @@ def _build_target_record(state, folder):
 # ------------------------------------------------------------------------------- contacts, retarget
 def contacts(state, context, st):
     """The contact empties: detected from the source, none, the scene's own, or from a JSON file."""
-    from . import retarget as rt
+    from ..scene import retarget as rt
 
     mode = state.settings.contacts
     scene = context.scene
@@ -349,8 +349,8 @@ def contacts(state, context, st):
 
 def retarget(state, context, st):
     """The eq. 4–6 windowed solve → the Target's Action (``state.run``, ``state.run_first_frame``)."""
-    from . import retarget as rt
-    from .mocap import animated_range
+    from ..scene import retarget as rt
+    from ..scene.mocap import animated_range
 
     run = rt.retarget(
         context, state.source_arm, state.target_arm, grounding=state.settings.foot_lock == "grounding"
@@ -379,10 +379,10 @@ def retarget(state, context, st):
 # ---------------------------------------------------------------------------------------------- plate
 def plate(state, context, st):
     """Actor masks (segmentation ∪ the projected Source body) → the median background plate (cached)."""
-    from ..solvers.pipeline.frames import render_size
-    from ..solvers.plate.build import PlateOptions
-    from ..solvers.plate.masks import actor_masks
-    from ..solvers.plate.sequence import PlateSequenceJob
+    from ...solvers.pipeline.frames import render_size
+    from ...solvers.plate.build import PlateOptions
+    from ...solvers.plate.masks import actor_masks
+    from ...solvers.plate.sequence import PlateSequenceJob
 
     info = state.footage
     # The plate at the render's size (the compositor then shows it pixel for pixel): a 4K clip
@@ -425,9 +425,9 @@ def source_silhouettes(state, context):
     (W, H) is the plate's size, the render's (``render_size``); the silhouettes are rendered at a
     quarter of the footage's size, or at the plate's when that is smaller.
     """
-    from ..solvers.io.video import K_from_focal
-    from ..solvers.pipeline.frames import render_size
-    from ..solvers.plate.masks import BodySilhouettes
+    from ...solvers.io.video import K_from_focal
+    from ...solvers.pipeline.frames import render_size
+    from ...solvers.plate.masks import BodySilhouettes
 
     info = state.footage
     arm = state.source_arm
@@ -472,10 +472,10 @@ def _quality_numbers(state, frac):
     """The image measures of the output frames (worker thread; ``frac[0]``: the pose pass's progress)."""
     import cv2
 
-    from ..solvers.quality.frames import ssim_consecutive
-    from ..solvers.quality.limbs import limb_agreement, output_pose_pass, rescale_pixels
-    from ..solvers.source.blazepose import BlazePose
-    from ..solvers.source.tracking import Pin, describe_pin
+    from ...solvers.quality.frames import ssim_consecutive
+    from ...solvers.quality.limbs import limb_agreement, output_pose_pass, rescale_pixels
+    from ...solvers.source.blazepose import BlazePose
+    from ...solvers.source.tracking import Pin, describe_pin
 
     def frames():
         for p in state.frame_pngs:
@@ -532,9 +532,9 @@ def _quality_numbers(state, frac):
 
 def _motion_numbers(state, context):
     """The retargeted motion's contact residuals and foot skate (world space, Z up)."""
-    from ..solvers.body.kinematics import forward_kinematics
-    from ..solvers.body.skeleton import JOINT_NAMES, PARENTS
-    from ..solvers.quality.skate import foot_skate
+    from ...solvers.body.kinematics import forward_kinematics
+    from ...solvers.body.skeleton import JOINT_NAMES, PARENTS
+    from ...solvers.quality.skate import foot_skate
 
     res = state.run.result
     model = body.get_model(context)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import bpy
 
-from ..solvers.errors import OutputError
-from ..solvers.io.atomic import temporary_folder_beside
+from ...solvers.errors import OutputError
+from ...solvers.io.atomic import temporary_folder_beside
 
 
 def texture_path_beside(blend):
@@ -95,7 +95,7 @@ def save_self_contained(scene, blend, footage, *, overwrite=False):
     Raises:
         OutputError: a folder beside it exists without ``overwrite``, or a file cannot be written.
     """
-    from .render import save_blend
+    from ..render.still import save_blend
 
     blend = Path(blend).resolve()
     blend.parent.mkdir(parents=True, exist_ok=True)

@@ -140,7 +140,7 @@ def drain(job, cancelled):
     Raises:
         SceneError: the job stopped without a result although nobody cancelled it.
     """
-    from ..solvers.errors import SceneError
+    from ...solvers.errors import SceneError
 
     for _ in job.steps():
         if cancelled.is_set():

@@ -22,9 +22,10 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from ..solvers.body.skeleton import JOINT_NAMES
-from ..solvers.errors import OutputError, SceneError, SolverInputError
-from . import body, bridge, render
+from ...solvers.body.skeleton import JOINT_NAMES
+from ...solvers.errors import OutputError, SceneError, SolverInputError
+from ..render import still as render
+from . import body, bridge
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ def import_bvh(context, filepath, *, arm=None, joint_map=None, fps=None, shape=N
     Raises:
         DoAsIDoError subclasses (bad file, unmapped joints, bad joint map) before anything is created.
     """
-    from ..solvers.io import bvh_retarget
+    from ...solvers.io import bvh_retarget
 
     t0 = time.perf_counter()
     if not str(filepath).strip() or str(filepath).strip() in (".", "//"):

@@ -37,12 +37,12 @@ from pathlib import Path
 
 import bpy
 
-from ..solvers.errors import OutputError, SceneError, SolverInputError
-from .composite_border import set_border, stored_frame_borders
-from .composite_lighting import scene_camera
-from .composite_nodes import final_socket, sync_region_mask
+from ...solvers.errors import OutputError, SceneError, SolverInputError
+from .border import set_border, stored_frame_borders
 from .encode import encode_png_sequence, ffmpeg_settings, written_video
-from .render import check_output
+from .lighting import scene_camera
+from .nodes import final_socket, sync_region_mask
+from .still import check_output
 
 log = logging.getLogger(__name__)
 

@@ -24,8 +24,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from ..solvers.errors import SceneError
-from ..solvers.plate.lighting import LightingEstimate
+from ...solvers.errors import SceneError
+from ...solvers.plate.lighting import LightingEstimate
 
 #: ID-property key marking the datablocks doasido's compositing owns (value = their role).
 OWNER_KEY = "doasido_composite"

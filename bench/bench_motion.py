@@ -433,7 +433,7 @@ def render_key(cache_key, motion, frames, size, samples, azimuth_deg, t_world_fr
         frames: frames rendered.
         size: (width, height) pixels.
         samples: Cycles samples per pixel.
-        azimuth_deg: camera azimuth, degrees.
+        azimuth_deg: camera azimuth, degrees (quantised to 0.001°: no float enters the key).
         t_world_from_cam: (4, 4) the camera placed (quantised to 1 µm / 1e-6; it covers the body model
             and the BVH import, which move the joints the camera frames).
         true_world: (F, 24, 3) the true joints, metres (quantised to 0.01 mm).
@@ -447,7 +447,7 @@ def render_key(cache_key, motion, frames, size, samples, azimuth_deg, t_world_fr
         "frames": int(frames),
         "size": [int(size[0]), int(size[1])],
         "samples": int(samples),
-        "azimuth_deg": float(azimuth_deg),
+        "azimuth_mdeg": int(cache_key.quantised(azimuth_deg, 1e-3)),
         "render_code": render_code_digest(cache_key),
         "blender": str(blender),
     }

@@ -106,6 +106,24 @@ def test_azimuth_goes_around_the_facing_direction():
     assert np.allclose(bm.facing_direction(joints, names), facing)
 
 
+def test_render_key_quantises_the_azimuth(tmp_path):
+    """No float in the clip's key: −0.0 and 0.0 (and 1e-6° apart) share a render, 0.01° apart do not."""
+    from solvers.io import cache_key
+
+    bm = bench_module("bench_motion")
+    bvh = tmp_path / "m.bvh"
+    bvh.write_text("HIERARCHY\n")  # hashed by content only
+    cam, joints = np.eye(4), np.zeros((4, 24, 3))
+
+    def key(az):
+        return bm.render_key(cache_key, bvh, 4, (160, 120), 2, az, cam, joints, "5.0.1")
+
+    assert key(-0.0) == key(0.0)
+    assert key(45.0)[0] == key(45.000001)[0]
+    assert key(45.0)[0] != key(45.01)[0]
+    assert key(45.0)[1]["azimuth_mdeg"] == 45000
+
+
 @pytest.mark.parametrize("azimuth", ["nan", "inf", "400", "-360.5"])
 def test_bad_azimuth_is_one_line_and_writes_nothing(tmp_path, doasido, azimuth):
     motion = tmp_path / "in" / "step.bvh"

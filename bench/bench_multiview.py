@@ -66,7 +66,7 @@ def run(pkg: Any, args: argparse.Namespace, pins_for: Callable[[int], list | Non
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     model, tracks, pose_s = None, [], {}
-    motion_mod = _sub(pkg, "doasido_addon.scene.motion")
+    motion_mod = _sub(pkg, "solvers.pipeline.pose_pass")
     for c, pin in zip(cams, pins, strict=True):
         video = args.views / f"{c.name}.mp4"
         st = video.stat()

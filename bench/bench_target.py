@@ -5,9 +5,8 @@ known patterned texture on MakeHuman's UV layout (coloured cells with letters, s
 stands in an A-pose and turns once around its vertical axis in front of a fixed camera. Cycles renders it
 unlit (an emission shader: the pixels are the texture's colours, so texture errors are the pipeline's, not
 the lighting's) over a grey background; the alpha channel gives the true person masks. The clip then goes
-the user's way through :class:`doasido_addon.scene.target.BuildTargetJob` (decode, BlazePose tracking, shape
-fit,
-texture bake, face fusion), once with the true height given and once without, and is scored:
+the user's way through :class:`solvers.pipeline.target_build.BuildTargetJob` (decode, BlazePose tracking,
+shape fit, texture bake, face fusion), once with the true height given and once without, and is scored:
 
 * ``height_err_mm``: fitted standing height minus the true one (with the height given / estimated);
 * ``vertex_err_mm``: mean distance of the fitted rest vertices from the true ones after a rigid alignment;
@@ -298,10 +297,10 @@ def _scores(
     out["texture_psnr"] = round(float(sim.psnr(build.texture.image, true_tex, obs)), 2)
     out["texture_observed_fraction"] = round(float(obs.mean() / max(build.texture.covered.mean(), 1e-9)), 4)
     if oracle:
-        target = _sub(pkg, "doasido_addon.scene.target")
+        jobs = _sub(pkg, "solvers.pipeline.jobs")
         t0 = time.perf_counter()
         layout = uvl.makehuman_uv_layout(model, model.rest(truth["shape"]), size=build.texture.image.shape[0])
-        frames = target.footage_frames(build.footage[0], vf.frames)
+        frames = jobs.footage_frames(build.footage[0], vf.frames)
         views = [
             tex.Observation(true_cam[f], k, img, build.tracks[0].masks[f])
             for img, f in zip(frames, vf.frames, strict=True)
@@ -340,7 +339,8 @@ def run(pkg: Any, args: Any) -> dict:
 
     errors = _sub(pkg, "solvers.errors")
     mh = _sub(pkg, "solvers.body.makehuman")
-    target = _sub(pkg, "doasido_addon.scene.target")
+    target = _sub(pkg, "solvers.pipeline.target_build")
+    body = _sub(pkg, "doasido_addon.scene.body")
     video_mod = _sub(pkg, "solvers.io.video")
     out_dir = Path(args.out)
     report_path = _COMMON["report_path"](out_dir, args.overwrite, errors)
@@ -360,7 +360,7 @@ def run(pkg: Any, args: Any) -> dict:
     try:
         runs = {}
         for label, height in (("height_given", truth["height_m"]), ("height_estimated", None)):
-            job = target.BuildTargetJob([video], height_m=height, focal_mm=35.0)
+            job = target.BuildTargetJob([video], model=body.get_model(), height_m=height, focal_mm=35.0)
             for _ in job.steps():
                 pass
             runs[label] = _scores(

@@ -436,10 +436,11 @@ def cmd_build_target(pkg, args):
     )
     render.check_output(args.out, overwrite=args.overwrite, suffixes=(".blend",))
     render.check_output(tex_path, overwrite=args.overwrite, suffixes=(".png",))
-    job = target.BuildTargetJob(
-        args.video, height_m=args.height, focal_mm=args.focal_length, calibration=args.calibration,
-        texture_size=args.texture_size, face_model=args.face_model, face_enhance=args.face_enhance,
-        offsets=args.offsets, pins=_pins(pkg, args.person, len(args.video), "--person"),
+    job = target.build_target_job(
+        bpy.context, args.video, height_m=args.height, focal_mm=args.focal_length,
+        calibration=args.calibration, texture_size=args.texture_size, face_model=args.face_model,
+        face_enhance=args.face_enhance, offsets=args.offsets,
+        pins=_pins(pkg, args.person, len(args.video), "--person"),
     )  # fmt: skip
     INTERRUPT.watch(job.cancelled)
     for _ in job.steps():  # every input check runs here: a bad input stops before anything is written

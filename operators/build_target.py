@@ -63,7 +63,8 @@ class DOASIDO_OT_build_target(WorkerModal, bpy.types.Operator, ImportHelper):
         return [Path(self.filepath)]
 
     def _job(self, context):
-        return target.BuildTargetJob(
+        return target.build_target_job(
+            context,
             self._videos(),
             height_m=self.height if self.height > 0 else None,
             calibration=self.calibration or None,

@@ -69,7 +69,7 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
         return poll_object_mode(cls, context)
 
     def _job(self, context):
-        footage = motion.FootageRef.from_scene(context.scene)
+        footage = motion.footage_from_scene(context.scene)
         model = body.get_model(context)
         shape = model.shape_default.copy()
         if self.height > 0:
@@ -83,7 +83,8 @@ class DOASIDO_OT_estimate_motion(WorkerModal, bpy.types.Operator):
         if self.use_pick:
             # Blender-style factors (y up) to image pixels (y down), frame index from 0.
             pin = (self.pick_frame - 1, self.pick_x * footage.width, (1.0 - self.pick_y) * footage.height)
-        return motion.SourceMotionJob(footage, shape, self.model, pin=pin, fit_shape=self.height <= 0)
+        fit_shape = self.height <= 0
+        return motion.source_motion_job(context, footage, shape, self.model, pin=pin, fit_shape=fit_shape)
 
     def _finish(self, context):
         arm, summary = motion.apply_estimate(context, self.job)

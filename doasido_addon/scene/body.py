@@ -16,6 +16,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
+from ...solvers.body.body_model import with_offsets
 from ...solvers.body.skeleton import JOINT_NAMES, PARENTS
 from ...solvers.errors import SceneError
 from .. import prefs
@@ -210,7 +211,7 @@ def rebuild_body(arm, context=None):
         raise SceneError(f"body '{arm.name}' has lost its mesh: delete it and click Add Body again")
     model = get_model(context)
     rest = model.rest(shape_of(arm))
-    bridge.set_vertex_coordinates(mesh.data, offset_rest(rest, offsets_of(arm)).vertices)
+    bridge.set_vertex_coordinates(mesh.data, with_offsets(rest, offsets_of(arm)).vertices)
     bridge.set_rest_joints(arm, JOINT_NAMES, rest.joints)
     old = float(arm.get("doasido_rest_floor", rest.floor_offset))
     arm.location += arm.matrix_basis.to_3x3() @ Vector((0.0, old - rest.floor_offset, 0.0))
@@ -218,15 +219,6 @@ def rebuild_body(arm, context=None):
     arm.doasido.standing_height = rest.standing_height
     arm.doasido.status = f"Shape rebuilt: {rest.standing_height:.3f} m"
     return rest
-
-
-def offset_rest(rest, offsets):
-    """The rest body with per-vertex offsets added ((V, 3) float, metres, body space); ``rest`` for None."""
-    if offsets is None:
-        return rest
-    from dataclasses import replace
-
-    return replace(rest, vertices=rest.vertices + np.asarray(offsets, dtype=np.float64))
 
 
 def offsets_of(arm):

@@ -22,8 +22,8 @@ from ..scene import body
 #: every module of the package they import (issue #12: a change in ``landmarks.py`` must not reuse a
 #: stale estimate). The render also hashes ``transfer_render.py`` alone (its stage code lives there).
 STAGE_CODE = {
-    "estimate": ("doasido_addon/scene/motion.py",),
-    "target": ("doasido_addon/scene/target.py",),
+    "estimate": ("doasido_addon/scene/motion.py", "solvers/pipeline/source_motion.py"),
+    "target": ("doasido_addon/scene/target.py", "solvers/pipeline/target_build.py"),
     "render": (
         "doasido_addon/render/composite.py",
         "doasido_addon/render/still.py",
@@ -137,7 +137,7 @@ def estimate_key(ref, settings):
     """The Source motion's key: the footage, its focal length, the pose model and pin, code and models.
 
     Args:
-        ref: the source's ``motion.FootageRef``.
+        ref: the source's ``solvers.pipeline.source_motion.FootageRef``.
         settings: the ``transfer.TransferSettings``.
     """
     from ...solvers.io.cache_key import quantised

@@ -67,7 +67,7 @@ def estimate(state, context, st):
     from ..scene import motion
 
     scene = context.scene
-    ref = motion.FootageRef.from_scene(scene)
+    ref = motion.footage_from_scene(scene)
     key = estimate_key(ref, state.settings)
     path = state.cache_dir / "estimate" / f"{key[:40]}.npz"
     existing = bpy.data.objects.get("Source")
@@ -117,8 +117,8 @@ def _estimate_motion(state, context, ref, path):
     from ..scene import motion
 
     s = state.settings
-    job = motion.SourceMotionJob(ref, body.get_model(context).shape_default, s.pose_model,
-                                 pin=s.source_pin, fit_shape=True)  # fmt: skip
+    job = motion.source_motion_job(context, ref, body.get_model(context).shape_default, s.pose_model,
+                                   pin=s.source_pin, fit_shape=True)  # fmt: skip
     job.cancelled = state.cancelled  # a cancel reaches the tracking loop, not only between steps
     yield from state.wait(lambda: drain(job, state.cancelled), lambda: state.share(job.progress))
     track, est = job.result
@@ -214,7 +214,7 @@ def source_numbers(state, rec):
 
 
 def _pose_track(state, ref):
-    from ..scene.motion import pose_track
+    from ...solvers.pipeline.pose_pass import pose_track
 
     return pose_track(ref.frames_dir, ref.n_frames, ref.hash, ref.fps, state.settings.pose_model,
                       pin=state.settings.source_pin, cancelled=state.cancelled)  # fmt: skip
@@ -246,7 +246,7 @@ def build_target(state, context, st):
     rec = read_json(folder / "target.json")
     tex_path = folder / "texture.png"
     if rec is None or not tex_path.is_file():
-        rec = yield from _build_target_record(state, folder)
+        rec = yield from _build_target_record(state, context, folder)
     else:
         st.state = "cached"
     import cv2
@@ -273,21 +273,22 @@ def build_target(state, context, st):
     st.numbers = rec
 
 
-def _build_target_record(state, folder):
+def _build_target_record(state, context, folder):
     """Run the BuildTargetJob in a worker thread; write its texture and record into ``folder``."""
     import cv2
 
+    from ...solvers.pipeline.target_build import texture_image
     from ..scene import target as target_mod
 
     s = state.settings
-    job = target_mod.BuildTargetJob(
-        state.targets, height_m=s.target_height_m, calibration=s.calibration,
+    job = target_mod.build_target_job(
+        context, state.targets, height_m=s.target_height_m, calibration=s.calibration,
         pose_model=s.pose_model, texture_size=s.texture_size, pins=s.target_pins,
     )  # fmt: skip
     job.cancelled = state.cancelled  # a cancel reaches the decoding and tracking loops
     yield from state.wait(lambda: drain(job, state.cancelled), lambda: state.share(job.progress))
     build = job.result
-    rgb = target_mod.texture_image(build)
+    rgb = texture_image(build)
     fit = build.fit
     rec = {
         "shape": [float(v) for v in fit.shape],

@@ -8,7 +8,7 @@ it with 24 SMPL axis-angle vectors plus a root translation.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -43,6 +43,18 @@ class RestBody:
     def floor_offset(self) -> float:
         """Body-space y of the lowest rest vertex (the soles), metres; usually negative."""
         return float(self.vertices[:, 1].min())
+
+
+def with_offsets(rest: RestBody, offsets: npt.ArrayLike | None) -> RestBody:
+    """The rest body with per-vertex offsets added; ``rest`` itself for None.
+
+    Args:
+        rest: the shaped rest body.
+        offsets: (V, 3) float, metres, body space (``TargetFit.offsets``), or None.
+    """
+    if offsets is None:
+        return rest
+    return replace(rest, vertices=rest.vertices + np.asarray(offsets, dtype=np.float64))
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ def test_every_stage_key_covers_the_code_it_runs(doasido):
 
     est = set(module_closure(tk.STAGE_CODE["estimate"]))
     assert {"solvers/body/landmarks.py", "solvers/body/kinematics.py", "solvers/body/camera.py"} <= est
+    assert {"solvers/pipeline/pose_pass.py", "solvers/source/motion_estimation.py"} <= est  # the moved job's
     assert {"solvers/target/shape.py", "solvers/target/texture.py"} <= set(
         module_closure(tk.STAGE_CODE["target"])
     )
@@ -183,7 +184,7 @@ def test_a_garbage_face_model_fails_before_any_work(doasido, tmp_path, _cache_ro
     before = sorted(footage.iterdir()) if footage.is_dir() else []
     t0 = time.perf_counter()
     with pytest.raises(ModelFileError, match="cannot load face restoration model") as err:
-        target.BuildTargetJob([video], face_model=garbage)
+        target.build_target_job(bpy.context, [video], face_model=garbage)
     assert time.perf_counter() - t0 < 10.0 and "\n" not in str(err.value)
     assert (sorted(footage.iterdir()) if footage.is_dir() else []) == before  # nothing decoded
 
@@ -325,15 +326,19 @@ def test_a_pin_on_nobody_says_so_and_a_pin_outside_the_video_is_refused(
     from doasido.solvers.source.tracking import Pin
 
     source, clip = clips
-    job = target.BuildTargetJob([clip], pins=[Pin(0, point=(3.0, 3.0))])  # the corner: nobody there
+    job = target.build_target_job(
+        bpy.context, [clip], pins=[Pin(0, point=(3.0, 3.0))]
+    )  # the corner: nobody there
     with pytest.raises(TrackingError, match=r"no person found at the pinned point 3,3 in frame 1"):
         for _ in job.steps():
             pass
     with pytest.raises(SolverInputError, match="lies outside the 320x240 video"):
-        for _ in target.BuildTargetJob([clip], pins=[Pin(0, box=(400.0, 10.0, 500.0, 200.0))]).steps():
+        for _ in target.build_target_job(
+            bpy.context, [clip], pins=[Pin(0, box=(400.0, 10.0, 500.0, 200.0))]
+        ).steps():
             pass
     with pytest.raises(SolverInputError, match="2 person pins for 1 videos"):
-        target.BuildTargetJob([clip], pins=[None, None])
+        target.build_target_job(bpy.context, [clip], pins=[None, None])
     r = run_batch("transfer", "--source", source, "--target", clip, "--person", "900,100@2", "--out",
             tmp_path / "o.mp4", "--report", tmp_path / "r.json", cache=_cache_root)  # fmt: skip
     assert r.returncode == 2

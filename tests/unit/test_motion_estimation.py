@@ -16,34 +16,12 @@ from solvers.source.motion_estimation import (
     jitter,
     smooth_motion,
 )
-
-LEGS = [1, 2, 4, 5, 7, 8, 10, 11]
-
-
-def _synthetic(makehuman, n_frames=24, noise_px=1.0, seed=0):
-    """The demo motion's upper body on planted feet, 4.5 m in front of a camera 0.3 m below the pelvis."""
-    rng = np.random.default_rng(seed)
-    rest = makehuman.rest()
-    corr = makehuman_correspondence(makehuman, rest)
-    pose = demo_motion(n_frames).pose.copy()
-    pose[:, LEGS] = 0.0
-    pose[:, 3] = 0.0
-    pose[:, 0] = [0.0, 0.5, 0.0]  # turned 29° from the camera
-    trans = np.tile([0.2, 0.3, -4.5], (n_frames, 1))
-    fk = forward_kinematics(PARENTS, rest.joints, pose, trans)
-    cam = attached_positions(fk, corr.points) @ R_CAM_FROM_BODY.T
-    k = intrinsics(960, 540, 900.0)
-    kp = project(k, cam) + rng.normal(0, noise_px, (*cam.shape[:2], 2))
-    hips = 0.5 * (cam[:, 23] + cam[:, 24])
-    world = 0.92 * (cam - hips[:, None]) + rng.normal(0, 0.01, cam.shape)  # BlazePose-like: small, noisy
-    obs = Observations(keypoints=kp, visibility=np.full(cam.shape[:2], 0.95), world=world,
-                       valid=np.ones(n_frames, bool), fps=24.0)  # fmt: skip
-    return rest, corr, k, obs, fk, pose, trans
+from tests.helpers.motions import synthetic_clip
 
 
 @pytest.mark.slow
 def test_estimate_recovers_joints_floor_and_camera(makehuman):
-    rest, corr, k, obs, fk_true, _, _ = _synthetic(makehuman)
+    rest, corr, k, obs, fk_true, _, _ = synthetic_clip(makehuman)
     est = estimate_motion(obs, corr, rest, k, EstimateSettings(window=12, overlap=4))
     fk = forward_kinematics(PARENTS, rest.joints, est.pose, est.trans)
     err = np.linalg.norm((fk.joints - fk.joints[:, :1]) - (fk_true.joints - fk_true.joints[:, :1]), axis=-1)
@@ -84,7 +62,7 @@ def _hidden_arm(makehuman, n_frames=16, seed=2):
     """Seen from behind, the right arm hangs in front of the torso: its elbow and wrist have visibility 0.
 
     BlazePose still guesses hidden landmarks: the 2D and world points of the hidden ones are the truth with
-    larger noise (3 cm, 25 px); the others as in :func:`_synthetic`.
+    larger noise (3 cm, 25 px); the others as in :func:`tests.helpers.motions.synthetic_clip`.
     """
     rng = np.random.default_rng(seed)
     rest = makehuman.rest()
@@ -197,7 +175,7 @@ def test_label_swaps_undo_the_detectors_own_left_right_swap(makehuman):
     from solvers.source.motion_estimation import MIRROR, label_swaps, unswap_labels
 
     assert np.array_equal(MIRROR[MIRROR], np.arange(33)) and MIRROR[15] == 16 and MIRROR[0] == 0
-    obs = _synthetic(makehuman, n_frames=16)[3]
+    obs = synthetic_clip(makehuman, n_frames=16)[3]
     assert not label_swaps(obs).any()  # a clean track: nothing to undo
     upper = np.arange(23)
     kp, vis, world = obs.keypoints.copy(), obs.visibility.copy(), obs.world.copy()

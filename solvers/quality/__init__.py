@@ -1,6 +1,6 @@
 """What a viewer sees, measured on the output frames (issue #6 §4; "Do As I Do", Table 1).
 
-Four figures of the quality report, each a function with a frozen-dataclass result:
+Figures of the quality report, each a function with a frozen-dataclass result:
 
 :mod:`.frames`: consecutive-frame SSIM (temporal coherence) and missed detections (BlazePose on each
 output frame on its own).
@@ -9,4 +9,6 @@ output frame on its own).
 the same pass as the missed detections) and limb agreement with the source person.
 :mod:`.ssim`: the structural similarity (SSIM) and PSNR of two images, optionally masked: the one SSIM
 of the project, under the consecutive-frame SSIM and the texture's quality.
+:mod:`.appearance`: how the person looks per body region (median CIELAB of torso and legs, blown
+highlights), and the output against the source actor's luminance and the target footage's chroma (#15).
 """

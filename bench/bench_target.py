@@ -20,9 +20,17 @@ shape fit, texture bake, face fusion), once with the true height given and once 
 * ``reprojection_px`` / ``reprojection_px_max``: per fitted frame, the mean image distance between the
   fitted and the true mesh over the true mesh's visible vertices; median and maximum over the frames
   (what misregisters the texture);
-* ``face_ssim_before`` / ``face_ssim_after``: the face region, fusion only vs fusion + enhancement
-  (``face_ssim_bake``: the plain bake's face, before the face step);
-* timings per stage.
+* ``texture_ssim_ratio_true_pose``: ``texture_ssim`` / ``texture_ssim_true_pose``, the share of this clip's
+  ceiling the fitted bake reaches (goal ``texture_ssim_ge_0.85_true_pose``);
+* the face region (its observed texels), SSIM against the true texture: ``face_ssim_bake`` (the plain bake,
+  before the face step), ``face_ssim_unregistered`` (fusion without registration), ``face_ssim_before``
+  (registered fusion), ``face_ssim_enhanced`` (registered fusion + enhancement) and ``face_ssim_after``
+  (what the pipeline delivers, ``texture_image``: the candidate the face step chose, ``face_chosen``, by
+  its agreement with the footage, ``face_agreement`` and ``face_gain_t``, after any later step such as the
+  de-lighting; ``face_ssim_chosen``: the face step's own output); goal ``face_step_never_lowers_ssim``
+  (``face_ssim_after >= face_ssim_bake``). The issue-#5 goals ``face_step_raises_ssim`` (``_or_is_off``)
+  compare the enhanced face with the registered fusion, as they did;
+* timings per stage (``face_timings_s``: the face step's own).
 
 Run: ``.venv/bin/python doasido_addon/batch.py bench-target --out DIR [--shape gender=0.2,height=0.3]``
 (``--frames 48`` by default).
@@ -243,6 +251,11 @@ def _load_bench_motion() -> Any:
     return sys.modules[name]
 
 
+def _finite(value: float, digits: int) -> float | None:
+    """``value`` rounded, or None when it is not finite (JSON has no NaN or infinity)."""
+    return round(float(value), digits) if math.isfinite(value) else None
+
+
 def _scores(
     pkg: Any,
     build: Any,
@@ -313,6 +326,7 @@ def _scores(
         out["texture_ssim_true_pose"] = round(float(sim.ssim(ref.image, true_tex, ref.observed)), 4)
         out["texture_psnr_true_pose"] = round(float(sim.psnr(ref.image, true_tex, ref.observed)), 2)
         out["texture_ssim_vs_true_pose"] = round(float(sim.ssim(build.texture.image, ref.image, both)), 4)
+        out["texture_ssim_ratio_true_pose"] = round(out["texture_ssim"] / out["texture_ssim_true_pose"], 4)
         seen = ref.observed.reshape(-1)[layout.texel]
         out["texture_px_per_texel"] = round(float(np.median(best[layout.texel_triangle[seen]])), 3)
         out["true_pose_bake_s"] = round(time.perf_counter() - t0, 2)
@@ -323,11 +337,19 @@ def _scores(
                 str(save.with_name("baked_true_pose.png")), cv2.cvtColor(ref.image, cv2.COLOR_RGB2BGR)
             )
     if build.face is not None:
-        region = build.face.region & obs
-        out["face_ssim_before"] = round(float(sim.ssim(build.face.fused, true_tex, region)), 4)
-        out["face_ssim_after"] = round(float(sim.ssim(build.face.enhanced, true_tex, region)), 4)
-        out["face_ssim_unregistered"] = round(float(sim.ssim(build.face.unregistered, true_tex, region)), 4)
+        target = _sub(pkg, "solvers.pipeline.target_build")
+        face = build.face
+        region = face.region & obs
+        out["face_ssim_before"] = round(float(sim.ssim(face.fused, true_tex, region)), 4)
+        out["face_ssim_enhanced"] = round(float(sim.ssim(face.enhanced, true_tex, region)), 4)
+        out["face_ssim_after"] = round(float(sim.ssim(target.texture_image(build), true_tex, region)), 4)
+        out["face_ssim_chosen"] = round(float(sim.ssim(face.image, true_tex, region)), 4)
+        out["face_ssim_unregistered"] = round(float(sim.ssim(face.unregistered, true_tex, region)), 4)
         out["face_ssim_bake"] = round(float(sim.ssim(build.texture.image, true_tex, region)), 4)
+        out["face_chosen"] = face.chosen
+        out["face_agreement"] = {kk: _finite(v, 4) for kk, v in face.scores.items()}
+        out["face_gain_t"] = {kk: _finite(v, 2) for kk, v in face.gain_t.items()}
+        out["face_timings_s"] = {kk: round(float(v), 3) for kk, v in face.timings.items()}
     out["timings_s"] = {kk: round(v, 3) for kk, v in build.timings.items()}
     return out
 
@@ -374,6 +396,8 @@ def run(pkg: Any, args: Any) -> dict:
         shutil.rmtree(cache, ignore_errors=True)
     given, est = runs["height_given"], runs["height_estimated"]
     enhance_default = bool(inspect.signature(target.BuildTargetJob).parameters["face_enhance"].default)
+    face_after = given.get("face_ssim_after", 0.0)
+    enhance_raises = given.get("face_ssim_enhanced", 0.0) > given.get("face_ssim_before", 1.0)
     report: dict[str, Any] = {
         "command": "bench-target",
         "frames": int(args.frames),
@@ -391,11 +415,12 @@ def run(pkg: Any, args: Any) -> dict:
             "height_le_30mm_estimated": abs(est["height_err_mm"]) <= 30.0,
             "silhouette_iou_ge_0.9": given["silhouette_iou"] >= 0.9,
             "texture_ssim_ge_0.8": given["texture_ssim"] >= 0.8,
-            "face_step_raises_ssim": given.get("face_ssim_after", 0.0) > given.get("face_ssim_before", 1.0),
-            # the issue's face goal: the enhancement raises face SSIM, or it is off by default
-            "face_step_raises_ssim_or_is_off": (
-                given.get("face_ssim_after", 0.0) > given.get("face_ssim_before", 1.0) or not enhance_default
-            ),
+            "texture_ssim_ge_0.85_true_pose": given.get("texture_ssim_ratio_true_pose", 0.0) >= 0.85,
+            # issue #15: what the face step delivers is never worse than the plain bake's face
+            "face_step_never_lowers_ssim": face_after >= given.get("face_ssim_bake", 1.0),
+            # issue #5: the enhancement raises the face SSIM of the registered fusion, or it is off by default
+            "face_step_raises_ssim": enhance_raises,
+            "face_step_raises_ssim_or_is_off": enhance_raises or not enhance_default,
         },
         "face_enhance_default": enhance_default,
     }

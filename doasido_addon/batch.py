@@ -486,6 +486,7 @@ def cmd_build_target(pkg, args):
         "texture_unseen_fraction": round(float(build.texture.unseen_fraction), 4),
         "face_fused": build.face is not None,
         "face_enhanced": build.face is not None and build.face_enhance,
+        "face_chosen": None if build.face is None else build.face.chosen,
         "offsets_max_m": off_max,
         "offsets_s": round(fit.timings_s["offsets"], 3) if "offsets" in fit.timings_s else None,
         "warnings": build.warnings,

@@ -234,6 +234,15 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
         col.label(text=f"Limb angle off: {limbs}")
         over = _measured(100 * res.limb_over_45_rate, "{:.1f}%")
         col.label(text=f"Frames with a limb > 45° off: {over} of {_measured(res.limb_frames, '{}')}")
+        lum_t, lum_l = (_measured(v, "{:.2f}") for v in (res.luminance_torso, res.luminance_legs))
+        col.label(text=f"Luminance / source actor: torso {lum_t}, legs {lum_l}")
+        chroma_t, chroma_l = (_measured(v, "{:.1f}") for v in (res.chroma_torso, res.chroma_legs))
+        col.label(text=f"Colour off the target (ΔE a*b*): torso {chroma_t}, legs {chroma_l}")
+        blown = (
+            f"{_measured(100 * res.blown_share, '{:.2f}%')} "
+            f"(target footage {_measured(100 * res.blown_share_target, '{:.2f}%')})"
+        )
+        col.label(text=f"Blown highlights: {blown}")
         col.label(text=f"Foot skate: {_measured(res.foot_skate_mm, '{:.2f} mm/frame')}")
         col.label(text=f"Contact residual: {_measured(res.contact_residual_mm, '{:.1f} mm')}")
         col.label(text=f"LPIPS: {LPIPS_UNAVAILABLE.split(':')[0]}")

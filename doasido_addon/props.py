@@ -207,6 +207,22 @@ class DOASIDO_TransferResult(bpy.types.PropertyGroup):
         min=-1,
         description="Frames in which both the source person and the output person were found",
     )
+    luminance_torso: _measurement(
+        "Luminance Torso", 3, "Median L* of the character's torso in the output / the source actor's"
+    )
+    luminance_legs: _measurement(
+        "Luminance Legs", 3, "Median L* of the character's legs in the output / the source actor's"
+    )
+    chroma_torso: _measurement(
+        "Chroma Torso", 2, "a*b* distance of the character's torso from the target person's torso"
+    )
+    chroma_legs: _measurement(
+        "Chroma Legs", 2, "a*b* distance of the character's legs from the target person's legs"
+    )
+    blown_share: _measurement("Blown", 5, "Share of the character's pixels with a channel at 250+")
+    blown_share_target: _measurement(
+        "Blown In Target", 5, "Share of the target person's pixels with a channel at 250+"
+    )
     foot_skate_mm: _measurement("Foot Skate", 3, "Planted-foot drift, mm per frame")
     contact_residual_mm: _measurement("Contact Residual", 2, "Mean contact residual after Retarget, mm")
     mp4: StringProperty(name="Video", subtype="FILE_PATH", default="", description="The video written")

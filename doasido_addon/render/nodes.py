@@ -32,12 +32,21 @@ import bpy
 import numpy as np
 
 from ...solvers.errors import FootageError, SceneError, SolverInputError
+from ...solvers.plate.grade import CharacterGrade, identity_grade
 from ...solvers.plate.lighting import LightingEstimate
 from .lighting import OWNER_KEY, owned
 
 TREE_NAME = "doasido composite"
 #: The Box Mask node that limits the shadow multiply to the rendered region.
 REGION_NODE = "Rendered region"
+#: The character's Color Balance (ASC-CDL) node: the black lift, then the grade (:func:`set_character_grade`).
+GRADE_NODE = "Match plate blacks"
+#: The character's highlight roll-off (RGB Curves after the grade): linear light up to about 0.5 passes
+#: nearly unchanged, more rolls off towards 0.945 (sRGB 248, under the 250 that counts as blown) at
+#: ROLLOFF_WHITE: a sunlit foot or hand keeps its shading instead of clipping (the plate is not touched).
+ROLLOFF_NODE = "Highlight roll-off"
+ROLLOFF_WHITE = 4.0
+ROLLOFF_POINTS = ((0.0, 0.0), (0.1, 0.4), (0.2, 0.7), (0.35, 0.85), (0.6, 0.925), (1.0, 0.945))
 SHADOW_MODES = ("pass", "alpha")
 
 
@@ -61,12 +70,15 @@ def build_compositor(
 
         plate Image (sequence) → Scale (render size) → × min(Shadow Catcher, 1) ──→ AlphaOver.Background
                        (multiplied only inside the "Rendered region" Box Mask)
-        Render Layers.Image → To Straight → Colour Balance (CDL) → Exposure ──────→ AlphaOver.Foreground
+        Render Layers.Image → To Straight → Colour Balance (CDL) → RGB Curves (roll-off) → Exposure
+                                                                              ──────→ AlphaOver.Foreground
         AlphaOver (straight alpha) → Group Output "Image"
 
     The colour balance lifts the character's blacks to the plate's (``lighting.black_rgb``: offset b,
     slope 1 − b, so white stays white); the light's colour and level are in the lights themselves
-    (:func:`.composite_lighting.apply_lighting`). ``exposure_ev`` is a manual trim on the character only.
+    (:func:`.composite_lighting.apply_lighting`). The transfer then puts its grade on that node
+    (:func:`set_character_grade`: exposure and contrast from the source actor, colour from the target
+    footage, ``solvers.plate.grade``). ``exposure_ev`` is a manual trim on the character only.
 
     Scene frame ``scene.frame_start + i`` shows the plate's ``i``-th file (the number in the first file's
     name is honoured); after ``n_frames`` the last one holds. The tree is the datablock marked as
@@ -176,20 +188,74 @@ def _graded_character(tree, rl, lighting, exposure_ev):
     straight = _new_node(tree, "CompositorNodePremulKey", "To straight", -650, -150)
     straight.inputs["Type"].default_value = "To Straight"
     links.new(rl.outputs["Image"], straight.inputs["Image"])
-    grade = _new_node(tree, "CompositorNodeColorBalance", "Match plate blacks", -400, -150)
+    grade = _new_node(tree, "CompositorNodeColorBalance", GRADE_NODE, -400, -150)
     grade.inputs["Type"].default_value = "Offset/Power/Slope (ASC-CDL)"
-    b = np.zeros(3) if lighting is None else np.asarray(lighting.black_rgb, dtype=np.float64)
-    _set_input(grade, "Base Offset", 0.0)
-    _set_input(grade, "Color Offset", (*(float(x) for x in b), 1.0))
-    _set_input(grade, "Base Slope", 1.0)
-    _set_input(grade, "Color Slope", (*(float(1.0 - x) for x in b), 1.0))
-    _set_input(grade, "Base Power", 1.0)
-    _set_input(grade, "Color Power", (1.0, 1.0, 1.0, 1.0))
+    _set_cdl(grade, identity_grade(None if lighting is None else lighting.black_rgb))
     links.new(straight.outputs["Image"], grade.inputs["Image"])
+    rolloff = _new_node(tree, "CompositorNodeCurveRGB", ROLLOFF_NODE, -275, -300)
+    _set_rolloff(rolloff)
+    links.new(grade.outputs["Image"], rolloff.inputs["Image"])
     expo = _new_node(tree, "CompositorNodeExposure", "Exposure trim", -150, -150)
     expo.inputs["Exposure"].default_value = float(exposure_ev)
-    links.new(grade.outputs["Image"], expo.inputs["Image"])
+    links.new(rolloff.outputs["Image"], expo.inputs["Image"])
     return expo.outputs["Image"]
+
+
+def _set_rolloff(node):
+    """The highlight roll-off curve: linear light 0..ROLLOFF_WHITE onto 0..ROLLOFF_POINTS[-1], flat beyond."""
+    node.inputs["White Level"].default_value = (ROLLOFF_WHITE, ROLLOFF_WHITE, ROLLOFF_WHITE, 1.0)
+    mapping = node.mapping
+    mapping.extend = "HORIZONTAL"
+    curve = mapping.curves[3]  # "C", applied to all channels
+    while len(curve.points) > 2:
+        curve.points.remove(curve.points[1])
+    curve.points[0].location = ROLLOFF_POINTS[0]
+    curve.points[1].location = ROLLOFF_POINTS[-1]
+    for p in ROLLOFF_POINTS[1:-1]:
+        curve.points.new(*p)
+    mapping.update()
+
+
+def rolloff_lut(samples=2049):
+    """The roll-off as Blender evaluates it: ((K,) linear inputs 0..ROLLOFF_WHITE, (K,) outputs) for numpy.
+
+    Verified on bpy 5.0.1 against a compositor render of a linear ramp (0–6, three channels): the node
+    applies ``curve(x / white)`` per channel, within 3e-5.
+    """
+    tree = bpy.data.node_groups.new("doasido roll-off probe", "CompositorNodeTree")
+    try:
+        node = tree.nodes.new("CompositorNodeCurveRGB")
+        _set_rolloff(node)
+        mapping = node.mapping
+        mapping.initialize()
+        xs = np.linspace(0.0, 1.0, samples)
+        ys = np.array([mapping.evaluate(mapping.curves[3], float(x)) for x in xs])
+    finally:
+        bpy.data.node_groups.remove(tree)
+    return xs * ROLLOFF_WHITE, ys
+
+
+def _set_cdl(node, grade: CharacterGrade):
+    """The Color Balance node's ASC-CDL inputs from ``grade`` (Base 1 / 0, the grade in Color)."""
+    _set_input(node, "Base Offset", 0.0)
+    _set_input(node, "Color Offset", (*(float(x) for x in grade.offset_rgb), 1.0))
+    _set_input(node, "Base Slope", 1.0)
+    _set_input(node, "Color Slope", (*(float(x) for x in grade.slope_rgb), 1.0))
+    _set_input(node, "Base Power", 1.0)
+    _set_input(node, "Color Power", (*(float(grade.power),) * 3, 1.0))
+
+
+def set_character_grade(scene, grade: CharacterGrade):
+    """Put ``grade`` (``solvers.plate.grade``) on the character's Color Balance node of doasido's tree.
+
+    Raises:
+        SceneError: the tree or its grade node is missing (run :func:`build_compositor` first).
+    """
+    tree = owned(bpy.data.node_groups, "tree")
+    node = None if tree is None else tree.nodes.get(GRADE_NODE)
+    if node is None:
+        raise SceneError("doasido's compositor has no character grade node: run build_compositor first")
+    _set_cdl(node, grade)
 
 
 def sync_region_mask(scene, tree=None):

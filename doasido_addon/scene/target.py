@@ -79,6 +79,7 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary="", offset
     """
     import bpy
 
+    from ..render.probe import make_diffuse
     from ..render.still import write_atomically
 
     size = rgb.shape[0]
@@ -101,7 +102,7 @@ def apply_target_body(context, shape, rgb, texture_path=None, summary="", offset
         tex.image = img
         bsdf = nodes.get("Principled BSDF")
         links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
-        bsdf.inputs["Roughness"].default_value = 0.6
+        make_diffuse(objs.mesh)  # skin and cloth read as diffuse: the texture already holds their shading
         # the texture file last: nothing is written when building the body failed
         if texture_path is not None:
             import cv2

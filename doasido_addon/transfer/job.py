@@ -417,7 +417,7 @@ def stage_rows(job):
 
 
 def store_limb_agreement(scene, report):
-    """Keep a finished run's limb agreement on ``scene.doasido.transfer_result`` for the Transfer panel.
+    """Keep a finished run's limb agreement and appearance on ``scene.doasido.transfer_result`` (the panel).
 
     -1 where it was not measured (quality off, or no frame compared).
     """
@@ -432,6 +432,15 @@ def store_limb_agreement(scene, report):
     res.limb_occluded_deg = num("occluded_median_deg")
     res.limb_over_45_rate = num("frames_with_limb_over_45deg")
     res.limb_frames = int(limbs.get("frames_compared", -1))
+    look = report.get("appearance") or {}
+    lum = look.get("luminance_ratio_vs_source_actor") or {}
+    chroma = look.get("chroma_delta_vs_target") or {}
+    for attr, value in (
+        ("luminance_torso", lum.get("torso")), ("luminance_legs", lum.get("legs")),
+        ("chroma_torso", chroma.get("torso")), ("chroma_legs", chroma.get("legs")),
+        ("blown_share", look.get("blown_share")), ("blown_share_target", look.get("blown_share_target")),
+    ):  # fmt: skip
+        setattr(res, attr, -1.0 if value is None else float(value))
 
 
 __all__ = [

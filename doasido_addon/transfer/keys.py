@@ -26,6 +26,7 @@ STAGE_CODE = {
     "target": ("doasido_addon/scene/target.py", "solvers/pipeline/target_build.py"),
     "render": (
         "doasido_addon/render/composite.py",
+        "doasido_addon/render/probe.py",
         "doasido_addon/render/still.py",
         "doasido_addon/scene/body.py",
     ),

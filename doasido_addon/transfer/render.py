@@ -18,11 +18,13 @@ import numpy as np
 
 from ...solvers.errors import FootageError, OutputError, SceneError
 from ...solvers.pipeline.frames import render_size
-from ...solvers.pipeline.records import write_image
+from ...solvers.pipeline.records import read_json, write_image, write_json
 from ..scene import body
 from .blend import link_or_copy
-from .keys import SUPPORT_KEY, render_keys
+from .keys import SUPPORT_KEY, key_digest, render_keys
 
+#: The character's blown share the grade may always allow (besides 1.5 x the target footage's).
+MIN_BLOWN_ALLOWED = 0.001
 #: Margin around the footprint of a raised surface's shadow catcher, metres.
 SUPPORT_MARGIN_M = 0.5
 
@@ -30,7 +32,8 @@ SUPPORT_MARGIN_M = 0.5
 def render(state, context, st):
     """Render every frame not in the render cache (``render/<key>/``); Poisson-blend them if asked.
 
-    Sets ``state.frame_pngs`` (the frames in order) and ``state.render_numbers``.
+    Sets ``state.frame_pngs`` (the frames in order), ``state.fg_pngs`` (the graded character's straight
+    RGBA layer of each) and ``state.render_numbers``.
     """
     from ..render import border as composite_border
 
@@ -42,6 +45,10 @@ def render(state, context, st):
     scene.frame_start, scene.frame_end = 1, n
     frames = list(range(1, n + 1))
     glob, keys = render_keys(scene, state, frames)
+    grade = yield from _grade(state, context, frames, glob, keys)
+    grade_key = key_digest(grade["slope_rgb"], grade["offset_rgb"], grade["power"], grade["sun_scale"],
+                           grade["ambient_scale"])  # fmt: skip
+    keys = {f: key_digest(k, grade_key)[:24] for f, k in keys.items()}  # a new grade renders anew
     folder = state.cache_dir / "render" / glob
     folder.mkdir(parents=True, exist_ok=True)
     mesh = state.target_arm.doasido.mesh
@@ -51,10 +58,10 @@ def render(state, context, st):
     settings.file_format = "PNG"
     settings.color_mode = "RGB"
     settings.color_depth = "8"
-    fg_node = None
-    if state.settings.blend == "poisson":
-        fg_node = _add_foreground_output(scene, folder)
-    state.frame_pngs = []
+    # The graded character's layer beside every frame: the Poisson blend's foreground and the quality
+    # stage's person mask (the appearance of the character in the output, issue #15).
+    fg_node = _add_foreground_output(scene, folder)
+    state.frame_pngs, state.fg_pngs = [], []
     rendered, reused, seconds, borders = 0, 0, 0.0, []
     keep = scene.frame_current
     try:
@@ -62,9 +69,10 @@ def render(state, context, st):
             state.check_cancel()
             path = folder / f"frame_{f:05d}_{keys[f]}.png"
             fg = folder / f"fg_{f:05d}_{keys[f]}.png"
-            if path.is_file() and (fg_node is None or fg.is_file()):
+            if path.is_file() and fg.is_file():
                 reused += 1
                 state.frame_pngs.append(path)
+                state.fg_pngs.append(fg)
                 continue
             t0 = time.perf_counter()
             scene.frame_set(f)
@@ -76,13 +84,13 @@ def render(state, context, st):
             seconds += time.perf_counter() - t0
             rendered += 1
             state.frame_pngs.append(path)
+            state.fg_pngs.append(fg)
             state.progress = state.share(len(state.frame_pngs) / n)
             yield state.progress
     finally:
         for ob in state.hidden_for_render:  # the artist's other bodies as they were
             ob.hide_render = False
-        if fg_node is not None:
-            fg_node.id_data.nodes.remove(fg_node)
+        fg_node.id_data.nodes.remove(fg_node)
         scene.render.filepath = saved[0]
         settings.media_type, settings.file_format = saved[1], saved[2]
         try:
@@ -105,10 +113,75 @@ def render(state, context, st):
         "denoise": state.settings.denoise,
         "blend": state.settings.blend,
         "cache": str(folder),
+        "grade": grade,
     }
     st.numbers = dict(state.render_numbers)
     per = f", {seconds / rendered:.2f} s/frame" if rendered else ""
     st.summary = f"{w}x{h}: {rendered} frames rendered, {reused} from the cache{per}"
+
+
+def _grade(state, context, frames, glob, keys):
+    """The character's grade (``solvers.plate.grade``): from the ``grade/`` cache, or probe renders.
+
+    Sets ``state.source_appearance`` and ``state.grade`` and puts the grade on the compositor.
+
+    Returns:
+        The grade's record (JSON-able, the report's ``render.grade``).
+    """
+    from ...solvers.plate.grade import CharacterGrade, fit_grade, identity_grade
+    from ...solvers.quality.appearance import appearance_from_record, appearance_record
+    from ..render import border as composite_border
+    from ..render import nodes as composite_nodes
+    from ..render import probe as render_probe
+
+    scene = context.scene
+    probes = render_probe.probe_frames(len(frames))
+    target = None if state.target_appearance is None else appearance_record(state.target_appearance)
+    key = key_digest("grade", glob, [keys[f] for f in probes], target)
+    path = state.cache_dir / "grade" / f"{key[:40]}.json"
+    rec = read_json(path)
+    if rec is not None and appearance_from_record(rec.get("source_actor")) is not None:
+        state.source_appearance = appearance_from_record(rec["source_actor"])
+        state.grade = CharacterGrade.from_record(rec)
+        composite_nodes.set_character_grade(scene, state.grade)
+        render_probe.scale_plate_lights(scene, state.grade.sun_scale, state.grade.ambient_scale)
+        return rec
+    state.source_appearance = yield from state.wait(lambda: source_appearance(state))
+    mesh = state.target_arm.doasido.mesh
+
+    def border(f):
+        composite_border.fit_render_border(scene, [mesh], frames=[f], floor_z=_floor_at(state, f))
+
+    probe, counts = render_probe.probe_character(scene, state.target_arm, probes, border)
+    black = state.lighting.black_rgb
+    if probe.torso_sun.shape[0] + probe.legs_sun.shape[0] == 0:
+        plain = identity_grade(black)
+        note = ("the character was not seen in the probe frames: no grade",)
+        grade = CharacterGrade(plain.slope_rgb, plain.offset_rgb, plain.power, notes=note)
+        state.warnings.append("the character's grade was not fitted: it was not seen in the probe frames")
+    else:
+        src, tgt = state.source_appearance, state.target_appearance
+        lstar = {r: None if getattr(src, r).median_lab is None else getattr(src, r).median_lab[0]
+                 for r in ("torso", "legs")}  # fmt: skip
+        lab = None if tgt is None else {r: getattr(tgt, r).median_lab for r in ("torso", "legs")}
+        spread = {r: getattr(src, r).lstar_spread for r in ("torso", "legs")}
+        allowed = max(MIN_BLOWN_ALLOWED, 1.5 * (tgt.blown_share or 0.0) if tgt is not None else 0.0)
+        grade = fit_grade(probe, lstar, lab, black, source_spread=spread, blown_allowed=allowed,
+                          tone=composite_nodes.rolloff_lut())  # fmt: skip
+    state.grade = grade
+    composite_nodes.set_character_grade(scene, grade)
+    render_probe.scale_plate_lights(scene, grade.sun_scale, grade.ambient_scale)
+    rec = {**grade.as_record(), "probe_frames": probes, "probe_pixels": counts,
+           "source_actor": appearance_record(state.source_appearance), "target": target}  # fmt: skip
+    write_json(path, rec)
+    return rec
+
+
+def source_appearance(state, max_frames=48):
+    """How the source actor looks in the source footage (``AppearanceStats``; no bpy: a worker thread)."""
+    from ...solvers.pipeline.target_build import footage_appearance
+
+    return footage_appearance([state.footage], [state.track], state.cancelled, max_frames)
 
 
 def _setup(state, context):
@@ -123,6 +196,7 @@ def _setup(state, context):
     from ..render import composite
     from ..render import lighting as composite_lighting
     from ..render import nodes as composite_nodes
+    from ..render.probe import make_diffuse
 
     scene = context.scene
     info = state.footage
@@ -144,6 +218,7 @@ def _setup(state, context):
         key_visibility(ob, lv.frames, lo)
     composite_lighting.apply_lighting(scene, est)
     composite_nodes.build_compositor(scene, seq.first_frame, seq.n_frames, lighting=est)
+    make_diffuse(state.target_arm.doasido.mesh)  # the texture holds the target's shading: no highlights
     for ob in (state.source_arm, state.source_arm.doasido.mesh):
         if ob is not None:
             ob.hide_render = True

@@ -14,6 +14,7 @@ import numpy as np
 from ...solvers.errors import FootageError, SceneError
 from ...solvers.pipeline.records import load_npz, read_json, write_image, write_json, write_npz
 from ...solvers.pipeline.report import person_height_px, quality_summary
+from ...solvers.quality.appearance import appearance_from_record, appearance_record
 from ..scene import body
 from .keys import estimate_key, target_key
 from .state import CancelledError, SourceMotion, drain
@@ -242,6 +243,7 @@ def build_target(state, context, st):
         st.state = "cached"
         st.summary = existing.doasido.status
         st.numbers = read_json(folder / "target.json") or {}
+        state.target_appearance = appearance_from_record(st.numbers.get("appearance"))
         return
     rec = read_json(folder / "target.json")
     tex_path = folder / "texture.png"
@@ -268,6 +270,7 @@ def build_target(state, context, st):
     arm = target_mod.apply_target_body(context, np.asarray(rec["shape"]), rgb, tex_out, summary)
     arm["doasido_target_key"] = key
     state.target_arm = arm
+    state.target_appearance = appearance_from_record(rec.get("appearance"))
     state.warnings += rec.get("warnings", [])
     st.summary = summary
     st.numbers = rec
@@ -301,11 +304,21 @@ def _build_target_record(state, context, folder):
         "texture_unseen_fraction": round(float(build.texture.unseen_fraction), 4),
         "face_fused": build.face is not None,
         "face_enhanced": build.face is not None and build.face_enhance,
+        "face_chosen": None if build.face is None else build.face.chosen,
         "person_height_px": [person_height_px(t) for t in build.tracks],
         "video_size": [[int(f.width), int(f.height)] for f in build.footage],
         "videos_used": [str(f.path.name) for f in build.footage],
         "warnings": list(build.warnings),
         "timings_s": {k: round(float(v), 3) for k, v in build.timings.items()},
+        "appearance": None if build.appearance is None else appearance_record(build.appearance),
+        "delight": None
+        if build.delight is None
+        else {
+            "applied": build.delight.applied,
+            "explained": round(build.delight.explained, 4),
+            "coefficients": [round(c, 4) for c in build.delight.coefficients],
+            "gain_range": [round(g, 4) for g in build.delight.gain_range],
+        },
     }
     write_image(folder / "texture.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     write_json(folder / "target.json", rec)
@@ -512,7 +525,9 @@ def _quality_numbers(state, frac):
         track.keypoints_2d[:n], track.visibility[:n], ~track.lost[:n],
         rescale_pixels(poses.keypoints, out_size, track.image_size), poses.found,
     )  # fmt: skip
+    appearance = output_appearance(state, poses)
     return {
+        "appearance": appearance,
         "ssim_consecutive_mean": round(float(ssim.mean), 5),
         "ssim_consecutive_min": round(float(ssim.min), 5),
         "ssim_consecutive_argmin_frame": int(ssim.argmin) + 1,
@@ -528,6 +543,54 @@ def _quality_numbers(state, frac):
             "landmark": poses.landmark_runs,
             "reused": poses.reused_runs,
         },
+    }
+
+
+def output_appearance(state, poses, max_frames=48):
+    """The report's ``appearance``: the character in the output against the source actor and the target.
+
+    The character's pixels are the output frames' where its rendered layer is opaque (``state.fg_pngs``),
+    cut into torso and legs at the output pose pass's keypoints (``poses``), as the source actor (its
+    BlazePose mask in the source footage) and the target person (in the target footage) were measured
+    (``solvers.quality.appearance``). At most ``max_frames`` frames, evenly spread, where the person
+    was found. No bpy (a worker thread).
+
+    Returns:
+        JSON-able: the issue-#15 keys, ``delta_e_vs_target``, ``goals_met`` and the three measurements.
+    """
+    import cv2
+
+    from ...solvers.quality.appearance import RegionStats, compare_appearance, no_appearance
+
+    found = np.flatnonzero(poses.found[: len(state.frame_pngs)])
+    step = max(1, -(-len(found) // max_frames))
+    stats = RegionStats()
+    for f in found[::step]:
+        frame = cv2.imread(str(state.frame_pngs[f]), cv2.IMREAD_COLOR)
+        fg = cv2.imread(str(state.fg_pngs[f]), cv2.IMREAD_UNCHANGED)
+        if frame is None or fg is None or fg.ndim != 3 or fg.shape[2] != 4:
+            raise FootageError(f"output frame {f + 1} or its character layer is unreadable: run again")
+        alpha = np.where(fg[..., 3] >= 250, 255, 0).astype(np.uint8)
+        if alpha.shape != frame.shape[:2]:
+            alpha = cv2.resize(alpha, (frame.shape[1], frame.shape[0]), interpolation=cv2.INTER_NEAREST)
+        stats.add(frame, np.nan_to_num(poses.keypoints[f]), poses.visibility[f], alpha, 1.0)
+    output = stats.result()
+    source = state.source_appearance if state.source_appearance is not None else no_appearance()
+    target = state.target_appearance if state.target_appearance is not None else no_appearance()
+    cmp = compare_appearance(output, source, target)
+    goals = cmp.goals_met()
+    return {
+        **cmp.as_report(),
+        "delta_e_vs_target": cmp.delta_e_vs_target.rounded(2),
+        "goals_met": {
+            "luminance": goals.luminance,
+            "chroma": goals.chroma,
+            "blown": goals.blown,
+            "all": goals.all_met,
+        },
+        "output": appearance_record(output),
+        "source_actor": None if state.source_appearance is None else appearance_record(source),
+        "target": None if state.target_appearance is None else appearance_record(target),
     }
 
 

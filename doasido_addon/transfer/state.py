@@ -59,12 +59,17 @@ class TransferState:
         levels: estimate: the support levels the source stands on (``SupportLevel``), lowest (z = 0) first.
         ground_shift_m: estimate: the vertical shift that put the lowest level at z = 0, metres.
         target_arm: target: the Target body's armature.
+        target_appearance: target: how the target person looks in the target footage
+            (``solvers.quality.appearance.AppearanceStats``), None for the scene's own Target.
         run: retarget: the ``retarget.RetargetRun``.
         run_first_frame: retarget: the scene frame of the retargeted motion's frame 0.
         plate: plate: the ``PlateSequence``.
         lighting: render: the plate's ``LightingEstimate``.
+        source_appearance: render: how the source actor looks in the source footage (``AppearanceStats``).
+        grade: render: the character's grade (``solvers.plate.grade.CharacterGrade``).
         hidden_for_render: render: the other bodies' objects hidden while rendering.
         frame_pngs: render: the output frames in order (the Poisson-blended ones with ``blend="poisson"``).
+        fg_pngs: render: the graded character's layer (straight RGBA PNG) of each output frame.
         render_numbers: render: the render's numbers (also the report's "render").
     """
 
@@ -86,12 +91,16 @@ class TransferState:
     levels: tuple = ()
     ground_shift_m: float = 0.0
     target_arm: Any = None
+    target_appearance: Any = None
     run: Any = None
     run_first_frame: int = 0
     plate: Any = None
     lighting: Any = None
+    source_appearance: Any = None
+    grade: Any = None
     hidden_for_render: list = field(default_factory=list)
     frame_pngs: list[Path] = field(default_factory=list)
+    fg_pngs: list[Path] = field(default_factory=list)
     render_numbers: dict = field(default_factory=dict)
 
     def check_cancel(self):

@@ -116,6 +116,7 @@ def transfer_report(
         "frames_without_person": q.get("frames_without_person"),
         "mean_missing_keypoints": q.get("mean_missing_keypoints"),
         "limb_agreement": q.get("limb_agreement"),
+        "appearance": q.get("appearance"),
         "lpips": LPIPS_UNAVAILABLE,
         "constraint_residuals": q.get("constraint_residuals"),
         "contact_residual_mean_mm": q.get("contact_residual_mean_mm"),

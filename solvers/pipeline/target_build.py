@@ -13,6 +13,7 @@ y down, z forward); a calibration file's translations are millimetres and are co
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -27,16 +28,27 @@ from ..body.body_model import with_offsets
 from ..body.makehuman import MakeHumanBody
 from ..errors import Cancelled, DoAsIDoError, FootageError, SolverInputError, TrackingError
 from ..io.video import FootageImport, FootageInfo, K_from_focal, frame_name, probe_video, validate_video_path
+from ..quality.appearance import AppearanceStats, RegionStats
 from ..source.pose_video import PoseTrack
 from ..source.tracking import Pin, check_pin
-from ..target.checks import InputCheck, ViewInput, appearance_descriptor, check_views, unseen_warning
+from ..target.bake_mask import clean_bake_mask
+from ..target.checks import (
+    InputCheck,
+    ViewInput,
+    appearance_descriptor,
+    check_views,
+    colour_warnings,
+    person_height_px,
+    unseen_warning,
+)
 from ..target.data import TargetFit, TargetSettings, TargetView
+from ..target.delight import DelightResult, delight_texture
 from ..target.face import FaceResult, check_face_model, fuse_face
 from ..target.multiview import CameraCalibration, parse_qca, undistort_pixels
 from ..target.shape import fit_target_shape
 from ..target.texture import Observation, TextureResult, bake_texture
-from ..target.uv_layout import makehuman_uv_layout
-from .jobs import ThreadJob, footage_frames
+from ..target.uv_layout import UVLayout, makehuman_uv_layout
+from .jobs import ThreadJob, footage_frames, read_frames
 from .pose_pass import pose_track
 
 #: The status line's note on where an estimated height came from (``TargetFit.height_source``).
@@ -44,6 +56,9 @@ HEIGHT_NOTES = {
     "world_landmarks": " (BlazePose's estimate from one camera: enter the height if you know it)",
     "unmeasured": " (a guess: enter the height)",
 }
+
+#: The most frames :func:`footage_appearance` reads (spread evenly over the views' kept frames).
+APPEARANCE_FRAMES = 48
 
 #: One view's camera: (3, 3) K in pixels, its calibration (None for an uncalibrated view) and the
 #: (4, 4) ``T_cam_from_world`` in metres (None for an uncalibrated view).
@@ -57,14 +72,20 @@ class TargetBuild:
     Attributes:
         fit: the body shape and per-view poses.
         texture: the body texture (before the face step).
-        face: the face fusion result (fused, enhanced, restored), or None when no view saw the face.
+        face: the face step's result (its candidates, the one chosen and their agreement scores), or None
+            when no view saw the face; :func:`texture_image` gives the texture with the chosen face.
         footage: the decoded videos used, one per view.
         tracks: their pose tracks (frames left out by the input checks marked lost).
         warnings: one-line messages for the user (unseen area filled, short clip, frames or views left
             out by the input checks…).
         timings: seconds per stage (``decode_s``, ``track_s``, ``check_s``, ``fit_s``, ``texture_s``).
-        face_enhance: the enhanced face was asked for.
+        face_enhance: the enhanced face was asked for (a candidate of the face step, kept only when the
+            footage agrees with it best: ``face.chosen``).
         checks: per view the person's height, masks and identity, and which views and frames were used.
+        delight: the footage's vertical shading divided out of the texture (``solvers.target.delight``),
+            or None when not run; :func:`texture_image` gives its image when it was applied.
+        appearance: how the person looks in the footage (median CIELAB of torso and legs, blown share, over
+            the used views' kept frames): the colours the character's render is graded to (issue #15).
     """
 
     fit: TargetFit
@@ -76,6 +97,8 @@ class TargetBuild:
     timings: dict[str, float] = field(default_factory=dict)
     face_enhance: bool = False
     checks: InputCheck | None = None
+    appearance: AppearanceStats | None = None
+    delight: DelightResult | None = None
 
     @property
     def unseen_fraction(self) -> float:
@@ -84,16 +107,17 @@ class TargetBuild:
 
 
 def texture_image(build: TargetBuild) -> UInt8Array:
-    """(S, S, 3) uint8 RGB texture of a build, row 0 at the top (V = 1), with the face step's result.
+    """(S, S, 3) uint8 RGB texture of a build, row 0 at the top (V = 1), with the face step's choice.
 
-    The user's restoration model's output when one was given, else the enhanced face when
-    ``face_enhance`` was asked for, else the registered multi-frame fusion; the plain bake when the face
-    step did not run.
+    The face the step chose (``build.face.chosen``: the candidate that agrees best with the footage, see
+    :func:`solvers.target.face.fuse_face`; the plain bake when no fusion beats it, the user's
+    restoration model's output unless it agrees worse than the bake); the plain bake when the face step
+    did not run; with the footage's shading divided out when the de-lighting applied (``build.delight``).
     """
+    if build.delight is not None and build.delight.applied:
+        return build.delight.image
     if build.face is not None:
-        if build.face.restored is not None:
-            return build.face.restored
-        return build.face.enhanced if build.face_enhance else build.face.fused
+        return build.face.image
     return build.texture.image
 
 
@@ -110,8 +134,9 @@ class BuildTargetJob(ThreadJob[TargetBuild]):
         pose_model: BlazePose variant.
         texture_size: texture side, texels (512, 1024 or 2048).
         face_model: optional user ONNX image-restoration model for the face (see README), or None.
-        face_enhance: also sharpen the fused face (edge-preserving detail enhancement). Off by default: on
-            the bench it lowers the face SSIM (BENCHMARKS.md); the registered multi-frame fusion is kept.
+        face_enhance: also offer the sharpened fused face (edge-preserving detail enhancement) to the face
+            step's choice. Off by default: on the bench it lowers the face SSIM (BENCHMARKS.md). Either way
+            the face step keeps the candidate the footage agrees with best, the plain bake included.
         offsets: also fit free-form vertex offsets along the normals to the silhouettes (loose clothing,
             hair; ``TargetSettings.offsets``). Off by default; the texture is then baked on, and the body
             built with, the offset mesh.
@@ -173,6 +198,7 @@ class BuildTargetJob(ThreadJob[TargetBuild]):
                 check_pin(pin, *probe_video(video))
         self._view_index: list[int] | None = None  # the input views fitted and baked (set by the checks)
         self._cams: list[ViewCamera] = []
+        self._layout: UVLayout | None = None
 
     # ------------------------------------------------------------------------------------ stages
     def _decode(self, share: float) -> list[FootageInfo] | None:
@@ -320,9 +346,19 @@ class BuildTargetJob(ThreadJob[TargetBuild]):
             "fit_s": t["fit"] - t["check"],
             "texture_s": t["bake"] - t["fit"],
         }
-        self.result = TargetBuild(fit, texture, face, infos, tracks,
-                                  check_warnings + list(fit.warnings) + warnings, timings,
-                                  self.face_enhance, checks)  # fmt: skip
+        t0 = time.perf_counter()
+        appearance = footage_appearance(infos, tracks, self.cancelled)
+        timings["appearance_s"] = time.perf_counter() - t0
+        build = TargetBuild(fit, texture, face, infos, tracks,
+                            check_warnings + list(fit.warnings) + warnings, timings,
+                            self.face_enhance, checks, appearance)  # fmt: skip
+        if self._layout is not None:  # the footage's vertical shading out: the render lights it again
+            t0 = time.perf_counter()
+            rest = with_offsets(self.model.rest(fit.shape), fit.offsets)
+            image = texture_image(build)
+            build.delight = delight_texture(image, texture.observed, self._layout, rest, self.model.weights)
+            timings["delight_s"] = time.perf_counter() - t0
+        self.result = build
         self.progress = 1.0
         yield self.progress
 
@@ -389,26 +425,65 @@ class BuildTargetJob(ThreadJob[TargetBuild]):
 
         rest = with_offsets(self.model.rest(fit.shape), fit.offsets)  # the free-form offsets, when fitted
         layout = makehuman_uv_layout(self.model, rest, size=self.texture_size)
+        self._layout = layout
         observations = []
+        warnings = []
         for (k, cam, _t), info, track, vf in zip(self._cams, infos, tracks, fit.views, strict=True):
             posed = self.model.pose(rest, vf.pose, vf.trans).vertices  # (F_sel, V, 3) fit frame
             cam_v = posed @ vf.T_cam_from_fit[:3, :3].T + vf.T_cam_from_fit[:3, 3]
             k_fit = np.array(k, dtype=np.float64)
             k_fit[:2, 2] += vf.principal_shift_px  # the fit's refinement of a calibrated view's centre
+            lights = []  # per frame: the light on the person (rim against core, contrast; #15)
             for n, (img, f) in enumerate(zip(footage_frames(info, vf.frames), vf.frames, strict=True)):
                 if self.cancelled.is_set():
                     return None, None, []
+                # the background kept out of the bake (#15), on the frame as the mask was made
+                clean = clean_bake_mask(img, track.masks[f], track.keypoints_2d[f], track.visibility[f])
+                mask, measured = clean.mask, clean.stats
+                if measured is None or measured.kept_share == 0:  # nothing left: the mask as it was
+                    mask = track.masks[f]
+                else:
+                    lights.append(measured)
                 if cam is not None:
                     img = np.asarray(cv2.undistort(img, cam.k_matrix, cam.distortion), dtype=np.uint8)
-                observations.append(Observation(cam_v[n], k_fit, img, track.masks[f]))
+                observations.append(Observation(cam_v[n], k_fit, img, mask))
+            height = person_height_px(track.keypoints_2d, track.visibility, ~track.lost)
+            warnings += colour_warnings(info.path.name, lights, height)
         tex = bake_texture(layout, observations)
-        warnings = []
         unseen = unseen_warning(tex.unseen_fraction)
         if unseen is not None:
             warnings.append(unseen)
         face = None
         try:
-            face = fuse_face(layout, observations, tex, restore_model_path=self.face_model)
+            face = fuse_face(layout, observations, tex, offer_enhanced=self.face_enhance,
+                             restore_model_path=self.face_model)  # fmt: skip
         except DoAsIDoError as err:  # no observation sees the face: keep the plain bake, say so
             warnings.append(f"face not enhanced: {err}")
         return tex, face, warnings
+
+
+def footage_appearance(
+    infos: Sequence[FootageInfo],
+    tracks: Sequence[PoseTrack],
+    cancelled: threading.Event | None = None,
+    max_frames: int = APPEARANCE_FRAMES,
+) -> AppearanceStats:
+    """How the tracked person looks in decoded footage, over at most ``max_frames`` of its tracked frames.
+
+    Args:
+        infos: the decoded videos.
+        tracks: their pose tracks, one per video (lost frames are skipped).
+        cancelled: set to stop early (the frames read so far count).
+        max_frames: frames read, spread evenly over all views' tracked frames.
+    """
+    stats = RegionStats()
+    kept = [np.flatnonzero(~t.lost) for t in tracks]
+    total = sum(len(k) for k in kept)
+    step = max(1, math.ceil(total / max(1, max_frames)))
+    for info, track, frames in zip(infos, tracks, kept, strict=True):
+        picked = [int(f) for f in frames[::step]]
+        for f, img in zip(
+            picked, read_frames(info.frames_dir, info.n_frames, cancelled, picked), strict=False
+        ):
+            stats.add(img, track.keypoints_2d[f], track.visibility[f], track.masks[f], track.mask_scale)
+    return stats.result()

@@ -8,4 +8,6 @@
 :mod:`.sequence`: the plate image sequence in the cache, its key, the footage kept outside the actor.
 :mod:`.lighting`: the plate's global light (colour, ambient, one sun, black lift) for the render.
 :mod:`.blend`: the optional Poisson blending of the rendered character into the plate.
+:mod:`.grade`: the character's lights and compositor grade, from the source actor's luminance and the
+target footage's colour (issue #15).
 """

@@ -78,6 +78,7 @@ class RegionAppearance:
     pixel_count: int  # the region's pixels over the clip, mask resolution
     samples: int  # pixels kept for the medians: every k-th (k a power of 2) of a per-frame shuffle
     frames_used: int  # frames in which the region had a pixel
+    lstar_spread: float | None = None  # P80 - P20 of L* over the kept pixels (the light's contrast on it)
 
 
 @dataclass(frozen=True)
@@ -264,6 +265,13 @@ class _Subsample:
         med = np.median(np.concatenate(self.chunks).astype(np.float64), axis=0) if self.size else None
         return None if med is None else (float(med[0]), float(med[1]), float(med[2]))
 
+    def spread(self) -> float | None:
+        """P80 - P20 of L* over the kept pixels (None without any)."""
+        if not self.size:
+            return None
+        p20, p80 = np.percentile(np.concatenate(self.chunks)[:, 0].astype(np.float64), [20.0, 80.0])
+        return float(p80 - p20)
+
 
 class RegionStats:
     """Accumulates how the person looks, frame by frame (``options``: None for the defaults)."""
@@ -322,7 +330,8 @@ class RegionStats:
     def result(self) -> AppearanceStats:
         """The figures of the frames added so far."""
         torso, legs = (
-            RegionAppearance(sub.median(), sub.seen, sub.size, sub.frames) for sub in self._samples.values()
+            RegionAppearance(sub.median(), sub.seen, sub.size, sub.frames, sub.spread())
+            for sub in self._samples.values()
         )
         share = self._blown / self._person if self._person else None
         return AppearanceStats(torso, legs, share, self._person, self._blown, self._frames)
@@ -397,3 +406,67 @@ def _check_pose(
     if not (math.isfinite(mask_scale) and mask_scale > 0):
         raise SolverInputError(f"mask_scale must be > 0 mask pixels per image pixel, got {mask_scale}")
     return kp, vis, prob, float(mask_scale)
+
+
+def appearance_record(stats: AppearanceStats) -> dict[str, object]:
+    """JSON-ready :class:`AppearanceStats` (medians to 3 decimals): a cached record or a report entry."""
+
+    def region(r: RegionAppearance) -> dict[str, object]:
+        lab = None if r.median_lab is None else [round(float(v), 3) for v in r.median_lab]
+        return {
+            "median_lab": lab,
+            "pixel_count": r.pixel_count,
+            "samples": r.samples,
+            "frames_used": r.frames_used,
+        }
+
+    return {
+        "torso": region(stats.torso),
+        "legs": region(stats.legs),
+        "blown_share": _round(stats.blown_share, 6),
+        "person_pixels": stats.person_pixels,
+        "blown_pixels": stats.blown_pixels,
+        "frames": stats.frames,
+    }
+
+
+def appearance_from_record(rec: object) -> AppearanceStats | None:
+    """The :class:`AppearanceStats` of :func:`appearance_record`; None for a missing or malformed one."""
+
+    def count(d: dict[str, object], key: str) -> int:
+        v = d.get(key)
+        if not isinstance(v, int):
+            raise ValueError(key)
+        return v
+
+    def region(d: object) -> RegionAppearance:
+        if not isinstance(d, dict):
+            raise ValueError("region")
+        lab = d.get("median_lab")
+        if lab is not None and not (isinstance(lab, list) and len(lab) == 3):
+            raise ValueError("median_lab")
+        median = None if lab is None else (float(lab[0]), float(lab[1]), float(lab[2]))
+        spread = d.get("lstar_spread")
+        if spread is not None and not isinstance(spread, int | float):
+            raise ValueError("lstar_spread")
+        return RegionAppearance(median, count(d, "pixel_count"), count(d, "samples"), count(d, "frames_used"),
+                                None if spread is None else float(spread))  # fmt: skip
+
+    if not isinstance(rec, dict):
+        return None
+    try:
+        share = rec.get("blown_share")
+        if share is not None and not isinstance(share, int | float):
+            raise ValueError("blown_share")
+        return AppearanceStats(
+            region(rec.get("torso")), region(rec.get("legs")), None if share is None else float(share),
+            count(rec, "person_pixels"), count(rec, "blown_pixels"), count(rec, "frames"),
+        )  # fmt: skip
+    except (TypeError, ValueError):
+        return None
+
+
+def no_appearance() -> AppearanceStats:
+    """Stats of nobody seen (a reference that was not measured): every figure compared with it is None."""
+    empty = RegionAppearance(None, 0, 0, 0)
+    return AppearanceStats(empty, empty, None, 0, 0, 0)

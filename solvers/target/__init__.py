@@ -7,6 +7,7 @@ triangulates, :mod:`.label_agreement` settles left/right labels across calibrate
 :mod:`.silhouette` (rendered masks, contours, distance fields), :mod:`.problem` (residuals and
 Jacobians), :mod:`.correspond` (the ICP correspondences), :mod:`.lm` (its solve on the shared
 optimiser) and :mod:`.shape` (the driver, :func:`~.shape.fit_target_shape`). Then :mod:`.offsets`
-adds per-vertex clothing offsets, :mod:`.uv_layout` lays out the texture, :mod:`.texture` bakes it
-and :mod:`.face` fuses the face.
+adds per-vertex clothing offsets, :mod:`.uv_layout` lays out the texture, :mod:`.bake_mask` cleans
+each frame's mask of background, :mod:`.texture` bakes it, :mod:`.face` fuses the face and chooses it,
+and :mod:`.delight` divides the footage's vertical shading out of the texture.
 """

@@ -36,6 +36,28 @@ Thresholds (:class:`CheckSettings`) and why they are where they are:
   dominates: an error.
 * Unseen texture: more than ``unseen_warn`` = 25 % of the body's texels seen by no frame is warned
   about (a front-only clip leaves about half unseen; a turnaround a few per cent).
+* Backlight (#15, :func:`colour_warnings`, on the frames baked, measured by
+  :func:`solvers.target.bake_mask.clean_bake_mask`): a person lit from behind (against the sky, a
+  window) comes out hazy and pale, and the light bleeds into the texture's edges. Two signs, medians
+  over a view's frames, must both show: the kept torso's rim (its pixels within 1 % of the height of
+  the cleaned mask's edge) is more than ``backlit_rim_l`` = 1 L* brighter than its core
+  (:attr:`~solvers.target.bake_mask.BakeMaskStats.rim_l`: a light from behind brightens a silhouette's
+  edge, one from the front or above darkens it), and the person's own contrast (P90 - P10 of L* in the
+  core, :attr:`~solvers.target.bake_mask.BakeMaskStats.contrast_l`) is below ``backlit_contrast_l`` =
+  28 L* (haze lifts the darks). Measured on every 4th frame of the whole clips (rim; contrast):
+  Sports2D's man against the sky (backlit) 5.3; 21.2; Pose2Sim's man in the lab (white walls, lit
+  from the ceiling and the front) cam01 -5.5; 39.1, cam02 -3.0; 35.7, cam03 -19.4; 56.6, cam04 -11.7;
+  55.3. Each threshold is near the middle of the gap (rim: 5.3 and -3.0; contrast: 21.2 and 35.7),
+  and either sign alone separates these clips; both are asked for because each has a confound the
+  other lacks: a front-lit person in clothes of one colour is flat too, and a rim can be bright where
+  the cleaning leaves blends of a bright wall (the rim taken only within 3 % of the height of the raw
+  mask's edge: cam02 +2.1, cam01 -0.6, Sports2D 5.5; the edges of the holes the cleaning cuts, at
+  Pose2Sim's markers and waistband, pull the whole rim down). The measure it replaces (the background
+  ring's P90 of L* minus the person's: Sports2D 27.8, Pose2Sim 42.3, 35.8, 18.0, -0.6) does not tell a
+  white wall behind a lit person from the sky behind a backlit one. A person between ``sharp_person_px`` and
+  ``colour_person_px`` = 400 px tall is warned about too: BlazePose's mask comes at about a quarter of
+  the image's scale and its soft edge spans a few of its pixels, a large share of a small person's
+  limbs (the Sports2D man is 348 px tall; below ``sharp_person_px`` the soft-texture warning says it).
 """
 
 from __future__ import annotations
@@ -51,6 +73,7 @@ import numpy.typing as npt
 
 from ..arrays import BoolArray, FloatArray, IntArray, UInt8Array
 from ..errors import SolverInputError, TrackingError
+from .bake_mask import BakeMaskStats
 
 #: Appearance bins per band (H x S x V) and bands (shoulders-hips, hips-ankles).
 HSV_BINS = (8, 4, 4)
@@ -76,6 +99,12 @@ class CheckSettings:
         window_s: length of the windows compared, seconds (at least 3 sampled frames).
         max_samples: at most this many frames per view are read for the appearance (evenly spread).
         unseen_warn: warn when more than this fraction of the texture was never seen.
+        backlit_rim_l: the person is backlit when the torso's rim is more than this brighter than its
+            core, CIELAB L* (median over the baked frames) and
+        backlit_contrast_l: the person's contrast (P90 - P10 of L*, median over the baked frames) is
+            below this.
+        colour_person_px: warn when the person is shorter than this (image pixels): the mask's soft
+            edge is a large share of the body, the background can tint the texture.
     """
 
     min_person_px: float = 100.0
@@ -88,6 +117,9 @@ class CheckSettings:
     window_s: float = 0.25
     max_samples: int = 300
     unseen_warn: float = 0.25
+    backlit_rim_l: float = 1.0
+    backlit_contrast_l: float = 28.0
+    colour_person_px: float = 400.0
 
     def check(self) -> None:
         """Raise SolverInputError when a setting is out of range."""
@@ -97,6 +129,10 @@ class CheckSettings:
             raise SolverInputError("need 0 <= identity_change < identity_join <= 1 (similarities)")
         if self.dominance < 1.0 or self.window_s <= 0 or self.max_samples < 2:
             raise SolverInputError("need dominance >= 1, window_s > 0 and max_samples >= 2")
+        if math.isnan(self.backlit_rim_l) or math.isnan(self.backlit_contrast_l) or self.colour_person_px < 0:
+            raise SolverInputError(
+                "need backlit_rim_l, backlit_contrast_l (L*) not NaN and colour_person_px >= 0 (image pixels)"
+            )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -606,3 +642,48 @@ def unseen_warning(unseen_fraction: float, threshold: float = CheckSettings.unse
         f"{100 * unseen_fraction:.0f}% of the body was never seen (filled by mirroring and inpainting): "
         "film the person from all sides (front, back, both profiles) for a better texture"
     )
+
+
+def colour_warnings(
+    name: str,
+    light: Sequence[BakeMaskStats],
+    height_px: float,
+    settings: CheckSettings | None = None,
+) -> list[str]:
+    """The warnings of a view whose light may tint the texture (#15): backlit, or a small person.
+
+    Backlit: the median over the frames of the torso's rim against its core
+    (:attr:`~solvers.target.bake_mask.BakeMaskStats.rim_l`, frames where it was measured) above
+    ``backlit_rim_l`` and the median of the person's contrast
+    (:attr:`~solvers.target.bake_mask.BakeMaskStats.contrast_l`) below ``backlit_contrast_l``.
+
+    Args:
+        name: the video's file name (for messages).
+        light: what :func:`solvers.target.bake_mask.clean_bake_mask` measured on each baked frame;
+            empty when nothing was measured.
+        height_px: the person's height, image pixels (:func:`person_height_px`).
+        settings: thresholds; None for the defaults.
+
+    Returns:
+        Zero, one or two one-line messages, each saying how to film it better.
+    """
+    st = settings or CheckSettings()
+    st.check()
+    out = []
+    rims = np.array([s.rim_l for s in light if s.rim_l is not None], dtype=np.float64)
+    contrasts = np.array([s.contrast_l for s in light], dtype=np.float64)
+    rims, contrasts = rims[np.isfinite(rims)], contrasts[np.isfinite(contrasts)]
+    if rims.size and contrasts.size:
+        rim, contrast = float(np.median(rims)), float(np.median(contrasts))
+        if rim > st.backlit_rim_l and contrast < st.backlit_contrast_l:
+            out.append(
+                f"{name}: the person looks backlit (the body's edges {rim:.0f} L* brighter than its middle, "
+                f"a flat, hazy {contrast:.0f} L* of contrast): the light behind bleeds into the texture and "
+                "pales it; film with the light behind the camera, against a darker background"
+            )
+    if st.sharp_person_px <= height_px < st.colour_person_px:
+        out.append(
+            f"{name}: the person is only {height_px:.0f} px tall: the mask's soft edge is a large share of "
+            f"the body and the background can tint the texture; film closer ({st.colour_person_px:.0f}+ px)"
+        )
+    return out

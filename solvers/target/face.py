@@ -3,13 +3,17 @@
 No bpy. Conventions as in :mod:`solvers.target.texture`. :func:`fuse_face` samples the face texels of
 every observation as a UV patch, registers the patches to their fusion (ECC), fuses them again, blends
 the result into the base texture and enhances it; an optional user-supplied ONNX model restores it.
+It then keeps the candidate face (the plain bake, the unregistered or the registered fusion, the enhanced
+one when asked for, the restored one with a model) that agrees best with observations it was not made
+from (3-fold cross-validated SSIM against each held-out observation's own face patch): with no ground
+truth at run time, the bake is replaced only by a face the footage itself says is better.
 """
 
 from __future__ import annotations
 
 import importlib
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -21,6 +25,7 @@ import numpy.typing as npt
 from ..arrays import BoolArray, Float32Array, FloatArray, UInt8Array
 from ..body.raster import check_texture
 from ..errors import ModelFileError, SolverInputError
+from ..quality.ssim import ssim
 from .texture import (
     FUSIONS,
     BakeSettings,
@@ -35,6 +40,8 @@ from .uv_layout import UVLayout
 
 Motion = Literal["none", "translation", "euclidean", "affine"]
 Enhance = Literal["none", "guided", "detail_enhance"]
+#: The faces :func:`fuse_face` chooses from (``FaceResult.chosen``).
+Candidate = Literal["bake", "unregistered", "fused", "enhanced", "restored"]
 
 MOTIONS: dict[str, int] = {
     "none": -1,
@@ -60,7 +67,7 @@ class FaceSettings:
         motion: registration model per observation in UV space: "translation", "euclidean", "affine" or
             "none" (fusion without registration).
         iterations: register-then-fuse rounds; each registers to the previous round's fusion.
-        fusion: per-texel fusion of the registered patches ("median", "trimmed_mean", "mean"). Once the
+        fusion: per-texel fusion of the registered patches (one of ``texture.FUSIONS``). Once the
             patches are registered the mean is as sharp as the median and less noisy (measured on jittered,
             blurred close-ups: face SSIM 0.868 both, 0.906 vs 0.895 after enhancement), so it is the default.
         min_coverage: an observation must see this fraction of the face texels to be used.
@@ -71,6 +78,13 @@ class FaceSettings:
         guided_eps: guided-filter regularisation, for intensities in [0, 1].
         margin_px: covered texels around the face region that are registered with it and blended over.
         ecc_iterations: ECC iteration limit per observation.
+        choose: keep the candidate that agrees best with the observations (see :func:`fuse_face`); False
+            delivers the step's own result unconditionally (restored, else enhanced when offered, else
+            fused), as before issue #15.
+        folds: the observations that see the face are split into this many interleaved folds for the
+            choice's cross-validation (each candidate is made from the other folds, judged on one).
+        min_t: a fusion replaces the bake only when its gain over the bake, paired per held-out
+            observation, is this many standard errors above zero (a one-sided t statistic).
     """
 
     motion: Motion = "translation"
@@ -83,6 +97,9 @@ class FaceSettings:
     guided_eps: float = 1e-3
     margin_px: int = 6
     ecc_iterations: int = 100
+    choose: bool = True
+    folds: int = 3
+    min_t: float = 2.0
 
     def check(self) -> None:
         """Raise SolverInputError when a setting is out of range."""
@@ -94,6 +111,8 @@ class FaceSettings:
             raise SolverInputError(f"enhance must be one of {ENHANCERS}, got {self.enhance!r}")
         if self.iterations < 1 or not 0.0 < self.min_coverage <= 1.0 or self.margin_px < 0:
             raise SolverInputError("iterations must be >= 1, min_coverage in (0, 1], margin_px >= 0")
+        if self.folds < 2 or not self.min_t >= 0.0:
+            raise SolverInputError(f"folds must be >= 2 and min_t >= 0, got {self.folds} and {self.min_t}")
 
 
 @dataclass(frozen=True)
@@ -112,6 +131,14 @@ class FaceResult:
             convention: observation(W x) ≈ fused(x)); identity where unused.
         used: (O,) bool, observations that saw enough of the face.
         correlation: (O,) float64, ECC correlation after registration (NaN where not registered).
+        chosen: the candidate delivered: "bake" (the base texture unchanged), "unregistered", "fused",
+            "enhanced" (only when offered) or "restored" (only with a model).
+        image: (S, S, 3) uint8 RGB, the chosen candidate's full texture (what the character wears).
+        scores: per candidate, its agreement with the footage: the weighted mean over the held-out
+            observations of the SSIM of the candidate made without their fold against their face patch
+            ([−1, 1]; NaN when fewer than two observations could be scored).
+        gain_t: per candidate but the bake, the t statistic of its per-observation gain over the bake's
+            score (weighted mean over its standard error; NaN where not scored).
         timings: seconds per stage.
     """
 
@@ -124,6 +151,10 @@ class FaceResult:
     warps: FloatArray
     used: BoolArray
     correlation: FloatArray
+    chosen: Candidate
+    image: UInt8Array
+    scores: Mapping[str, float] = field(default_factory=dict)
+    gain_t: Mapping[str, float] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
 
 
@@ -256,9 +287,10 @@ def fuse_face(
     *,
     bake_settings: BakeSettings | None = None,
     settings: FaceSettings | None = None,
+    offer_enhanced: bool = False,
     restore_model_path: str | Path | None = None,
 ) -> FaceResult:
-    """Re-fuse the face region of a baked texture with sub-pixel registration and detail enhancement.
+    """Re-fuse the face region of a baked texture, then keep the candidate the observations agree with.
 
     The face texels (``layout.face`` plus ``margin_px`` covered texels around them) are sampled from
     every observation as a UV patch with weights. Round 0 fuses them unregistered; each further round
@@ -268,16 +300,36 @@ def fuse_face(
     ramp over the margin, then enhanced (:func:`enhance_detail`) and, with a model path, restored
     (:func:`restore_face_onnx`).
 
+    The choice (``settings.choose``): there is no ground truth at run time, so each candidate face is
+    judged by the footage. The observations that see the face are split into ``folds`` interleaved folds
+    (in a turnaround each fold spans the turn); for each fold, every candidate is made again from the
+    other folds only (the bake's own rule for the bake: its ``fusion`` of the ``max_samples``
+    best-weighted observations; registration and fusion for the fusions; the enhancement and the model
+    applied to that) and its SSIM against each held-out observation's face patch is taken over the face
+    region, weighted by the observation's sampling weights. A candidate's score is the mean over the
+    held-out observations, weighted by their total face weight. A fusion (unregistered, registered, or
+    enhanced when offered) replaces the bake only if its gain over the bake, paired per observation, has
+    a t statistic of at least ``min_t``; of those, the best score wins. A restoration model stays the
+    user's choice, but its face falls back to the bake when its score is below the bake's. With fewer
+    than two observations to score, the bake is kept. Held out matters: judged against the very patches
+    it averages, the mean fusion would win by construction, and leaving one observation out of a
+    fusion whose registration saw it still favours the registered fusion (measured on bench-target).
+    The choice's cost: ``folds`` more registrations on (folds − 1) / folds of the observations, and one
+    model run per fold.
+
     Args:
         layout: the UV layout used for ``base`` (its face region must be non-empty).
         observations: the observations ``base`` was baked from (or any subset).
         base: the baked texture.
-        bake_settings: visibility and weights for sampling; None for the defaults.
-        settings: registration, fusion and enhancement options; None for the defaults.
+        bake_settings: visibility and weights for sampling, and the bake's rule (``max_samples``,
+            ``fusion``) the bake is judged by; the settings ``base`` was baked with (None: the defaults).
+            With ``align_iterations`` > 0 the bake is judged by its rule without the flow alignment.
+        settings: registration, fusion, enhancement and choice options; None for the defaults.
+        offer_enhanced: the enhanced face is a candidate (the user asked for it).
         restore_model_path: a user-supplied ONNX restoration model; None skips restoration.
 
     Returns:
-        FaceResult.
+        FaceResult, with ``chosen``, its ``image`` and the candidates' ``scores``.
 
     Raises:
         SolverInputError: empty face region, bad observations, or no observation sees the face.
@@ -308,9 +360,8 @@ def fuse_face(
     t0 = time.perf_counter()
     r0, r1, c0, c1 = box
     work_patch = work[r0:r1, c0:c1]
-    estimate0, estimate, warps, corr = _register_and_fuse(
-        patches, weights, used, work_patch, base.image[r0:r1, c0:c1], bst, st
-    )
+    base_patch = base.image[r0:r1, c0:c1]
+    fz = _register_and_fuse(patches, weights, used, work_patch, base_patch, bst, st)
     timings["register_and_fuse"] = time.perf_counter() - t0
 
     # Blend the patch over the base: 1 inside the face region, ramping to 0 across the margin.
@@ -318,31 +369,91 @@ def fuse_face(
     alpha = np.clip(1.0 - np.asarray(dist, dtype=np.float32) / max(st.margin_px, 1), 0.0, 1.0) * work_patch
 
     t0 = time.perf_counter()
-    fused_patch = np.clip(np.rint(estimate), 0, 255).astype(np.uint8)
-    enhanced_patch = enhance_detail(fused_patch, settings=st).astype(np.float32)
+    enhanced_patch = _enhance(fz.estimate, st)
     timings["enhance"] = time.perf_counter() - t0
+
+    def restore(patch: Float32Array) -> Float32Array:
+        if restore_model_path is None:
+            return patch
+        return restore_face_onnx(np.clip(np.rint(patch), 0, 255).astype(np.uint8), restore_model_path).astype(
+            np.float32
+        )
+
     restored = None
     if restore_model_path is not None:
         t0 = time.perf_counter()
-        restored = _paste(
-            base.image,
-            restore_face_onnx(enhanced_patch.astype(np.uint8), restore_model_path).astype(np.float32),
-            alpha,
-            box,
-        )
+        restored = _paste(base.image, restore(enhanced_patch), alpha, box)
         timings["restore"] = time.perf_counter() - t0
+    unregistered = _paste(base.image, fz.estimate0, alpha, box)
+    fused = _paste(base.image, fz.estimate, alpha, box)
+    enhanced = _paste(base.image, enhanced_patch, alpha, box)
+
+    t0 = time.perf_counter()
+    makers: dict[str, Callable[[Float32Array], Float32Array]] = {
+        "enhanced": lambda fused_part: _enhance(fused_part, st),
+    }
+    if restore_model_path is not None:
+        makers["restored"] = lambda fused_part: restore(_enhance(fused_part, st))
+    if st.choose:
+        scores, gain_t = _cross_validate(
+            patches, weights, used, region[r0:r1, c0:c1], work_patch, base_patch, bst, st, makers
+        )
+    else:
+        scores, gain_t = {}, {}
+    timings["choose"] = time.perf_counter() - t0
+    images: dict[str, UInt8Array] = {"bake": base.image, "unregistered": unregistered, "fused": fused,
+                                     "enhanced": enhanced}  # fmt: skip
+    if restored is not None:
+        images["restored"] = restored
+    chosen = _choose(scores, gain_t, st, offer_enhanced=offer_enhanced, restored=restored is not None)
     return FaceResult(
-        unregistered=_paste(base.image, estimate0, alpha, box),
-        fused=_paste(base.image, estimate, alpha, box),
-        enhanced=_paste(base.image, enhanced_patch, alpha, box),
+        unregistered=unregistered,
+        fused=fused,
+        enhanced=enhanced,
         restored=restored,
         region=region,
         patch_box=box,
-        warps=warps,
+        warps=fz.warps,
         used=used,
-        correlation=corr,
+        correlation=fz.correlation,
+        chosen=chosen,
+        image=images[chosen].copy(),
+        scores=scores,
+        gain_t=gain_t,
         timings=timings,
     )
+
+
+def _enhance(patch: Float32Array, st: FaceSettings) -> Float32Array:
+    """:func:`enhance_detail` of a float patch (ph, pw, 3) 0..255, rounded to uint8 first; float32 out."""
+    u8 = np.clip(np.rint(patch), 0, 255).astype(np.uint8)
+    return enhance_detail(u8, settings=st).astype(np.float32)
+
+
+def _choose(
+    scores: Mapping[str, float],
+    gain_t: Mapping[str, float],
+    st: FaceSettings,
+    *,
+    offer_enhanced: bool,
+    restored: bool,
+) -> Candidate:
+    """The candidate :func:`fuse_face` delivers (its docstring states the rule)."""
+    if not st.choose:
+        return "restored" if restored else "enhanced" if offer_enhanced else "fused"
+    bake = scores.get("bake", float("nan"))
+    if not np.isfinite(bake):  # nothing to judge by: keep the bake
+        return "bake"
+    if restored:
+        return "restored" if scores["restored"] >= bake else "bake"
+    chosen: Candidate = "bake"
+    best = bake
+    options: tuple[Candidate, ...] = ("unregistered", "fused", "enhanced") if offer_enhanced else (
+        "unregistered", "fused")  # fmt: skip
+    for name in options:
+        if gain_t[name] >= st.min_t and scores[name] > best:
+            chosen, best = name, scores[name]
+    return chosen
 
 
 def _sample_patches(
@@ -390,6 +501,24 @@ def _sample_patches(
     return patches, weights, used, work, (r0, r1, c0, c1)
 
 
+@dataclass(frozen=True)
+class _Fusion:
+    """What :func:`_register_and_fuse` made; patches are (ph, pw, 3) float32 0..255, weights (ph, pw).
+
+    Attributes:
+        estimate0: the unregistered fusion of the used patches (the base where nothing was seen).
+        estimate: the fusion after the last registration round (``estimate0`` without registration).
+        warps: (O, 2, 3) float64 per observation (UV patch pixels, moving(W(x)) ≈ template(x);
+            identity where unused).
+        correlation: (O,) float64 ECC correlation (NaN where not registered).
+    """
+
+    estimate0: Float32Array
+    estimate: Float32Array
+    warps: FloatArray
+    correlation: FloatArray
+
+
 def _register_and_fuse(
     patches: list[Float32Array],
     weights: list[Float32Array],
@@ -398,28 +527,24 @@ def _register_and_fuse(
     base_patch: UInt8Array,
     bst: BakeSettings,
     st: FaceSettings,
-) -> tuple[Float32Array, Float32Array, FloatArray, FloatArray]:
-    """The unregistered fusion of the used patches, then ``iterations`` rounds of ECC and fusion.
-
-    Returns:
-        The unregistered and the final estimate (ph, pw, 3) float32 (``base_patch`` where nothing was
-        seen), per observation the (n_obs, 2, 3) float64 warp (UV patch pixels, moving(W(x)) ≈
-        template(x); identity where unused) and (n_obs,) the ECC correlation (NaN where not registered).
-    """
+) -> _Fusion:
+    """The unregistered fusion of the used patches, then ``iterations`` rounds of ECC and fusion."""
     ph, pw = work_patch.shape
     idx = np.flatnonzero(used)
 
     def fuse(ps: list[Float32Array], ws: list[Float32Array]) -> Float32Array:
         c = np.stack([ps[j].reshape(-1, 3) for j in range(len(ps))])
         w = np.stack([ws[j].reshape(-1) for j in range(len(ws))])
-        f = fuse_samples(c, w, method=st.fusion, trim=bst.trim).reshape(ph, pw, 3)
+        f = fuse_samples(c, w, method=st.fusion, trim=bst.trim, huber_scale=bst.huber_scale).reshape(
+            ph, pw, 3
+        )
         known = w.sum(axis=0).reshape(ph, pw) > 0
         basep = base_patch.astype(np.float32)
         return np.where(known[..., None], f, basep)
 
-    sub_p = [patches[j] for j in idx]
-    sub_w = [weights[j] for j in idx]
-    estimate0 = fuse(sub_p, sub_w)
+    reg_p = [patches[j] for j in idx]
+    reg_w = [weights[j] for j in idx]
+    estimate0 = fuse(reg_p, reg_w)
     estimate = estimate0
     warps = np.tile(np.eye(2, 3), (len(patches), 1, 1))
     corr = np.full(len(patches), np.nan)
@@ -438,7 +563,98 @@ def _register_and_fuse(
                 wt = np.asarray(cv2.warpAffine(weights[j], m32, (pw, ph), flags=flags), dtype=np.float32)
                 reg_w.append(wt * work_patch)
             estimate = fuse(reg_p, reg_w)
-    return estimate0, estimate, warps, corr
+    return _Fusion(estimate0, estimate, warps, corr)
+
+
+def _cross_validate(
+    patches: list[Float32Array],
+    weights: list[Float32Array],
+    used: BoolArray,
+    region_patch: BoolArray,
+    work_patch: BoolArray,
+    base_patch: UInt8Array,
+    bst: BakeSettings,
+    st: FaceSettings,
+    makers: Mapping[str, Callable[[Float32Array], Float32Array]],
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Cross-validated agreement of every candidate face with the observations (see :func:`fuse_face`).
+
+    Args:
+        patches: per observation (ph, pw, 3) float32 0..255, its face patch (all observations).
+        weights: per observation (ph, pw) float32 [0, 1], its sampling weights.
+        used: (O,) bool, observations that see enough of the face (fused, and held out in turn).
+        region_patch: (ph, pw) bool, the face region within the patch (the scored texels).
+        work_patch: (ph, pw) bool, the sampled texels (registered and fused).
+        base_patch: (ph, pw, 3) uint8, the bake there.
+        bst: the bake's rule (``max_samples``, ``fusion``, ``trim``, ``huber_scale``).
+        st: the face fusion's rule and ``folds``.
+        makers: further candidates made from a fold's registered fusion ("enhanced", "restored").
+
+    Returns:
+        Per candidate ("bake", "unregistered", "fused" and the makers') the weighted mean SSIM, and per
+        candidate but the bake the t statistic of its paired gain over the bake; all NaN when fewer than
+        two observations could be scored.
+    """
+    ph, pw = region_patch.shape
+    n = ph * pw
+    n_obs = len(patches)
+    all_c = np.rint(np.stack([p.reshape(n, 3) for p in patches]))  # the bake fuses uint8 samples
+    all_w = np.stack([w.reshape(n) for w in weights])
+    basef = base_patch.astype(np.float32).reshape(n, 3)
+    idx = np.flatnonzero(used)
+    k_folds = min(st.folds, idx.size)
+    fold = np.arange(n_obs) % max(k_folds, 1)  # unused observations (the bake's only): by index
+    fold[idx] = np.arange(idx.size) % max(k_folds, 1)  # used ones interleaved, each fold spans the turn
+    names = ["bake", "unregistered", "fused", *makers]
+    rows: list[tuple[float, dict[str, float]]] = []
+    pad = 8  # texels round the scored ones that SSIM's window (sigma 1.5) reaches
+    for f in range(k_folds if k_folds >= 2 else 0):
+        train = fold != f
+        if not (used & train).any():
+            continue
+        fz = _register_and_fuse(patches, weights, used & train, work_patch, base_patch, bst, st)
+        w_train = np.where(train[:, None], all_w, np.float32(0.0))
+        top = np.argsort(-w_train, axis=0, kind="stable")[: min(bst.max_samples, int(train.sum()))]
+        cols = np.arange(n)
+        tw = w_train[top, cols]
+        bake = fuse_samples(
+            all_c[top, cols], tw, method=bst.fusion, trim=bst.trim, huber_scale=bst.huber_scale
+        )
+        cands = {
+            "bake": np.where(tw.sum(axis=0)[:, None] > 0, bake, basef).reshape(ph, pw, 3),
+            "unregistered": fz.estimate0,
+            "fused": fz.estimate,
+        }
+        for name, make in makers.items():
+            cands[name] = make(fz.estimate)
+        seen = np.zeros((ph, pw), dtype=bool)
+        for j in np.flatnonzero(used & train):
+            seen |= weights[j] > 0
+        for j in np.flatnonzero(used & ~train):
+            m = weights[j] * (region_patch & seen)
+            rr, cc = np.nonzero(m > 0)
+            if rr.size < 16:
+                continue
+            y0, y1 = max(int(rr.min()) - pad, 0), min(int(rr.max()) + pad + 1, ph)
+            x0, x1 = max(int(cc.min()) - pad, 0), min(int(cc.max()) + pad + 1, pw)
+            mw = m[y0:y1, x0:x1]
+            target = patches[j][y0:y1, x0:x1]
+            rows.append((float(mw.sum()), {nm: ssim(cands[nm][y0:y1, x0:x1], target, mw) for nm in names}))
+    nan = float("nan")
+    if len(rows) < 2:
+        return dict.fromkeys(names, nan), dict.fromkeys(names[1:], nan)
+    w = np.array([r[0] for r in rows])
+    w /= w.sum()
+    table = {nm: np.array([r[1][nm] for r in rows]) for nm in names}
+    scores = {nm: float((w * table[nm]).sum()) for nm in names}
+    n_eff = 1.0 / float((w**2).sum())
+    gain_t = {}
+    for nm in names[1:]:
+        d = table[nm] - table["bake"]
+        mean = float((w * d).sum())
+        se = float(np.sqrt((w * (d - mean) ** 2).sum() / max(n_eff - 1.0, 1.0)))
+        gain_t[nm] = mean / se if se > 0 else (np.inf if mean > 0 else -np.inf if mean < 0 else 0.0)
+    return scores, gain_t
 
 
 def _paste(

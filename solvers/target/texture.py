@@ -19,7 +19,8 @@ Pipeline (:func:`bake_texture`): a :class:`solvers.target.uv_layout.UVLayout` ra
 posed mesh is rasterised into an exact z-buffer (:mod:`solvers.body.raster`); every texel's surface point
 is projected, kept when it is in front (depth within a tolerance of the z-buffer), inside the image and in
 the mask, and weighted by viewing angle × mask confidence × a fall-off near silhouettes and depth edges.
-The best-weighted samples per texel (at most ``max_samples``) are fused by a weighted median per channel.
+The best-weighted samples per texel (at most ``max_samples``) are fused by a robust weighted mean (Huber
+reweighting from the weighted median, ``BakeSettings.fusion``).
 Then, a few times, the fused texture is rendered back into every frame and the optical flow from that
 render to the frame re-reads each frame's colours where the surface really is (the fit is a few pixels
 off), and the samples are fused again.
@@ -49,9 +50,9 @@ from .uv_layout import UVLayout, vertex_normals
 log = logging.getLogger(__name__)
 
 
-Fusion = Literal["median", "trimmed_mean", "mean"]
+Fusion = Literal["median", "trimmed_mean", "mean", "huber"]
 
-FUSIONS: tuple[str, ...] = ("median", "trimmed_mean", "mean")
+FUSIONS: tuple[str, ...] = ("median", "trimmed_mean", "mean", "huber")
 
 
 @dataclass(frozen=True)
@@ -86,9 +87,16 @@ class BakeSettings:
         depth_tolerance_m: a texel is visible when its camera depth is at most the z-buffer's (minimum over
             the 2×2 pixels it samples) plus this, metres.
         border_px: weight fall-off distance from silhouettes, mask edges and depth edges, image pixels.
-        fusion: "median" (weighted median per channel), "trimmed_mean" (weighted mean of the central
-            1 − 2·trim of the weight) or "mean".
+        fusion: "huber" (a weighted mean that starts from the median and down-weights samples far from
+            it, see :func:`fuse_samples`), "median" (weighted median per channel), "trimmed_mean" (weighted
+            mean of the central 1 − 2·trim of the weight) or "mean". Huber is the default since issue #15:
+            on bench-target (fitted meshes a few to 14 px off, noisy renders) it raises the texture SSIM
+            over the median's on the four shapes measured, and it keeps most of the median's resistance to
+            occluders the mask misses (BENCHMARKS.md; ``tests/unit/test_texture.py``).
         trim: weight fraction trimmed at each end by "trimmed_mean".
+        huber_scale: "huber"'s scale, RGB levels (Euclidean distance over the three channels): a sample
+            this far or nearer from the estimate keeps its weight, a farther one gets weight × scale /
+            distance.
         max_samples: at most this many best-weighted observations are kept per texel (bounds memory to
             max_samples × N × 7 bytes: uint8 RGB and a float32 weight; 55 MB at 1024², 12 samples).
         mirror_fill: fill unseen texels from their mirror texel first.
@@ -107,8 +115,9 @@ class BakeSettings:
     min_cos: float = 0.15
     depth_tolerance_m: float = 0.015
     border_px: float = 3.0
-    fusion: Fusion = "median"
+    fusion: Fusion = "huber"
     trim: float = 0.25
+    huber_scale: float = 40.0
     max_samples: int = 12
     mirror_fill: bool = True
     inpaint_radius: int = 3
@@ -126,6 +135,8 @@ class BakeSettings:
             raise SolverInputError(f"trim must be in [0, 0.5), got {self.trim}")
         if self.depth_tolerance_m <= 0 or self.border_px < 0:
             raise SolverInputError("depth_tolerance_m must be > 0 and border_px >= 0")
+        if not self.huber_scale > 0:
+            raise SolverInputError(f"huber_scale must be > 0 (RGB levels), got {self.huber_scale}")
         if self.max_samples < 1 or self.inpaint_radius < 1 or self.gutter_px < 0:
             raise SolverInputError("max_samples and inpaint_radius must be >= 1, gutter_px >= 0")
         if self.align_iterations < 0 or self.max_flow_px <= 0:
@@ -381,19 +392,29 @@ def observation_flow(
 
 
 def fuse_samples(
-    colour: npt.ArrayLike, weight: npt.ArrayLike, *, method: Fusion = "median", trim: float = 0.25
+    colour: npt.ArrayLike,
+    weight: npt.ArrayLike,
+    *,
+    method: Fusion = "median",
+    trim: float = 0.25,
+    huber_scale: float = 40.0,
 ) -> Float32Array:
     """Fuse K weighted colour samples per texel, per channel.
 
     The weighted median is the first sorted sample at which the cumulative weight reaches one half (the
     mean of the two samples on an exact tie, so two equal weights give their mean). The trimmed mean
-    keeps the part of each sample's weight interval inside [trim, 1 − trim] of the total.
+    keeps the part of each sample's weight interval inside [trim, 1 − trim] of the total. "huber" starts
+    from the weighted median and takes two reweighted means (iteratively reweighted least squares with
+    Huber's loss on the RGB distance d of each sample from the current estimate): weight × min(1,
+    huber_scale / d). Near the median's robustness to a minority of wrong samples (occluders), near the
+    mean's lower noise and smoother blend of slightly misregistered samples.
 
     Args:
         colour: (K, n, 3) float, RGB 0..255.
         weight: (K, n) float >= 0; texels with zero total weight give 0.
-        method: "median", "trimmed_mean" or "mean".
+        method: "median", "trimmed_mean", "mean" or "huber".
         trim: trimmed weight fraction at each end (trimmed_mean).
+        huber_scale: Huber's scale, RGB levels (huber).
 
     Returns:
         (n, 3) float32 RGB 0..255.
@@ -406,6 +427,8 @@ def fuse_samples(
         )
     if method not in FUSIONS:
         raise SolverInputError(f"fusion must be one of {FUSIONS}, got {method!r}")
+    if method == "huber" and not huber_scale > 0:
+        raise SolverInputError(f"huber_scale must be > 0 (RGB levels), got {huber_scale}")
     total = w.sum(axis=0)
     safe = np.maximum(total, 1e-12)
     if method == "mean" or c.shape[0] == 1:
@@ -437,8 +460,15 @@ def fuse_samples(
         tie = (np.abs(cum[r, j] - 0.5) <= 1e-6) & (nxt > j) & np.isfinite(v1)
         flat = np.where(tie, 0.5 * (v0 + np.where(tie, v1, 0.0)), v0)
         flat = np.where(np.isfinite(flat), flat, 0.0)
-    out = flat.reshape(c.shape[1], 3)
-    return np.asarray(np.where(total[:, None] > 0, out, 0.0), dtype=np.float32)
+    out = np.asarray(np.where(total[:, None] > 0, flat.reshape(c.shape[1], 3), 0.0), dtype=np.float32)
+    if method == "huber":
+        for _ in range(2):
+            dist = np.sqrt(((c - out[None]) ** 2).sum(axis=2))  # (K, n) RGB levels
+            wh = w * np.minimum(np.float32(1.0), np.float32(huber_scale) / np.maximum(dist, 1e-6))
+            th = wh.sum(axis=0)
+            mean = (c * wh[..., None]).sum(axis=0) / np.maximum(th, 1e-12)[:, None]
+            out = np.asarray(np.where(th[:, None] > 0, mean, out), dtype=np.float32)
+    return out
 
 
 @dataclass(frozen=True)
@@ -639,7 +669,8 @@ def _bake_once(
         best_c[slot[rep], rep] = np.clip(np.rint(smp.colour[rep]), 0, 255).astype(np.uint8)
     t_sample = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fused = fuse_samples(best_c.astype(np.float32), best_w, method=st.fusion, trim=st.trim)
+    fused = fuse_samples(best_c.astype(np.float32), best_w, method=st.fusion, trim=st.trim,
+                         huber_scale=st.huber_scale)  # fmt: skip
     s = layout.size
     colour = np.zeros((s * s, 3), dtype=np.float32)
     colour[layout.texel] = fused

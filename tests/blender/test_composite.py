@@ -221,7 +221,8 @@ def test_failed_render_leaves_nothing(doasido, composite, composite_nodes, tmp_p
             raise RuntimeError("Error: simulated render failure")
 
     _failed_render_leaves_nothing(composite, monkeypatch, sc, tmp_path, _Ops(), RuntimeError, "simulated")
-    assert sc.render.image_settings.media_type == "IMAGE" and len(sc.compositing_node_group.nodes) == 11
+    assert sc.render.image_settings.media_type == "IMAGE"
+    assert len(sc.compositing_node_group.nodes) == 12  # the tree as built (the highlight roll-off included)
 
 
 def test_render_border_traces_only_around_body_and_shadow(doasido, composite, composite_border, tmp_path):

@@ -30,8 +30,9 @@ OUT_FRAMES, OUT_HEIGHT = 6, 120
 REPORT_KEYS = (
     "command", "source", "targets", "out", "report", "frames", "fps", "resolution", "settings", "timings_s",
     "render_s_per_frame", "stages", "ssim_consecutive_mean", "ssim_consecutive_min", "missed_detection_rate",
-    "limb_agreement", "lpips", "constraint_residuals", "contact_residual_mean_mm", "foot_skate_mm_per_frame",
-    "coverage", "source_motion", "target", "retarget", "plate", "render", "warnings",
+    "limb_agreement", "appearance", "lpips", "constraint_residuals", "contact_residual_mean_mm",
+    "foot_skate_mm_per_frame", "coverage", "source_motion", "target", "retarget", "plate", "render",
+    "warnings",
 )  # fmt: skip
 
 
@@ -57,6 +58,30 @@ def _check_limb_agreement(report, n_frames):
     assert (over is None) == (la["frames_compared"] == 0) and (over is None or 0.0 <= over <= 1.0), la
     if la["frames_compared"]:
         assert la["visible_median_deg"] is not None or la["occluded_median_deg"] is not None, la
+
+
+def _check_appearance(report):
+    """The report's appearance (#15): its figures are the ratios and distances of its own measurements."""
+    import math
+
+    look = report["appearance"]
+    assert {
+        "luminance_ratio_vs_source_actor",
+        "chroma_delta_vs_target",
+        "blown_share",
+        "blown_share_target",
+    } <= set(look)
+    for r in ("torso", "legs"):
+        out, src, tgt = (look[k][r]["median_lab"] for k in ("output", "source_actor", "target"))
+        ratio, chroma = look["luminance_ratio_vs_source_actor"][r], look["chroma_delta_vs_target"][r]
+        if out is None or src is None:
+            assert ratio is None
+        else:
+            assert ratio == pytest.approx(out[0] / src[0], abs=2e-3)
+        if out is not None and tgt is not None:
+            assert chroma == pytest.approx(math.hypot(out[1] - tgt[1], out[2] - tgt[2]), abs=0.02)
+    grade = report["render"]["grade"]
+    assert len(grade["slope_rgb"]) == 3 and 0.6 <= grade["power"] <= 1.6
 
 
 @pytest.mark.slow
@@ -95,6 +120,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert on_disk["missed_detection_rate"] == pytest.approx(missing / 33, abs=3e-5)
     assert 33 * on_disk["frames_without_person"] <= missing * OUT_FRAMES + 0.01  # a frame without: 33 missing
     _check_limb_agreement(on_disk, OUT_FRAMES)
+    _check_appearance(on_disk)
     assert on_disk["lpips"] == LPIPS_UNAVAILABLE
     assert isinstance(on_disk["constraint_residuals"], list)
     for r in on_disk["constraint_residuals"]:

@@ -335,7 +335,7 @@ def test_observation_flow_finds_a_known_image_shift(layout, turnaround, texture)
 
 
 def test_median_fusion_resists_occluders(layout, posed, texture, turnaround):
-    """Two of eight views carry unmodelled occluders (inside the mask): median beats trimmed mean and mean."""
+    """Two of eight views carry unmodelled occluders (inside the mask): median, then Huber, beat the means."""
     rng = np.random.default_rng(0)
     views = list(turnaround)
     for i in (0, 4):
@@ -347,11 +347,13 @@ def test_median_fusion_resists_occluders(layout, posed, texture, turnaround):
             cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), colour, -1)
         views[i] = Observation(views[i].vertices_cam, views[i].k_matrix, img, views[i].mask)
     scores = {}
-    for method in ("median", "trimmed_mean", "mean"):
+    for method in ("median", "huber", "trimmed_mean", "mean"):
         res = bake_texture(layout, views, settings=BakeSettings(fusion=method, align_iterations=0))
         scores[method] = psnr(res.image, texture, res.observed)
-    # measured: median 26.7 dB, trimmed mean 24.9 dB, mean 24.2 dB (clean views: 29.0, 29.2, 29.1 dB)
-    assert scores["median"] > scores["trimmed_mean"] > scores["mean"], scores
+    # measured: median 26.7 dB, Huber 26.3, trimmed mean 24.9, mean 24.2 (clean views: 29.0, 29.05, 29.2,
+    # 29.05 dB). Huber (the default since #15) keeps most of the median's resistance.
+    assert scores["median"] > scores["huber"] > scores["trimmed_mean"] > scores["mean"], scores
+    assert scores["huber"] > scores["median"] - 0.6, scores
 
 
 def test_reduced_scale_mask_gives_the_same_texture(layout, turnaround, texture):
@@ -385,6 +387,17 @@ def test_fuse_samples_known_answers():
     assert fuse_samples(out, np.ones((5, 1)), method="trimmed_mean", trim=0.2)[0, 0] == pytest.approx(12.0)
     assert fuse_samples(out, np.ones((5, 1)), method="mean")[0, 0] == pytest.approx(49.2)
     assert fuse_samples(out, np.zeros((5, 1)))[0, 0] == 0.0
+    # Huber, by hand: from the median 12, two reweighted means; a sample d RGB levels away (d = √3 · the
+    # grey difference here) keeps min(1, 40 / d) of its weight, so the outlier 200 counts about 1/8.
+    est = 12.0
+    for _ in range(2):
+        f = np.minimum(1.0, 40.0 / np.maximum(np.sqrt(3.0) * np.abs(out[:, 0, 0] - est), 1e-6))
+        est = float((out[:, 0, 0] * f).sum() / f.sum())
+    assert est == pytest.approx(17.27, abs=0.01)
+    assert fuse_samples(out, np.ones((5, 1)), method="huber")[0, 0] == pytest.approx(est, abs=1e-4)
+    assert fuse_samples(c, w1, method="huber")[0, 0] == pytest.approx(20.0)  # symmetric: the mean
+    with pytest.raises(SolverInputError, match="huber_scale"):
+        fuse_samples(out, np.ones((5, 1)), method="huber", huber_scale=0.0)
 
 
 def test_ssim_and_psnr_known_values():
@@ -444,7 +457,8 @@ def test_face_registration_sharpens_the_fused_face(layout, face_views):
     assert res.used.all() and res.restored is None
     assert res.region.sum() == layout.face.sum()
     s_unreg, s_reg, s_enh = (ssim(x, tex, region) for x in (res.unregistered, res.fused, res.enhanced))
-    # measured: bake 0.877, unregistered 0.879, registered 0.903, registered + guided enhancement 0.925
+    # measured: bake 0.880 (the median fusion's 0.877), unregistered 0.879, registered 0.904, registered +
+    # guided enhancement 0.926
     assert s_reg > s_unreg + 0.01, (s_unreg, s_reg)
     assert s_enh > s_reg, (s_reg, s_enh)
     # The warps are sub-pixel to few-texel translations, and nothing outside the face margin changes.

@@ -89,22 +89,15 @@ def main(argv: list[str] | None = None) -> int:
         infos = [_footage(t) for t in args.target]
         tracks = [pose_track(i.frames_dir, i.n_frames, i.hash, i.fps, "full") for i in infos]
         target = footage_appearance(infos, tracks)
-    cmp = compare_appearance(output, source, target)
-    goals = cmp.goals_met()
+    full = compare_appearance(output, source, target).as_full_report()
     report = {
         "command": "bench-appearance",
         "source": str(args.source),
         "targets": [str(t) for t in args.target],
         "frames_dir": str(args.frames_dir),
         "output_frames": n,
-        "appearance": cmp.as_report(),
-        "delta_e_vs_target": cmp.delta_e_vs_target.rounded(2),
-        "goals_met": {
-            "luminance": goals.luminance,
-            "chroma": goals.chroma,
-            "blown": goals.blown,
-            "all": goals.all_met,
-        },
+        **{k: v for k, v in full.items() if k in ("delta_e_vs_target", "goals_met")},
+        "appearance": {k: v for k, v in full.items() if k not in ("delta_e_vs_target", "goals_met")},
         "output": appearance_record(output),
         "source_actor": appearance_record(source),
         "target": appearance_record(target),

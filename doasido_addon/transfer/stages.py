@@ -577,17 +577,8 @@ def output_appearance(state, poses, max_frames=48):
     output = stats.result()
     source = state.source_appearance if state.source_appearance is not None else no_appearance()
     target = state.target_appearance if state.target_appearance is not None else no_appearance()
-    cmp = compare_appearance(output, source, target)
-    goals = cmp.goals_met()
     return {
-        **cmp.as_report(),
-        "delta_e_vs_target": cmp.delta_e_vs_target.rounded(2),
-        "goals_met": {
-            "luminance": goals.luminance,
-            "chroma": goals.chroma,
-            "blown": goals.blown,
-            "all": goals.all_met,
-        },
+        **compare_appearance(output, source, target).as_full_report(),
         "output": appearance_record(output),
         "source_actor": None if state.source_appearance is None else appearance_record(source),
         "target": None if state.target_appearance is None else appearance_record(target),

@@ -139,6 +139,20 @@ class AppearanceComparison:
             "blown_share_target": _round(self.blown_share_target, 5),
         }
 
+    def as_full_report(self) -> dict[str, object]:
+        """:meth:`as_report` with the CIE76 ``delta_e_vs_target`` and ``goals_met`` (None: not judged)."""
+        goals = self.goals_met()
+        return {
+            **self.as_report(),
+            "delta_e_vs_target": self.delta_e_vs_target.rounded(2),
+            "goals_met": {
+                "luminance": goals.luminance,
+                "chroma": goals.chroma,
+                "blown": goals.blown,
+                "all": goals.all_met,
+            },
+        }
+
     def goals_met(self) -> AppearanceGoals:
         """The goals of #15, judged on the unrounded figures."""
         ratios = [r for r in astuple(self.luminance_ratio_vs_source_actor) if r is not None]

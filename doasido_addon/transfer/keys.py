@@ -122,6 +122,37 @@ def scene_objects_key(scene):
     return parts
 
 
+def grade_key(grade):
+    """The character grade's part of a frame's render key: its record's numbers, quantised (1e-6)."""
+    from ...solvers.io.cache_key import quantised
+
+    values = [
+        *grade["slope_rgb"],
+        *grade["offset_rgb"],
+        grade["power"],
+        grade["sun_scale"],
+        grade["ambient_scale"],
+    ]
+    return quantised(values, 1e-6)
+
+
+def appearance_key(rec):
+    """A person's appearance record (``appearance_record``), quantised for a key; None gives "none".
+
+    Medians to 1e-3 L*/a*/b* (-1e9 where a region had no pixel), the blown share to 1e-6, counts as they are.
+    """
+    from ...solvers.io.cache_key import quantised
+
+    if rec is None:
+        return "none"
+    regions = []
+    for r in ("torso", "legs"):
+        lab = rec[r]["median_lab"]
+        regions.append([quantised(lab if lab is not None else [-1e9] * 3, 1e-3), rec[r]["pixel_count"]])
+    share = rec["blown_share"]
+    return [regions, int(quantised(-1.0 if share is None else share, 1e-6)), rec["frames"]]
+
+
 def lighting_key(est):
     """A :class:`~solvers.plate.lighting.LightingEstimate` as integer key parts (1e-6 steps), or None."""
     from ...solvers.io.cache_key import quantised

@@ -21,7 +21,7 @@ from ...solvers.pipeline.frames import render_size
 from ...solvers.pipeline.records import read_json, write_image, write_json
 from ..scene import body
 from .blend import link_or_copy
-from .keys import SUPPORT_KEY, key_digest, render_keys
+from .keys import SUPPORT_KEY, appearance_key, grade_key, key_digest, render_keys
 
 #: The character's blown share the grade may always allow (besides 1.5 x the target footage's).
 MIN_BLOWN_ALLOWED = 0.001
@@ -46,9 +46,8 @@ def render(state, context, st):
     frames = list(range(1, n + 1))
     glob, keys = render_keys(scene, state, frames)
     grade = yield from _grade(state, context, frames, glob, keys)
-    grade_key = key_digest(grade["slope_rgb"], grade["offset_rgb"], grade["power"], grade["sun_scale"],
-                           grade["ambient_scale"])  # fmt: skip
-    keys = {f: key_digest(k, grade_key)[:24] for f, k in keys.items()}  # a new grade renders anew
+    graded = grade_key(grade)
+    keys = {f: key_digest(k, graded)[:24] for f, k in keys.items()}  # a new grade renders anew
     folder = state.cache_dir / "render" / glob
     folder.mkdir(parents=True, exist_ok=True)
     mesh = state.target_arm.doasido.mesh
@@ -137,7 +136,7 @@ def _grade(state, context, frames, glob, keys):
     scene = context.scene
     probes = render_probe.probe_frames(len(frames))
     target = None if state.target_appearance is None else appearance_record(state.target_appearance)
-    key = key_digest("grade", glob, [keys[f] for f in probes], target)
+    key = key_digest("grade", glob, [keys[f] for f in probes], appearance_key(target))
     path = state.cache_dir / "grade" / f"{key[:40]}.json"
     rec = read_json(path)
     if rec is not None and appearance_from_record(rec.get("source_actor")) is not None:

@@ -46,6 +46,8 @@ from scipy.optimize import least_squares
 
 from ..arrays import FloatArray
 from ..errors import SolverInputError
+from ..quality.appearance import linear_to_lab
+from .lighting import LUMA, srgb_to_linear
 
 REGIONS = ("torso", "legs")
 #: The character's contrast change the grade may make (power on linear light).
@@ -68,13 +70,9 @@ BALANCE_PRIOR, POWER_PRIOR = 3.0, 0.5
 #: The blown share (above the allowed one) that counts as much as ΔE 1; the default allowed share.
 BLOWN_SCALE, DEFAULT_BLOWN_ALLOWED = 0.002, 0.002
 #: Linear values at or above which an sRGB-encoded 8-bit channel reads 250 (blown), (250/255 encoded).
-BLOWN_LINEAR = ((250 / 255 + 0.055) / 1.055) ** 2.4
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
+BLOWN_LINEAR = float(srgb_to_linear(250 / 255))
 #: A tone curve after the grade: (K,) increasing linear inputs and (K,) outputs.
 ToneCurve = tuple[FloatArray, FloatArray]
-_XYZ_FROM_RGB = np.array([[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750],
-                          [0.0193339, 0.1191920, 0.9503041]])  # fmt: skip
-_WHITE = _XYZ_FROM_RGB.sum(axis=1)
 
 
 @dataclass(frozen=True)
@@ -203,27 +201,6 @@ def apply_grade(
     return out
 
 
-def linear_to_lab(linear_rgb: npt.ArrayLike) -> FloatArray:
-    """CIELAB (D65) of linear RGB (..., 3) after clipping to 0..1 (what an 8-bit sRGB file would hold)."""
-    x = np.clip(np.asarray(linear_rgb, dtype=np.float64), 0.0, 1.0)
-    t = (x @ _XYZ_FROM_RGB.T) / _WHITE
-    f = np.where(t > (6 / 29) ** 3, np.cbrt(t), t / (3 * (6 / 29) ** 2) + 4 / 29)
-    out: FloatArray = np.stack(
-        [116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1
-    )
-    return out
-
-
-def lab_to_linear(lab: npt.ArrayLike) -> FloatArray:
-    """Linear RGB (..., 3) of CIELAB (D65) colours (may leave 0..1 for out-of-gamut colours)."""
-    c = np.asarray(lab, dtype=np.float64)
-    fy = (c[..., 0] + 16) / 116
-    f = np.stack([fy + c[..., 1] / 500, fy, fy - c[..., 2] / 200], -1)
-    t = np.where(f > 6 / 29, f**3, 3 * (6 / 29) ** 2 * (f - 4 / 29))
-    out: FloatArray = (t * _WHITE) @ np.linalg.inv(_XYZ_FROM_RGB).T
-    return out
-
-
 def _median_lab(px: FloatArray) -> tuple[float, float, float] | None:
     if px.shape[0] == 0:
         return None
@@ -298,7 +275,7 @@ def fit_grade(
     def unpack(x: FloatArray) -> CharacterGrade:
         power = min(max(float(x[1]), POWER_RANGE[0]), POWER_RANGE[1]) if free["power"] else 1.0
         w = np.array([math.exp(x[2]), 0.0, math.exp(x[3])])
-        w[1] = (1.0 - _LUMA[0] * w[0] - _LUMA[2] * w[2]) / _LUMA[1]
+        w[1] = (1.0 - LUMA[0] * w[0] - LUMA[2] * w[2]) / LUMA[1]
         sun = math.exp(x[0])
         ambient = math.exp(x[0] + x[4]) if free_balance else sun
         return CharacterGrade(w * (1.0 - b), b ** (1.0 / power), power, sun, ambient)

@@ -65,6 +65,13 @@ def srgb_to_linear(srgb: npt.ArrayLike) -> FloatArray:
     return out
 
 
+def linear_to_srgb(linear: npt.ArrayLike) -> FloatArray:
+    """Linear values (any shape, float) → sRGB-encoded, clipped to 0..1, float64 (IEC 61966-2-1)."""
+    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    out: FloatArray = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    return out
+
+
 def _as_unit_srgb(plate_rgb: Any) -> FloatArray:
     """Plate frame(s) as (N, H, W, 3) float64 sRGB in 0..1.
 

@@ -175,7 +175,28 @@ _LINEAR = np.array(
 )
 _XYZ_FROM_RGB = np.array([[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750],
                           [0.0193339, 0.1191920, 0.9503041]])  # fmt: skip
-_XYZ_FROM_RGB_WHITE = _XYZ_FROM_RGB / _XYZ_FROM_RGB.sum(axis=1, keepdims=True)  # X/Xn, Y/Yn, Z/Zn, D65
+_WHITE = _XYZ_FROM_RGB.sum(axis=1)  # D65 white, XYZ
+
+
+def linear_to_lab(linear_rgb: npt.ArrayLike) -> FloatArray:
+    """CIELAB (D65) of (..., 3) linear Rec.709 RGB, clipped to 0..1 first (as an 8-bit sRGB file holds it)."""
+    x = np.clip(np.asarray(linear_rgb, dtype=np.float64), 0.0, 1.0)
+    t = (x @ _XYZ_FROM_RGB.T) / _WHITE
+    f = np.where(t > (6 / 29) ** 3, np.cbrt(t), t / (3 * (6 / 29) ** 2) + 4 / 29)
+    out: FloatArray = np.stack(
+        [116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1
+    )
+    return out
+
+
+def lab_to_linear(lab: npt.ArrayLike) -> FloatArray:
+    """(..., 3) linear Rec.709 RGB of CIELAB (D65) colours (may leave 0..1 for out-of-gamut colours)."""
+    c = np.asarray(lab, dtype=np.float64)
+    fy = (c[..., 0] + 16) / 116
+    f = np.stack([fy + c[..., 1] / 500, fy, fy - c[..., 2] / 200], -1)
+    t = np.where(f > 6 / 29, f**3, 3 * (6 / 29) ** 2 * (f - 4 / 29))
+    out: FloatArray = (t * _WHITE) @ np.linalg.inv(_XYZ_FROM_RGB).T
+    return out
 
 
 def bgr_to_lab(pixels_bgr: npt.ArrayLike) -> Float32Array:
@@ -193,10 +214,7 @@ def bgr_to_lab(pixels_bgr: npt.ArrayLike) -> Float32Array:
     px = np.asarray(pixels_bgr)
     if px.dtype != np.uint8 or px.ndim < 1 or px.shape[-1] != 3:
         raise SolverInputError(f"pixels must be (..., 3) uint8 BGR, got {px.dtype} {px.shape}")
-    t = _LINEAR[px[..., ::-1]] @ _XYZ_FROM_RGB_WHITE.T
-    f = np.where(t > (6 / 29) ** 3, np.cbrt(t), t / (3 * (6 / 29) ** 2) + 4 / 29)
-    lab = (116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2]))
-    return np.asarray(np.stack(lab, axis=-1), dtype=np.float32)
+    return np.asarray(linear_to_lab(_LINEAR[px[..., ::-1]]), dtype=np.float32)
 
 
 def region_masks(

@@ -32,9 +32,9 @@ from ..arrays import Float32Array, FloatArray, UInt8Array
 from ..body.body_model import RestBody
 from ..body.skeleton import JOINT_NAMES
 from ..errors import SolverInputError
+from ..plate.lighting import LUMA, linear_to_srgb, srgb_to_linear
 from .uv_layout import UVLayout
 
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 #: Body parts that may wear a different albedo: SMPL-24 joint -> part.
 PART_OF_JOINT = {
     "pelvis": "hips", "left_hip": "thighs", "right_hip": "thighs", "spine1": "torso", "left_knee": "shins",
@@ -181,8 +181,8 @@ def delight_texture(
         )
     part, normal = texel_parts_and_normals(layout, rest, weights)
     srgb = img.reshape(-1, 3)[layout.texel].astype(np.float64) / 255.0
-    linear = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
-    y = linear @ _LUMA
+    linear = srgb_to_linear(srgb)
+    y = linear @ LUMA
     seen = obs.reshape(-1)[layout.texel] & (y > 1e-4)
     ny = normal[:, 1]
     identity = DelightResult(img.copy(), np.ones((s, s), np.float32), (0.0, 0.0), 0.0, False, (1.0, 1.0))
@@ -215,7 +215,7 @@ def delight_texture(
     log_shading = np.clip(log_shading, -lim, lim)
     gain = np.exp(-log_shading)
     out_lin = np.clip(linear * gain[:, None], 0.0, 1.0)
-    out_srgb = np.where(out_lin <= 0.0031308, 12.92 * out_lin, 1.055 * out_lin ** (1 / 2.4) - 0.055)
+    out_srgb = linear_to_srgb(out_lin)
     out = img.reshape(-1, 3).copy()
     out[layout.texel] = np.clip(np.rint(out_srgb * 255.0), 0, 255).astype(np.uint8)
     shading = np.ones(s * s, np.float32)

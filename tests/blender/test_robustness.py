@@ -38,6 +38,30 @@ def test_render_key_parts_of_a_floor_at_minus_zero_and_zero_are_equal(doasido):
     assert tk.key_digest(tk.levels_key([level(0.01)])) != keys[0]  # a real change still counts
 
 
+def test_the_grade_and_appearance_key_parts_are_quantised(doasido):
+    """Regression for #15: a fitted grade's last bits, or -0.0 against 0.0, do not re-render the frames."""
+    from doasido.doasido_addon.transfer import keys as tk
+
+    def grade(power, offset=0.0):
+        return {"slope_rgb": [0.8, 1.0, 1.2], "offset_rgb": [offset, 0.01, 0.02], "power": power,
+                "sun_scale": 0.45, "ambient_scale": 0.9}  # fmt: skip
+
+    same = {
+        tk.key_digest(tk.grade_key(grade(p, o)))
+        for p, o in ((1.25, 0.0), (1.25 + 1e-12, -0.0), (1.2500001, 0.0))
+    }
+    assert len(same) == 1 and tk.key_digest(tk.grade_key(grade(1.26))) not in same
+
+    def look(a_star, share):
+        region = {"median_lab": [50.0, a_star, 10.0], "pixel_count": 900, "samples": 900, "frames_used": 7}
+        return {"torso": region, "legs": {**region, "median_lab": None}, "blown_share": share,
+                "person_pixels": 4000, "blown_pixels": 0, "frames": 7}  # fmt: skip
+
+    keys = {tk.key_digest(tk.appearance_key(look(a, b))) for a, b in ((0.0, 0.0), (-0.0, -0.0), (1e-5, 1e-8))}
+    assert len(keys) == 1 and tk.key_digest(tk.appearance_key(look(0.01, 0.0))) not in keys
+    assert tk.appearance_key(None) == "none"
+
+
 def test_every_stage_key_covers_the_code_it_runs(doasido):
     """Regression for #12.2: landmarks, kinematics and camera were missing from the estimate's key."""
     from doasido.doasido_addon.transfer import keys as tk

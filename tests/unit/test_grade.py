@@ -11,9 +11,8 @@ from solvers.plate.grade import (
     apply_grade,
     fit_grade,
     identity_grade,
-    lab_to_linear,
-    linear_to_lab,
 )
+from solvers.quality.appearance import lab_to_linear, linear_to_lab
 
 
 def _region(rng, lab, n=4000, spread=0.15):
@@ -89,7 +88,8 @@ def test_no_source_reference_keeps_the_exposure_and_the_record_round_trips():
     rng = np.random.default_rng(4)
     probe = GradeProbe.one_light(_region(rng, (50.0, 0.0, 0.0)), _region(rng, (40.0, 0.0, 0.0)))
     g = fit_grade(probe, {}, None, black_rgb=[0.01, 0.01, 0.01])
-    np.testing.assert_allclose(g.slope_rgb, 0.99) and np.testing.assert_allclose(g.offset_rgb, 0.01)
+    np.testing.assert_allclose(g.slope_rgb, 0.99)
+    np.testing.assert_allclose(g.offset_rgb, 0.01)
     assert g.power == 1.0 and len(g.notes) == 2
     back = CharacterGrade.from_record(g.as_record())
     np.testing.assert_allclose(back.slope_rgb, g.slope_rgb, atol=1e-6)

@@ -17,6 +17,8 @@ OP_DETECT_CONTACTS = "doasido.detect_contacts"
 OP_RETARGET = "doasido.retarget"
 OP_BUILD_TARGET = "doasido.build_target"
 OP_RUN_ALL = "doasido.run_all"
+OP_OPEN_REPORT = "doasido.open_report"
+OP_LOAD_OVERLAY = "doasido.load_overlay"
 
 PT_MAIN = "DOASIDO_PT_main"
 PT_BODY = "DOASIDO_PT_body"

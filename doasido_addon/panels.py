@@ -188,7 +188,7 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
     bl_label = "Transfer"
 
     def draw(self, context):
-        """Stage rows (state icon, seconds, summary), settings, Run All, the last run's quality numbers."""
+        """Stage rows (state icon, seconds, summary), settings, Run All, the report buttons, the numbers."""
         from ..solvers.pipeline.report import LPIPS_UNAVAILABLE
         from .transfer.job import STAGE_LABELS, STAGES
 
@@ -216,6 +216,9 @@ class DOASIDO_PT_transfer(_SubPanel, bpy.types.Panel):
         row.prop(d, "transfer_blend", text="")
         _props(box, d, "transfer_denoise", "transfer_quality", row=True)
         layout.operator(ids.OP_RUN_ALL, icon="RENDER_ANIMATION")
+        row = layout.row(align=True)  # always drawn: greyed out (with the reason) until a report exists
+        row.operator(ids.OP_OPEN_REPORT, icon="URL")
+        row.operator(ids.OP_LOAD_OVERLAY, icon="FILE_MOVIE")
         res = d.transfer_result
         if not res.summary:
             return

@@ -12,6 +12,8 @@ from . import (
     export_motion,
     import_bvh,
     import_video,
+    load_overlay,
+    open_report,
     reset_body_shape,
     retarget,
     run_all,
@@ -32,6 +34,8 @@ MODULES = (
     detect_contacts,
     retarget,
     run_all,
+    open_report,
+    load_overlay,
 )
 #: Every module's ``CLASSES``, in registration order.
 CLASSES = tuple(cls for m in MODULES for cls in m.CLASSES)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Create or reuse the dev environment .venv (Python 3.11, bpy 5.0.1 and friends). Idempotent.
 #
-#   1. Checks the X11/GL client libraries that bpy loads; installs them with apt-get when root.
+#   1. Checks the X11/GL client libraries that bpy loads; installs them with apt-get when root. Also
+#      chromium for the report-page test: installed when root, else one line saying the test will skip.
 #   2. Finds python3.11 (or $PYTHON) and creates .venv when it is missing or broken.
 #   3. Installs requirements/runtime.txt + requirements/dev.txt with -c constraints.txt, then anny
 #      from requirements/data.txt with --no-deps --require-hashes (only its CC0 data files are read).
@@ -60,6 +61,28 @@ if [ "${#MISSING[@]}" -gt 0 ]; then
         [ "${#MISSING[@]}" -eq 0 ] || die "still missing after apt-get: ${MISSING[*]}"
     else
         die "missing system libraries for bpy; run: sudo apt-get update && sudo apt-get install -y --no-install-recommends ${MISSING[*]}"
+    fi
+fi
+
+# Headless Chromium for the report-page test (#16). Optional: without it that test skips, so never fatal.
+# Looked for as tests/helpers/chromium.py does: $DOASIDO_CHROMIUM when set, else these names on PATH.
+CHROMIUM_HINT="the report-page test will be skipped; install it with: sudo apt-get install -y chromium"
+have_chromium() {
+    local cand
+    for cand in chromium chromium-browser google-chrome google-chrome-stable; do
+        command -v "$cand" >/dev/null && return 0
+    done
+    return 1
+}
+if [ -n "${DOASIDO_CHROMIUM:-}" ]; then
+    command -v "$DOASIDO_CHROMIUM" >/dev/null || say "DOASIDO_CHROMIUM=$DOASIDO_CHROMIUM is not an executable: $CHROMIUM_HINT"
+elif ! have_chromium; then
+    if is_root && command -v apt-get >/dev/null; then
+        if ! apt_install chromium || ! have_chromium; then
+            say "chromium could not be installed: $CHROMIUM_HINT"
+        fi
+    else
+        say "chromium not found: $CHROMIUM_HINT"
     fi
 fi
 

@@ -45,7 +45,8 @@ from pathlib import Path
 
 from ...solvers.errors import DoAsIDoError, OutputError, SolverInputError
 from ...solvers.pipeline.records import write_json
-from ...solvers.pipeline.report import resolution_warnings, transfer_report
+from ...solvers.pipeline.report import report_files, resolution_warnings, transfer_report
+from . import page as transfer_page
 from . import render as transfer_render
 from . import stages as transfer_stages
 from .blend import footage_dir_beside, plate_dir_beside, save_self_contained, texture_path_beside
@@ -185,13 +186,15 @@ def transfer_cache_dir():
     return cache_dir() / "transfer"
 
 
-def check_outputs(outputs: TransferOutputs, inputs=None):
+def check_outputs(outputs: TransferOutputs, inputs=None, *, report_page=True):
     """Validate every output before any work: suffix, writable folder, no silent overwrite, no input.
 
     Args:
         outputs: the outputs.
         inputs: ``{label: path or [paths]}`` of the files the transfer reads; an output that is one of
             them is refused even with ``overwrite`` (it would destroy the input).
+        report_page: the report's page and overlay (``X.html``, ``X_overlay.mp4``) will be written
+            beside ``outputs.report`` (the quality report is on).
 
     Raises:
         OutputError: with the fix.
@@ -199,6 +202,9 @@ def check_outputs(outputs: TransferOutputs, inputs=None):
     from ..render.still import check_not_inputs, check_output
 
     files = {"--out": outputs.mp4, "--report": outputs.report, "--blend": outputs.blend}
+    page = report_files(outputs.report) if outputs.report is not None and report_page else None
+    if page is not None:
+        files["the report page"], files["the report overlay"] = page.html, page.overlay
     if outputs.blend is not None:
         files["the .blend's texture"] = texture_path_beside(outputs.blend)
     if inputs:
@@ -217,6 +223,11 @@ def check_outputs(outputs: TransferOutputs, inputs=None):
         check_output(outputs.mp4, overwrite=outputs.overwrite, suffixes=(".mp4",))
     if outputs.report is not None:
         check_output(outputs.report, overwrite=outputs.overwrite, suffixes=(".json",))
+    if page is not None:
+        check_output(page.html, overwrite=outputs.overwrite, suffixes=(".html",))
+        check_output(page.overlay, overwrite=outputs.overwrite, suffixes=(".mp4",))
+        if outputs.mp4 is not None and os.path.abspath(page.overlay) == os.path.abspath(outputs.mp4):
+            raise OutputError(f"--out {outputs.mp4} is the report's overlay video: choose another name")
     if outputs.blend is not None:
         check_output(outputs.blend, overwrite=outputs.overwrite, suffixes=(".blend",))
         check_output(texture_path_beside(outputs.blend), overwrite=outputs.overwrite, suffixes=(".png",))
@@ -308,6 +319,7 @@ class TransferJob:
             outputs,
             {"--source": source, "--target": targets, "--calibration": settings.calibration,
              "--contacts": contacts_file},
+            report_page=bool(settings.quality),
         )  # fmt: skip
         self.state = TransferState(
             source=source, targets=targets, settings=settings, outputs=outputs, reuse_scene=bool(reuse_scene)
@@ -369,9 +381,19 @@ class TransferJob:
             if state.cancelled.is_set():
                 self.stopped_at = STAGES[i + 1] if i + 1 < len(STAGES) else None
                 return
-        self.report = self._make_report()
+        report = self._make_report()
         if state.outputs.report is not None:
-            write_json(state.outputs.report, self.report)
+            if state.settings.quality:
+                yield from transfer_page.write_report_media(state, report)
+            else:
+                for old in transfer_page.stale_media(state.outputs):
+                    if state.outputs.overwrite:
+                        old.unlink()
+                    else:
+                        note = f"{old.name} is from an earlier run (this one has --no-quality)"
+                        report["warnings"].append(note)
+            write_json(state.outputs.report, report)
+        self.report = report
         if state.outputs.blend is not None:
             save_self_contained(
                 context.scene, state.outputs.blend, state.footage, overwrite=state.outputs.overwrite

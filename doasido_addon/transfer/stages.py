@@ -13,7 +13,12 @@ import numpy as np
 
 from ...solvers.errors import FootageError, SceneError
 from ...solvers.pipeline.records import load_npz, read_json, write_image, write_json, write_npz
-from ...solvers.pipeline.report import person_height_px, quality_summary
+from ...solvers.pipeline.report import (
+    joint_heights_record,
+    per_frame_record,
+    person_height_px,
+    quality_summary,
+)
 from ...solvers.quality.appearance import appearance_from_record, appearance_record
 from ..scene import body
 from .keys import estimate_key, target_key
@@ -471,8 +476,13 @@ def quality(state, context, st):
         st.summary = "off"
         return
     frac = [0.0]
-    numbers = yield from state.wait(lambda: _quality_numbers(state, frac), lambda: state.share(frac[0]))
-    numbers.update(_motion_numbers(state, context))
+    numbers, state.output_poses = yield from state.wait(
+        lambda: _quality_numbers(state, frac), lambda: state.share(frac[0])
+    )
+    motion = _motion_numbers(state, context)
+    numbers["per_frame"]["joint_height_m"] = motion.pop("joint_height_m")
+    numbers["per_frame"]["support_levels_m"] = [round(float(lv.height), 3) for lv in state.levels]
+    numbers.update(motion)
     st.numbers = numbers
     if numbers["limb_agreement_note"]:
         state.warnings.append(
@@ -483,11 +493,14 @@ def quality(state, context, st):
 
 
 def _quality_numbers(state, frac):
-    """The image measures of the output frames (worker thread; ``frac[0]``: the pose pass's progress)."""
+    """The image measures of the output frames, and the output's pose pass (worker thread).
+
+    ``frac[0]``: the pose pass's progress. Returns (numbers, ``OutputPoses``).
+    """
     import cv2
 
     from ...solvers.quality.frames import ssim_consecutive
-    from ...solvers.quality.limbs import limb_agreement, output_pose_pass, rescale_pixels
+    from ...solvers.quality.limbs import LIMB_NAMES, limb_agreement, output_pose_pass, rescale_pixels
     from ...solvers.source.blazepose import BlazePose
     from ...solvers.source.tracking import Pin, describe_pin
 
@@ -526,6 +539,9 @@ def _quality_numbers(state, frac):
         rescale_pixels(poses.keypoints, out_size, track.image_size), poses.found,
     )  # fmt: skip
     appearance = output_appearance(state, poses)
+    per_frame = per_frame_record(
+        ssim.per_pair, missed.per_frame_missing, poses.found, track.lost[:n], limbs.angle_deg, LIMB_NAMES
+    )
     return {
         "appearance": appearance,
         "ssim_consecutive_mean": round(float(ssim.mean), 5),
@@ -543,7 +559,8 @@ def _quality_numbers(state, frac):
             "landmark": poses.landmark_runs,
             "reused": poses.reused_runs,
         },
-    }
+        "per_frame": per_frame,
+    }, poses
 
 
 def output_appearance(state, poses, max_frames=48):
@@ -586,7 +603,11 @@ def output_appearance(state, poses, max_frames=48):
 
 
 def _motion_numbers(state, context):
-    """The retargeted motion's contact residuals and foot skate (world space, Z up)."""
+    """The retargeted motion's contact residuals, foot skate and joint heights (world space, Z up).
+
+    ``joint_height_m``: the ankles' and every constrained joint's height over the output frames, the
+    solved motion against the naive start (``solvers.pipeline.report.joint_heights_record``).
+    """
     from ...solvers.body.kinematics import forward_kinematics
     from ...solvers.body.skeleton import JOINT_NAMES, PARENTS
     from ...solvers.quality.skate import foot_skate
@@ -616,7 +637,23 @@ def _motion_numbers(state, context):
             }
         )
     skate = foot_skate(world, contact, up_axis="z")
+    constrained = {JOINT_NAMES.index(ob.doasido.contact.joint) for ob in state.run.contacts}
+    joints = sorted(constrained | {JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("right_ankle")})
+    naive = _naive_world(state, model, rest, mw)
+    n = len(state.frame_pngs)
+    frames = np.arange(n) + 1 - lo  # motion frame of each output frame (scene frame 1..n)
+    inside = (frames >= 0) & (frames < world.shape[0])
+
+    def heights(w):
+        z = np.full((n, len(joints)), np.nan)
+        z[inside] = w[frames[inside]][:, joints, 2]
+        return z
+
+    names = [JOINT_NAMES[j] for j in joints]
     return {
+        "joint_height_m": joint_heights_record(
+            heights(world), None if naive is None else heights(naive), names
+        ),
         "constraint_residuals": residuals,
         "contact_residual_mean_mm": round(float(np.mean([r["mean_mm"] for r in residuals])), 3)
         if residuals
@@ -624,6 +661,25 @@ def _motion_numbers(state, context):
         "contact_residual_max_mm": max((r["max_mm"] for r in residuals), default=None),
         "foot_skate_mm_per_frame": round(float(skate.mean_mm_per_frame), 4),
     }
+
+
+def _naive_world(state, model, target_rest, mw):
+    """(F, 24, 3) world joints (metres, Z up) of the naive start (the source's angles copied), or None.
+
+    None when the Source's motion does not cover the retargeted frames (an artist's own Source body).
+    """
+    from ...solvers.body.kinematics import forward_kinematics
+    from ...solvers.body.skeleton import PARENTS
+    from ...solvers.retarget.spacetime import naive_retarget
+
+    sm = state.source_motion
+    res = state.run.result
+    if sm is None or sm.pose.shape != res.pose.shape:
+        return None
+    src_rest = model.rest(body.shape_of(state.source_arm)).joints
+    naive = naive_retarget(src_rest, sm.pose, sm.trans, target_rest)
+    fk = forward_kinematics(PARENTS, target_rest, naive.pose, naive.trans)
+    return fk.joints @ mw[:3, :3].T + mw[:3, 3]
 
 
 __all__ = [

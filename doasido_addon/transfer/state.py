@@ -71,6 +71,7 @@ class TransferState:
         frame_pngs: render: the output frames in order (the Poisson-blended ones with ``blend="poisson"``).
         fg_pngs: render: the graded character's layer (straight RGBA PNG) of each output frame.
         render_numbers: render: the render's numbers (also the report's "render").
+        output_poses: quality: the output frames' pose pass (``solvers.quality.limbs.OutputPoses``).
     """
 
     source: Path
@@ -102,6 +103,7 @@ class TransferState:
     frame_pngs: list[Path] = field(default_factory=list)
     fg_pngs: list[Path] = field(default_factory=list)
     render_numbers: dict = field(default_factory=dict)
+    output_poses: Any = None
 
     def check_cancel(self):
         """Raise :class:`CancelledError` when the run was cancelled."""

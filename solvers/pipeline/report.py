@@ -8,6 +8,7 @@ the README documents.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -47,6 +48,29 @@ class Track(Protocol):
     keypoints_2d: npt.NDArray[np.float64]
     visibility: npt.NDArray[np.float64]
     lost: npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    """The files a transfer's report is made of, all beside ``--report X.json``.
+
+    Attributes:
+        json: ``X.json``, the numbers.
+        html: ``X.html``, the page to look at (figures and thumbnails embedded).
+        overlay: ``X_overlay.mp4``, source | output side by side with the skeletons drawn.
+    """
+
+    json: Path
+    html: Path
+    overlay: Path
+
+
+def report_files(report_json: str | Path) -> ReportFiles:
+    """The files beside ``report_json``: ``report.json`` → ``report.html``, ``report_overlay.mp4``."""
+    path = Path(report_json)
+    return ReportFiles(
+        json=path, html=path.with_suffix(".html"), overlay=path.with_name(f"{path.stem}_overlay.mp4")
+    )
 
 
 def _resolved(path: str | Path | None) -> str | None:
@@ -122,6 +146,7 @@ def transfer_report(
         "contact_residual_mean_mm": q.get("contact_residual_mean_mm"),
         "contact_residual_max_mm": q.get("contact_residual_max_mm"),
         "foot_skate_mm_per_frame": q.get("foot_skate_mm_per_frame"),
+        "per_frame": q.get("per_frame"),
         "coverage": round(src.get("coverage", float("nan")), 5) if src else None,
         "source_motion": src,
         "target": stages["target"].numbers,
@@ -130,6 +155,91 @@ def transfer_report(
         "render": render,
         "warnings": list(dict.fromkeys(warnings)),
     }
+
+
+def _rounded_list(values: npt.ArrayLike, digits: int) -> list[float | None]:
+    """Floats rounded to ``digits``, None where not finite (JSON has no NaN)."""
+    a = np.asarray(values, dtype=np.float64).ravel()
+    return [round(float(v), digits) + 0.0 if np.isfinite(v) else None for v in a]  # + 0.0: no -0.0
+
+
+def per_frame_record(
+    ssim_per_pair: npt.ArrayLike,
+    missing_keypoints: npt.ArrayLike,
+    output_found: npt.ArrayLike,
+    source_lost: npt.ArrayLike,
+    limb_deg: npt.ArrayLike,
+    limb_names: Sequence[str],
+) -> dict[str, Any]:
+    """The report's ``per_frame`` key: what the report page plots, one value per output frame.
+
+    Output frame i (from 0) is scene frame i + 1 and source frame i.
+
+    Args:
+        ssim_per_pair: (F-1,) float, SSIM of output frames (i, i+1) at index i.
+        missing_keypoints: (F,) int, BlazePose landmarks missing in each output frame, 0..33.
+        output_found: (F,) bool, the output person was followed there.
+        source_lost: (F,) bool, the source person was lost there (the motion is interpolated).
+        limb_deg: (F, L) float, degrees, each limb's angle to the source's; NaN where not compared.
+        limb_names: the L limb names, the columns of ``limb_deg``.
+
+    Returns:
+        JSON-able: ``scene_frames``, ``ssim_consecutive`` (F-1), ``missing_keypoints``, ``output_found``,
+        ``source_lost``, ``limb_deg`` ({limb: F values, None where not compared}, degrees to 0.1),
+        ``limb_max_deg`` (the worst limb per frame).
+
+    Raises:
+        SolverInputError: lengths that disagree.
+    """
+    from ..errors import SolverInputError
+
+    missing = np.asarray(missing_keypoints, dtype=np.int64).ravel()
+    n = len(missing)
+    angles = np.asarray(limb_deg, dtype=np.float64)
+    found = np.asarray(output_found, dtype=bool).ravel()
+    lost = np.asarray(source_lost, dtype=bool).ravel()
+    ssim = np.asarray(ssim_per_pair, dtype=np.float64).ravel()
+    shapes_ok = angles.shape == (n, len(limb_names)) and found.shape == lost.shape == (n,)
+    if not shapes_ok or len(ssim) != n - 1:
+        raise SolverInputError(
+            f"per-frame arrays of {n} frames disagree: limbs {angles.shape}, found {found.shape}, lost "
+            f"{lost.shape}, SSIM pairs {ssim.shape}"
+        )
+    finite = np.isfinite(angles)
+    worst = np.where(finite.any(axis=1), np.max(np.where(finite, angles, -np.inf), axis=1), np.nan)
+    return {
+        "scene_frames": list(range(1, n + 1)),
+        "ssim_consecutive": _rounded_list(ssim, 5),
+        "missing_keypoints": [int(v) for v in missing],
+        "output_found": [bool(v) for v in found],
+        "source_lost": [bool(v) for v in lost],
+        "limb_deg": {name: _rounded_list(angles[:, k], 1) for k, name in enumerate(limb_names)},
+        "limb_max_deg": _rounded_list(worst, 1),
+    }
+
+
+def joint_heights_record(
+    solved_z: npt.ArrayLike, naive_z: npt.ArrayLike | None, joints: Sequence[str]
+) -> dict[str, dict[str, list[float | None]]]:
+    """The report's ``per_frame.joint_height_m``: each joint's height over the output frames.
+
+    Args:
+        solved_z: (F, J) float, metres above the floor (world Z), the retargeted motion; NaN where the
+            motion has no frame.
+        naive_z: (F, J) float, the same for the naive start (copied angles), or None.
+        joints: the J joint names.
+
+    Returns:
+        ``{joint: {"solved": F values, "naive": F values}}``, metres to 1 mm, None where NaN.
+    """
+    solved = np.asarray(solved_z, dtype=np.float64)
+    naive = None if naive_z is None else np.asarray(naive_z, dtype=np.float64)
+    out: dict[str, dict[str, list[float | None]]] = {}
+    for k, name in enumerate(joints):
+        out[name] = {"solved": _rounded_list(solved[:, k], 3)}
+        if naive is not None:
+            out[name]["naive"] = _rounded_list(naive[:, k], 3)
+    return out
 
 
 def person_height_px(track: Track) -> float:
@@ -202,12 +312,16 @@ def quality_summary(numbers: Mapping[str, Any]) -> str:
 __all__ = [
     "LPIPS_UNAVAILABLE",
     "SOFT_TEXTURE_RATIO",
+    "ReportFiles",
     "ReportSettings",
     "StageRecord",
     "Track",
+    "joint_heights_record",
     "limbs_summary",
+    "per_frame_record",
     "person_height_px",
     "quality_summary",
+    "report_files",
     "resolution_warnings",
     "transfer_report",
 ]

@@ -37,10 +37,9 @@ REPORT_KEYS = (
 
 
 def _settings(tf, **kw):
-    return tf.TransferSettings(
-        render_height=OUT_HEIGHT, samples=1, denoise=False, frames=OUT_FRAMES, quality=True, texture_size=512,
-        **kw,
-    )  # fmt: skip
+    base = {"render_height": OUT_HEIGHT, "samples": 1, "denoise": False, "frames": OUT_FRAMES,
+            "quality": True, "texture_size": 512}  # fmt: skip
+    return tf.TransferSettings(**{**base, **kw})
 
 
 def _check_limb_agreement(report, n_frames):
@@ -85,6 +84,47 @@ def _check_appearance(report):
 
 
 @pytest.mark.slow
+def _check_report_page(report, out, job, ssim_pairs):
+    """The report to look at (#16): r.html and r_overlay.mp4 beside r.json, the per-frame numbers plotted."""
+    from doasido.solvers.pipeline.report_page import FIGURES
+
+    page = report["report_page"]
+    assert page["html"] == str((out / "r.html").resolve())
+    assert page["overlay"] == str((out / "r_overlay.mp4").resolve())
+    assert page["figures"] == [fig_id for fig_id, *_ in FIGURES]
+    text = (out / "r.html").read_text(encoding="utf-8")
+    for fig_id in page["figures"]:
+        assert f'id="{fig_id}"' in text and text.count(f'id="{fig_id}"') == 1
+    assert 'src="r_overlay.mp4"' in text
+    pf = report["per_frame"]
+    assert pf["scene_frames"] == list(range(1, OUT_FRAMES + 1))
+    assert pf["ssim_consecutive"] == pytest.approx(ssim_pairs, abs=2e-5)
+    assert np.mean(pf["missing_keypoints"]) == pytest.approx(report["mean_missing_keypoints"], abs=1e-3)
+    assert pf["output_found"] == [bool(v) for v in job.state.output_poses.found]
+    assert set(pf["joint_height_m"]) >= {"left_ankle", "right_ankle"}
+    for series in pf["joint_height_m"].values():
+        assert len(series["solved"]) == len(series["naive"]) == OUT_FRAMES
+    # Every output frame is in the overlay, its right part the output frame with the skeleton drawn on it.
+    overlay = read_frames(out / "r_overlay.mp4")
+    frames = read_frames(out / "x.mp4")
+    assert len(overlay) == OUT_FRAMES == page["overlay_frames"]
+    w, h = report["resolution"]
+    assert overlay[0].shape == (h, page["overlay_size"][0], 3) and page["overlay_size"][1] == h
+    for a, b in zip(overlay, frames, strict=True):
+        diff = np.abs(a[:, -w:].astype(float) - b.astype(float))
+        assert np.median(diff) < 4.0, np.median(diff)  # the same picture, lines and words aside
+    assert len(page["thumbnail_frames"]) == min(6, OUT_FRAMES)
+    # The real page in a real browser (tests/unit/test_report_page_browser.py has the details).
+    from tests.helpers import chromium
+
+    if chromium.skip_reason() is None:
+        shown = chromium.open_page(out / "r.html")
+        assert shown.errors == (), shown.errors
+        assert [f.id for f in shown.figures][: len(page["figures"])] == page["figures"]
+        assert len(shown.figures) == len(page["figures"]) + len(page["thumbnail_frames"])
+        assert all(f.loaded and not chromium.region_is_blank(shown.screenshot, f.box) for f in shown.figures)
+
+
 def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cache_root):
     from doasido.doasido_addon.transfer import job as tf
     from doasido.solvers.pipeline.report import LPIPS_UNAVAILABLE
@@ -105,7 +145,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     on_disk = json.loads((out / "r.json").read_text())
     assert on_disk["frames"] == report["frames"] and on_disk["out"] == str((out / "x.mp4").resolve())
     assert [k for k in REPORT_KEYS if k not in on_disk] == []
-    assert set(on_disk["timings_s"]) == {*tf.STAGES, "total"}
+    assert set(on_disk["timings_s"]) == {*tf.STAGES, "report", "total"}
     assert all(v >= 0 for v in on_disk["timings_s"].values())
     # Known answers: the SSIM is the rendered frames' (the reference SSIM of consecutive frames' luma), below
     # 1 as the body moves; the missed-detection rate is the mean missing keypoints over BlazePose's 33.
@@ -121,6 +161,7 @@ def test_transfer_end_to_end_then_from_the_caches(doasido, clips, tmp_path, _cac
     assert 33 * on_disk["frames_without_person"] <= missing * OUT_FRAMES + 0.01  # a frame without: 33 missing
     _check_limb_agreement(on_disk, OUT_FRAMES)
     _check_appearance(on_disk)
+    _check_report_page(on_disk, out, job, ref)
     assert on_disk["lpips"] == LPIPS_UNAVAILABLE
     assert isinstance(on_disk["constraint_residuals"], list)
     for r in on_disk["constraint_residuals"]:
@@ -244,6 +285,54 @@ def test_an_existing_output_is_refused_before_any_work(doasido, two_clips, tmp_p
     assert mp4.read_bytes() == b"the artist's earlier render"
     assert not (tmp_path / "r.json").exists()
     assert len(bpy.data.objects) == 0
+
+
+@pytest.mark.parametrize("existing", ["r.html", "r_overlay.mp4"])
+def test_an_existing_report_page_is_refused_before_any_work(doasido, two_clips, tmp_path, existing):
+    from doasido.doasido_addon.transfer import job as tf
+    from doasido.solvers.errors import OutputError
+
+    source, target = two_clips
+    (tmp_path / existing).write_bytes(b"an earlier report")
+    outputs = tf.TransferOutputs(mp4=tmp_path / "x.mp4", report=tmp_path / "r.json")
+    with pytest.raises(OutputError, match=f"{existing} exists: pass --overwrite"):
+        tf.TransferJob(source, [target], outputs=outputs)
+    assert (tmp_path / existing).read_bytes() == b"an earlier report"
+    # Without the quality report no page is written, so an old one does not stop the run.
+    tf.TransferJob(source, [target], tf.TransferSettings(quality=False), outputs=outputs)
+    with pytest.raises(OutputError, match="is the report's overlay video"):
+        tf.TransferJob(source, [target], outputs=tf.TransferOutputs(
+            mp4=tmp_path / "q_overlay.mp4", report=tmp_path / "q.json"))  # fmt: skip
+
+
+def test_a_report_page_that_cannot_be_drawn_is_a_warning(doasido, clips, tmp_path, monkeypatch):
+    """The page fails to draw: the transfer still ends with its video and report.json, and says why."""
+    from doasido.doasido_addon.transfer import job as tf
+    from doasido.solvers.pipeline import report_page
+
+    def broken(*_args, **_kw):
+        raise RuntimeError("no fonts on this machine")
+
+    monkeypatch.setattr(report_page, "write_report_page", broken)
+    source, target = clips
+    outputs = tf.TransferOutputs(mp4=tmp_path / "x.mp4", report=tmp_path / "r.json")
+    report = tf.TransferJob(source, [target], _settings(tf), outputs).run_blocking(bpy.context)
+    on_disk = json.loads((tmp_path / "r.json").read_text())
+    assert on_disk == report and len(read_frames(tmp_path / "x.mp4")) == OUT_FRAMES
+    assert (
+        "the report page could not be drawn (no fonts on this machine); report.json is complete"
+        in (on_disk["warnings"])
+    )
+    assert on_disk["report_page"]["error"] == "no fonts on this machine"
+    assert not (tmp_path / "r.html").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # nothing half-written
+    # --no-quality: no page and no overlay; the ones of the run before are removed with --overwrite.
+    monkeypatch.undo()
+    (tmp_path / "r.html").write_text("an earlier page")
+    outputs = tf.TransferOutputs(mp4=tmp_path / "x.mp4", report=tmp_path / "r.json", overwrite=True)
+    report = tf.TransferJob(source, [target], _settings(tf, quality=False), outputs).run_blocking(bpy.context)
+    assert "report_page" not in report and "report" not in report["timings_s"]
+    assert not (tmp_path / "r.html").exists() and not (tmp_path / "r_overlay.mp4").exists()
 
 
 def test_a_read_only_output_folder_is_refused(doasido, two_clips, tmp_path):
@@ -458,6 +547,8 @@ def test_transfer_panel_draws_before_any_run(doasido):
     log: list = []
     panels.DOASIDO_PT_transfer.draw(fake_panel(log), bpy.context)
     assert ("operator", "doasido.run_all") in log and ("prop", "transfer_output") in log
+    # #16: the report buttons are drawn before any run too (greyed out by their polls)
+    assert ("operator", "doasido.open_report") in log and ("operator", "doasido.load_overlay") in log
     icons = [e[2] for e in log if e[0] == "label" and e[2] != "NONE"]
     assert icons and set(icons) == {"RADIOBUT_OFF"}  # every stage pending
 

@@ -35,6 +35,15 @@ BUNDLED = {
     "google": "protobuf",
     "flatbuffers": "flatbuffers",
     "packaging": "packaging",
+    "matplotlib": "matplotlib",
+    "contourpy": "contourpy",
+    "cycler": "cycler",
+    "fontTools": "fonttools",
+    "kiwisolver": "kiwisolver",
+    "PIL": "pillow",
+    "pyparsing": "pyparsing",
+    "dateutil": "python-dateutil",
+    "tzdata": "tzdata",
 }
 MODULE = "bl_ext.user_default.doasido"
 MARK = "DOASIDO_RESULT "
@@ -99,6 +108,13 @@ def run(zip_path: Path, user_dir: Path) -> dict[str, object]:
         except Exception as ex:
             wheels[name] = {"ok": False, "error": f"{type(ex).__name__}: {ex}"}
     res["wheels"] = wheels
+    # The report's plots (#16) from the bundled matplotlib, through the installed extension's own module.
+    try:
+        page = importlib.import_module(f"{MODULE}.solvers.pipeline.report_page")
+        png = page.figure_png(page.fig_timings({"timings_s": {"render": 2.0, "total": 2.0}}))
+        res["report_figure_png"] = {"ok": png[:8] == b"\x89PNG\r\n\x1a\n", "bytes": len(png)}
+    except Exception as ex:
+        res["report_figure_png"] = {"ok": False, "error": f"{type(ex).__name__}: {ex}"}
 
     # An empty scene (not read_factory_settings: that would reset the preferences, add-ons too).
     for obj in list(bpy.data.objects):

@@ -90,6 +90,9 @@ def test_install_zip_and_add_body(zip_path: Path, tmp_path: Path) -> None:
     for name, info in res["wheels"].items():
         assert info["ok"], f"import {name} failed: {info.get('error')}"
         assert info["in_user_dir"], f"{name} imported from {info['file']}, not from the bundled wheel"
+    assert res["report_figure_png"]["ok"], (
+        f"the report's plot from the bundled matplotlib: {res['report_figure_png']}"
+    )
 
     assert res["add_body"] == ["FINISHED"], f"doasido.add_body: {res['add_body']}\n{log}"
     assert res["meshes"], "add_body made no mesh object"

@@ -480,6 +480,10 @@ def test_run_all_operator_fills_the_stage_rows(doasido, clips, tmp_path):
         assert getattr(res, prop) == pytest.approx(on_disk[key], rel=1e-6, abs=1e-7), prop
     assert 0 < res.ssim_min <= res.ssim_mean < 1  # the body moves: no two frames are the same
     assert res.summary.startswith(f"Transfer: {OUT_FRAMES} frames") and "wrote" in res.summary
+    # The report to look at (#16), beside <name>_report.json; the panel's buttons now work.
+    assert out.with_name("result_report.html").is_file()
+    assert len(read_frames(out.with_name("result_report_overlay.mp4"))) == OUT_FRAMES
+    assert bpy.ops.doasido.open_report.poll() and bpy.ops.doasido.load_overlay.poll()
 
     # Run All again, with a body left over from the Body panel at the origin: only the Target renders
     # (#12.5), so the picture is the same and the video is replaced from the render cache (#12.1).

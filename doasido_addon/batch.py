@@ -17,7 +17,11 @@ Commands:
     bench-retarget  retarget a BVH onto a body of another height, score it against the naive copy.
     bench-contacts  detect foot contacts in a .trc marker file, score them against force plates (.mot).
     transfer  source video + target video(s) -> the target performing the source motion in the source
-              scene: MP4 (+ PNGs), report.json with the quality measures, optionally the .blend.
+              scene: MP4 (+ PNGs), report.json with the quality measures, optionally the .blend;
+              ``--ray ADDRESS`` renders on a Ray cluster.
+    render-frames  frames A-B of a transfer's render job folder (what a Ray worker or a render-farm
+              manager runs per chunk).
+    transfer-batch  many transfers from a JSON list of their arguments: one report each, and a summary.
 
 Exit code 0 on success; on an expected error, exit 2 with one line ``doasido: error: ...`` on stderr
 and no output file written or changed.
@@ -31,6 +35,7 @@ import importlib.util
 import json
 import os
 import sys
+import threading
 from pathlib import Path
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
@@ -351,6 +356,18 @@ def _pipeline_parsers(sub):
     tr.add_argument("--report", required=True, type=_path, help="output report.json")
     tr.add_argument("--blend", type=_path, default=None, help="also save the scene as this .blend")
     tr.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    tr.add_argument("--ray", default=None, metavar="ADDRESS",
+                    help="render on a Ray cluster: local (one here, for the run) or HOST:PORT")  # fmt: skip
+    rf = sub.add_parser("render-frames", help="render frames A-B of a transfer's render job folder")
+    rf.add_argument("--job", required=True, type=_path, help="the job folder (render/<key>/job)")
+    rf.add_argument("--frames", required=True, help="scene frames A-B (or A)")
+    rf.add_argument("--threads", type=int, default=0, help="Cycles threads (default: all)")
+    tb = sub.add_parser("transfer-batch", help="many transfers from a JSON list of their arguments")
+    tb.add_argument(
+        "--shots", required=True, type=_path, help="JSON list: one object of transfer arguments each"
+    )
+    tb.add_argument("--ray", default=None, metavar="ADDRESS", help="render every shot on this Ray cluster")
+    tb.add_argument("--summary", type=_path, default=None, help="also write the summary JSON here")
 
 
 def _target_bench_parsers(sub):
@@ -506,7 +523,7 @@ def cmd_transfer(pkg, args):
         target_height_m=args.target_height, calibration=args.calibration,
         contacts=args.contacts,
         foot_lock=args.foot_lock, render_height=args.render_height, denoise=not args.no_denoise,
-        blend=args.blend_mode, frames=args.frames, quality=not args.no_quality,
+        blend=args.blend_mode, frames=args.frames, quality=not args.no_quality, cluster=args.ray,
         source_pin=(_pins(pkg, args.person, 1, "--person", one=True) or [None])[0],
         target_pins=_pins(pkg, args.target_person, len(args.target), "--target-person"),
     )  # fmt: skip
@@ -532,6 +549,94 @@ def cmd_transfer(pkg, args):
         st = job.status[name]
         sys.stderr.write(f"doasido: {tf.STAGE_LABELS[name]}: {st.state}, {st.seconds:.1f} s. {st.summary}\n")
     return report
+
+
+def cmd_render_frames(pkg, args):
+    """Render frames A-B of a render job folder (a Ray worker's or a render farm's chunk)."""
+    farm = sub(pkg, "doasido_addon.transfer.farm")
+    cancelled = threading.Event()
+    INTERRUPT.watch(cancelled)
+    return farm.render_job_frames(args.job, args.frames, threads=args.threads, cancelled=cancelled)
+
+
+#: transfer-batch: a shot's keys that are lists of values (repeated options).
+_SHOT_LISTS = ("target", "target_person", "target_person_box")
+
+
+def shot_argv(shot, index):
+    """One shot of ``--shots`` (an object of transfer arguments) as ``transfer`` command-line words.
+
+    Keys are the option names without dashes (``source``, ``target`` (a list), ``out``, ``report``,
+    ``target_height``, ``overwrite`` (true/false) ...).
+
+    Raises:
+        _UsageError: not an object, or a value that is not a string, number, true/false or list.
+    """
+    if not isinstance(shot, dict) or not shot:
+        raise _UsageError(f"--shots: shot {index} is not an object of transfer arguments")
+    argv = ["transfer"]
+    for key, value in shot.items():
+        flag = "--" + str(key).replace("_", "-")
+        values = value if isinstance(value, list) else [value]
+        for v in values:
+            if isinstance(v, bool):
+                if v:
+                    argv.append(flag)
+            elif isinstance(v, str | int | float):
+                argv += [flag, str(v)]
+            else:
+                raise _UsageError(
+                    f"--shots: shot {index}: {key} must be a string, number, true/false or list"
+                )
+    return argv
+
+
+def cmd_transfer_batch(pkg, args):
+    """Run every shot's transfer in turn (each on a new scene); one report per shot, and a summary."""
+    import time
+
+    try:
+        shots = json.loads(Path(args.shots).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise sub(pkg, "solvers.errors").SolverInputError(
+            f"--shots {args.shots}: not a JSON file ({err})"
+        ) from None
+    if not isinstance(shots, list) or not shots:
+        raise sub(pkg, "solvers.errors").SolverInputError(f"--shots {args.shots}: give a JSON list of shots")
+    parser = build_parser()
+    parsed = []
+    for i, shot in enumerate(shots, start=1):
+        try:
+            shot_args = parser.parse_args(shot_argv(shot, i))
+        except _UsageError as err:
+            raise sub(pkg, "solvers.errors").SolverInputError(f"--shots shot {i}: {err}") from None
+        if args.ray and not shot_args.ray:
+            shot_args.ray = args.ray
+        parsed.append(shot_args)
+    results = []
+    t0 = time.perf_counter()
+    for i, shot_args in enumerate(parsed, start=1):
+        if INTERRUPT.count:
+            break
+        t1 = time.perf_counter()
+        entry = {"shot": i, "source": str(shot_args.source), "report": str(shot_args.report)}
+        try:
+            report = cmd_transfer(pkg, shot_args)
+            entry.update(ok=True, frames=report.get("frames"), out=report.get("out"),
+                         warnings=len(report.get("warnings", [])))  # fmt: skip
+        except sub(pkg, "solvers.errors").DoAsIDoError as err:
+            if INTERRUPT.count:
+                raise
+            entry.update(ok=False, error=str(err))
+            sys.stderr.write(f"doasido: shot {i}: error: {err}\n")
+        entry["seconds"] = round(time.perf_counter() - t1, 3)
+        results.append(entry)
+    summary = {"command": "transfer-batch", "shots": results, "ok": sum(r["ok"] for r in results),
+               "failed": sum(not r["ok"] for r in results), "seconds": round(time.perf_counter() - t0, 3),
+               "ray": args.ray}  # fmt: skip
+    if args.summary is not None:
+        sub(pkg, "solvers.pipeline.records").write_json(args.summary, summary)
+    return summary
 
 
 def cmd_bench_target(pkg, args):
@@ -568,6 +673,8 @@ COMMANDS = {
     "bench-target": cmd_bench_target,
     "bench-retarget": cmd_bench_retarget,
     "transfer": cmd_transfer,
+    "render-frames": cmd_render_frames,
+    "transfer-batch": cmd_transfer_batch,
 }
 
 

@@ -4,7 +4,7 @@
 #   1. Checks the X11/GL client libraries that bpy loads; installs them with apt-get when root. Also
 #      chromium for the report-page test: installed when root, else one line saying the test will skip.
 #   2. Finds python3.11 (or $PYTHON) and creates .venv when it is missing or broken.
-#   3. Installs requirements/runtime.txt + requirements/dev.txt with -c constraints.txt, then anny
+#   3. Installs requirements/runtime.txt + headless.txt (ray) + dev.txt with -c constraints.txt, then anny
 #      from requirements/data.txt with --no-deps --require-hashes (only its CC0 data files are read).
 #   4. Writes .venv/.doasido-stamp (sha256 of the inputs); a later run with the same inputs skips pip.
 #
@@ -16,7 +16,8 @@ cd "$ROOT"
 
 VENV=.venv
 STAMP="$VENV/.doasido-stamp"
-INPUTS=(constraints.txt requirements/runtime.txt requirements/dev.txt requirements/data.txt scripts/setup_env.sh)
+INPUTS=(constraints.txt requirements/runtime.txt requirements/headless.txt requirements/dev.txt requirements/data.txt
+    scripts/setup_env.sh)
 
 die() {
     echo "setup_env: error: $*" >&2
@@ -133,7 +134,8 @@ fi
 
 PIP=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 say "installing packages into $VENV (constraints.txt)"
-"${PIP[@]}" install --progress-bar off -c constraints.txt -r requirements/runtime.txt -r requirements/dev.txt
+"${PIP[@]}" install --progress-bar off -c constraints.txt -r requirements/runtime.txt -r requirements/headless.txt \
+    -r requirements/dev.txt
 "${PIP[@]}" install --progress-bar off --no-deps --require-hashes -r requirements/data.txt
 "$VENV/bin/python" -c 'import bpy, numpy, cv2, onnxruntime, scipy, trimesh' >/dev/null 2>&1 ||
     die "$VENV installed but 'import bpy, numpy, cv2, onnxruntime, scipy, trimesh' fails; run: $VENV/bin/python -c 'import bpy'"

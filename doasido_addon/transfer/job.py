@@ -103,6 +103,8 @@ class TransferSettings:
         source_pin: the person to follow in the source video (``solvers.source.tracking.Pin``, image pixels,
             frame from 0), or None for the most persistent large person.
         target_pins: one Pin (or None) per target video, or None to follow the largest person in each.
+        cluster: render on this Ray cluster ("local": one started on this machine for the run, or a
+            running cluster's HOST:PORT; ``solvers.pipeline.cluster``), or None (this process).
     """
 
     target_height_m: float | None = None
@@ -120,6 +122,7 @@ class TransferSettings:
     quality: bool = True
     source_pin: object = None
     target_pins: tuple | None = None
+    cluster: str | None = None
 
     def check(self):
         """Raise SolverInputError with the fix for a bad setting."""
@@ -141,6 +144,14 @@ class TransferSettings:
             raise SolverInputError(f"blend {self.blend!r}: use one of {', '.join(BLEND_MODES)}")
         if int(self.texture_size) not in (512, 1024, 2048):
             raise SolverInputError(f"texture size {self.texture_size}: use 1024 (default) or 2048")
+        if self.cluster is not None:
+            from ...solvers.pipeline.cluster import ray_available
+
+            if not str(self.cluster).strip():
+                raise SolverInputError("--ray needs an address: local, or a running cluster's HOST:PORT")
+            missing = ray_available()
+            if missing:
+                raise SolverInputError(missing)
         if self.frames is not None and int(self.frames) < 2:
             raise SolverInputError(f"frames {self.frames}: render at least 2 frames")
 

@@ -8,6 +8,7 @@ moved are rendered again. The render cache key hashes this module's source (``RE
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
@@ -63,7 +64,10 @@ def render(state, context, st):
     state.frame_pngs, state.fg_pngs = [], []
     rendered, reused, seconds, borders = 0, 0, 0.0, []
     keep = scene.frame_current
+    cluster = None
     try:
+        if state.settings.cluster:
+            cluster = yield from _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node)
         for f in frames:
             state.check_cancel()
             path = folder / f"frame_{f:05d}_{keys[f]}.png"
@@ -99,6 +103,8 @@ def render(state, context, st):
         scene.frame_set(keep)
     if state.settings.blend == "poisson":
         yield from _poisson(state, folder, frames, keys)
+    if cluster is not None:  # the loop found the cluster's frames on disk: they were rendered, not reused
+        rendered, reused, seconds = cluster["rendered"], reused - cluster["rendered"], cluster["seconds"]
     if reused == n:
         st.state = "cached"
     state.render_numbers = {
@@ -113,10 +119,41 @@ def render(state, context, st):
         "blend": state.settings.blend,
         "cache": str(folder),
         "grade": grade,
+        "cluster": None if cluster is None else cluster["report"],
     }
     st.numbers = dict(state.render_numbers)
     per = f", {seconds / rendered:.2f} s/frame" if rendered else ""
     st.summary = f"{w}x{h}: {rendered} frames rendered, {reused} from the cache{per}"
+
+
+def _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node):
+    """Render the frames not in the cache on the Ray cluster ``settings.cluster`` (a worker thread waits).
+
+    Writes the job folder (``farm.write_render_job``), dispatches it (``solvers.pipeline.cluster``) and
+    checks every frame came back. Returns ``{"report": ClusterRun.as_report(), "rendered", "seconds"}``,
+    or None when nothing was missing.
+    """
+    import time
+
+    from ...solvers.pipeline.cluster import run_render_job
+    from .farm import check_job_outputs, write_render_job
+
+    files = {
+        f: (folder / f"frame_{f:05d}_{keys[f]}.png", folder / f"fg_{f:05d}_{keys[f]}.png") for f in frames
+    }
+    todo = [f for f in frames if not (files[f][0].is_file() and files[f][1].is_file())]
+    if not todo:
+        return None
+    t0 = time.perf_counter()
+    floors = {f: _floor_at(state, f) for f in frames}
+    job = write_render_job(scene, folder, frames, files, floors, mesh=mesh, fg_node=fg_node)
+    address = state.settings.cluster
+    run = yield from state.wait(
+        lambda: run_render_job(job, todo, address, cancelled=state.cancelled),
+        lambda: state.share(sum(files[f][0].is_file() for f in todo) / max(len(todo), 1)),
+    )
+    check_job_outputs(job)
+    return {"report": run.as_report(), "rendered": len(todo), "seconds": time.perf_counter() - t0}
 
 
 def _grade(state, context, frames, glob, keys):
@@ -167,6 +204,9 @@ def _grade(state, context, frames, glob, keys):
         allowed = max(MIN_BLOWN_ALLOWED, 1.5 * (tgt.blown_share or 0.0) if tgt is not None else 0.0)
         grade = fit_grade(probe, lstar, lab, black, source_spread=spread, blown_allowed=allowed,
                           tone=composite_nodes.rolloff_lut())  # fmt: skip
+    # The grade as the cache holds it (its record's rounding): a re-run, or a render worker opening the
+    # job's .blend, then renders with exactly the numbers of this run.
+    grade = CharacterGrade.from_record(json.loads(json.dumps(grade.as_record())))
     state.grade = grade
     composite_nodes.set_character_grade(scene, grade)
     render_probe.scale_plate_lights(scene, grade.sun_scale, grade.ambient_scale)

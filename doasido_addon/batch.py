@@ -357,7 +357,7 @@ def _pipeline_parsers(sub):
     tr.add_argument("--blend", type=_path, default=None, help="also save the scene as this .blend")
     tr.add_argument("--overwrite", action="store_true", help="replace existing output files")
     tr.add_argument("--ray", default=None, metavar="ADDRESS",
-                    help="render on a Ray cluster: local (one here, for the run) or HOST:PORT")  # fmt: skip
+                    help="render on a Ray cluster: local or HOST:PORT (job: write a farm's job)")  # fmt: skip
     rf = sub.add_parser("render-frames", help="render frames A-B of a transfer's render job folder")
     rf.add_argument("--job", required=True, type=_path, help="the job folder (render/<key>/job)")
     rf.add_argument("--frames", required=True, help="scene frames A-B (or A)")
@@ -543,12 +543,31 @@ def cmd_transfer(pkg, args):
             sys.stderr.write(f"doasido: {j.stage} ...\n")
 
     report = job.run_blocking(bpy.context, progress)
+    if job.render_job is not None:  # --ray job: the farm's commands
+        return render_job_report(pkg, job.render_job)
     if report is None and job.cancelled.is_set():
         raise Interrupted(job.interrupted_message())
     for name in tf.STAGES:
         st = job.status[name]
         sys.stderr.write(f"doasido: {tf.STAGE_LABELS[name]}: {st.state}, {st.seconds:.1f} s. {st.summary}\n")
     return report
+
+
+#: ``--ray job``: frames per render-frames command.
+FARM_CHUNK = 24
+
+
+def render_job_report(pkg, done):
+    """What ``transfer --ray job`` prints: the job folder, its frames, one command per chunk."""
+    cluster = sub(pkg, "solvers.pipeline.cluster")
+    chunks = cluster.chunk_frames(done.frames, -(-len(done.frames) // FARM_CHUNK))
+    return {
+        "command": "transfer",
+        "render_job": str(Path(done.job).resolve()),
+        "frames": done.frames,
+        "chunk_commands": [" ".join(cluster.render_frames_command(done.job, f"{a}-{b}")) for a, b in chunks],
+        "then": "run the same transfer command again without --ray: it encodes and reports",
+    }
 
 
 def cmd_render_frames(pkg, args):

@@ -104,7 +104,8 @@ class TransferSettings:
             frame from 0), or None for the most persistent large person.
         target_pins: one Pin (or None) per target video, or None to follow the largest person in each.
         cluster: render on this Ray cluster ("local": one started on this machine for the run, or a
-            running cluster's HOST:PORT; ``solvers.pipeline.cluster``), or None (this process).
+            running cluster's HOST:PORT; ``solvers.pipeline.cluster``); "job": write the render job
+            folder for a render farm and stop; None: render in this process.
     """
 
     target_height_m: float | None = None
@@ -149,7 +150,7 @@ class TransferSettings:
 
             if not str(self.cluster).strip():
                 raise SolverInputError("--ray needs an address: local, or a running cluster's HOST:PORT")
-            missing = ray_available()
+            missing = ray_available() if self.cluster != "job" else None
             if missing:
                 raise SolverInputError(missing)
         if self.frames is not None and int(self.frames) < 2:
@@ -340,6 +341,7 @@ class TransferJob:
         self.report: dict | None = None
         self.error: Exception | None = None
         self.stopped_at: str | None = None  # the stage a cancel stopped
+        self.render_job = None  # --ray job: the render.RenderJobWritten (the job folder, its frames)
         self._t0 = time.perf_counter()
 
     @property
@@ -375,6 +377,13 @@ class TransferJob:
                 st.state = "pending"
                 st.seconds += time.perf_counter() - t0
                 self.stopped_at = name
+                return
+            except transfer_render.RenderJobWritten as done:  # --ray job: a farm renders the frames
+                st.state = "pending"
+                st.seconds += time.perf_counter() - t0
+                st.summary = str(done)
+                self.stopped_at = name
+                self.render_job = done
                 return
             except GeneratorExit:  # the UI closed the generator (Esc): not a failure
                 st.state = "pending"

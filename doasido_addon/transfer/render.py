@@ -126,6 +126,20 @@ def render(state, context, st):
     st.summary = f"{w}x{h}: {rendered} frames rendered, {reused} from the cache{per}"
 
 
+class RenderJobWritten(Exception):  # noqa: N818 - a stop, not an error
+    """``--ray job``: the render job folder is written and the run stops before rendering.
+
+    Attributes:
+        job: the job folder.
+        frames: the scene frames still to render.
+    """
+
+    def __init__(self, job, frames):
+        super().__init__(f"render job {job}: {len(frames)} frames to render")
+        self.job = job
+        self.frames = list(frames)
+
+
 def _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node):
     """Render the frames not in the cache on the Ray cluster ``settings.cluster`` (a worker thread waits).
 
@@ -148,6 +162,8 @@ def _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node):
     floors = {f: _floor_at(state, f) for f in frames}
     job = write_render_job(scene, folder, frames, files, floors, mesh=mesh, fg_node=fg_node)
     address = state.settings.cluster
+    if address == "job":  # a render farm renders it: stop here (transfer.RenderJobWritten)
+        raise RenderJobWritten(job, todo)
     run = yield from state.wait(
         lambda: run_render_job(job, todo, address, cancelled=state.cancelled),
         lambda: state.share(sum(files[f][0].is_file() for f in todo) / max(len(todo), 1)),
@@ -443,4 +459,12 @@ def _render_still(scene, path, fg_node, fg_path, frame):
         os.replace(made[0], fg_path)
 
 
-__all__ = ["SUPPORT_MARGIN_M", "encode", "hide_other_bodies", "key_visibility", "render", "support_catchers"]
+__all__ = [
+    "SUPPORT_MARGIN_M",
+    "RenderJobWritten",
+    "encode",
+    "hide_other_bodies",
+    "key_visibility",
+    "render",
+    "support_catchers",
+]

@@ -176,3 +176,30 @@ def test_transfer_batch_runs_every_shot_and_sums_them_up(doasido, clips, tmp_pat
         first["ok"] and first["frames"] == 2 and json.loads((tmp_path / "a.json").read_text())["frames"] == 2
     )
     assert not second["ok"] and "missing.mp4" in second["error"] and not (tmp_path / "b.json").exists()
+
+
+def test_a_render_farm_runs_the_job_then_the_transfer_only_encodes(doasido, clips, tmp_path):
+    """``--ray job``: the job folder and its frames; the farm's render-frames chunks; the run again."""
+    import json
+
+    from doasido.doasido_addon.transfer import job as tf
+    from doasido.solvers.pipeline.cluster import render_frames_command
+
+    frames, _ = _one_machine(tf, clips, tmp_path)
+    job = tf.TransferJob(
+        *_inputs(clips), _settings(tf, cluster="job"), tf.TransferOutputs(mp4=tmp_path / "f.mp4")
+    )
+    assert job.run_blocking(bpy.context) is None and job.stopped_at == "render"
+    written = job.render_job
+    assert written.frames == list(range(1, FRAMES + 1)) and not (tmp_path / "f.mp4").exists()
+    for chunk in ("1-3", "4-6"):  # what a farm manager runs, one task per chunk
+        proc = subprocess.run(render_frames_command(written.job, chunk), env=batch_env(), capture_output=True,
+                              text=True, timeout=300, check=False)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert json.loads(proc.stdout)["rendered"] == list(range(int(chunk[0]), int(chunk[-1]) + 1))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    again = tf.TransferJob(*_inputs(clips), _settings(tf), tf.TransferOutputs(mp4=tmp_path / "f.mp4"))
+    report = again.run_blocking(bpy.context)
+    assert report["render"]["frames_rendered"] == 0 and report["render"]["frames_from_cache"] == FRAMES
+    got = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in again.state.frame_pngs]
+    assert all(np.array_equal(a, b) for a, b in zip(frames, got, strict=True))

@@ -372,7 +372,12 @@ class TransferJob:
             state.stage_index = i
             t0 = time.perf_counter()
             try:
-                yield from STAGE_FUNCTIONS[name](state, context, st)
+                try:
+                    yield from STAGE_FUNCTIONS[name](state, context, st)
+                finally:  # a stage that fails or is cancelled leaves no local Ray cluster running
+                    if state.cluster_session is not None:
+                        state.cluster_session.close()
+                        state.cluster_session = None
             except CancelledError:
                 st.state = "pending"
                 st.seconds += time.perf_counter() - t0

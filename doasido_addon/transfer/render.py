@@ -67,7 +67,12 @@ def render(state, context, st):
     cluster = None
     try:
         if state.settings.cluster:
-            cluster = yield from _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node)
+            try:
+                cluster = yield from _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node)
+            finally:
+                if state.cluster_session is not None:
+                    state.cluster_session.close()
+                    state.cluster_session = None
         for f in frames:
             state.check_cancel()
             path = folder / f"frame_{f:05d}_{keys[f]}.png"
@@ -161,11 +166,13 @@ def _render_on_cluster(state, scene, folder, frames, keys, mesh, fg_node):
     t0 = time.perf_counter()
     floors = {f: _floor_at(state, f) for f in frames}
     job = write_render_job(scene, folder, frames, files, floors, mesh=mesh, fg_node=fg_node)
-    address = state.settings.cluster
-    if address == "job":  # a render farm renders it: stop here (transfer.RenderJobWritten)
+    if state.settings.cluster == "job":  # a render farm renders it: stop here
         raise RenderJobWritten(job, todo)
+    from ...solvers.pipeline.cluster import ClusterSession
+
+    state.cluster_session = ClusterSession(state.settings.cluster)
     run = yield from state.wait(
-        lambda: run_render_job(job, todo, address, cancelled=state.cancelled),
+        lambda: run_render_job(job, todo, state.cluster_session, cancelled=state.cancelled),
         lambda: state.share(sum(files[f][0].is_file() for f in todo) / max(len(todo), 1)),
     )
     check_job_outputs(job)

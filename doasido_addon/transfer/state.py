@@ -72,6 +72,8 @@ class TransferState:
         fg_pngs: render: the graded character's layer (straight RGBA PNG) of each output frame.
         render_numbers: render: the render's numbers (also the report's "render").
         output_poses: quality: the output frames' pose pass (``solvers.quality.limbs.OutputPoses``).
+        cluster_session: render: the Ray cluster's ``solvers.pipeline.cluster.ClusterSession`` while the
+            render stage runs (``--ray``), else None.
     """
 
     source: Path
@@ -104,6 +106,7 @@ class TransferState:
     fg_pngs: list[Path] = field(default_factory=list)
     render_numbers: dict = field(default_factory=dict)
     output_poses: Any = None
+    cluster_session: Any = None
 
     def check_cancel(self):
         """Raise :class:`CancelledError` when the run was cancelled."""

@@ -27,9 +27,9 @@ from typing import Any
 
 from ..errors import OutputError, SolverInputError
 
-#: Chunks per worker: enough to balance uneven frames, few enough that opening the .blend (2–4 s) is
-#: a small share of a chunk.
-CHUNKS_PER_WORKER = 2
+#: Chunks per worker CPU: one (opening bpy and the .blend costs 3–5 s a chunk on 2 cores); a lost
+#: worker then costs its whole chunk, re-run.
+CHUNKS_PER_WORKER = 1
 #: How many times Ray runs a chunk whose worker was lost (or whose process failed) again.
 MAX_RETRIES = 3
 
@@ -46,8 +46,8 @@ class ClusterRun:
         chunks: the frame ranges the job was cut into.
         retried_chunks: chunks that found some of their frames already rendered: an earlier run of the
             same chunk (a lost worker, a failed process) had made them.
-        seconds: wall time of the dispatch, s (cluster start included for "local").
-        start_s: time to start or join the cluster, s.
+        seconds: wall time of the dispatch, s (cluster start or join included).
+        start_s: time the cluster took to start or join, s.
         cpus: the cluster's CPUs (one chunk runs per CPU at a time).
         errors: chunks that failed for good (empty when the run returned).
     """
@@ -133,91 +133,128 @@ def _run_chunk(job_dir: str, frames: str, threads: int) -> dict[str, Any]:
     raise RuntimeError(f"render-frames {frames} failed (exit status {proc.returncode}): {tail[0]}")
 
 
+class ClusterSession:
+    """A connection to a Ray cluster, made by :meth:`wait` in the thread that dispatches.
+
+    ``"local"`` starts a one-machine cluster (stopped by :meth:`close`); any other address joins one.
+
+    Not in the background of Blender's work: a render holds Python's lock for seconds, Ray's client
+    then misses its start-up handshake and ends the process (seen on bpy 5.0.1 with Ray 2.61).
+
+    Args:
+        address: "local" or HOST:PORT.
+        num_cpus: CPUs of a local cluster (None: the machine's).
+    """
+
+    def __init__(self, address: str, num_cpus: int | None = None) -> None:
+        missing = ray_available()
+        if missing:
+            raise SolverInputError(missing)
+        self.address = address
+        self.start_s = 0.0
+        self._num_cpus = num_cpus
+        self._started = False
+
+    def wait(self) -> None:
+        """Start or join the cluster (once); returns when it is up.
+
+        Raises:
+            SolverInputError: it could not be started or joined (the fix in the message).
+        """
+        if self._started:
+            return
+        import ray
+
+        t0 = time.perf_counter()
+        try:
+            if self.address == "local":
+                ray.init(num_cpus=self._num_cpus, include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)  # fmt: skip
+            else:
+                ray.init(address=self.address, log_to_driver=False, configure_logging=False)
+        except (ConnectionError, RuntimeError, ValueError) as err:
+            raise SolverInputError(
+                f"--ray {self.address}: cannot start or join the cluster ({err}); start one with "
+                "`ray start --head`, or use --ray local"
+            ) from None
+        self._started = True
+        self.start_s = time.perf_counter() - t0
+
+    def close(self) -> None:
+        """Disconnect (a local cluster stops with it); safe to call twice."""
+        import ray
+
+        if self._started and ray.is_initialized():
+            ray.shutdown()
+        self._started = False
+
+
 def run_render_job(
     job_dir: str | Path,
     frames: Sequence[int],
-    address: str,
+    session: ClusterSession,
     *,
     cancelled: threading.Event | None = None,
     chunks_per_worker: int = CHUNKS_PER_WORKER,
-    num_cpus: int | None = None,
 ) -> ClusterRun:
-    """Render ``frames`` of the job on a Ray cluster; blocks until done (poll ``cancelled`` meanwhile).
+    """Render ``frames`` of the job on the session's cluster; blocks until done (polls ``cancelled``).
+
+    One task per CPU at a time, each rendering with one Cycles thread (the pixels do not depend on the
+    thread count), ``chunks_per_worker`` chunks per CPU.
 
     Args:
         job_dir: the job folder (``doasido_addon.transfer.farm.write_render_job``).
         frames: the scene frames still to render.
-        address: "local" (a cluster on this machine for the run) or a running cluster's HOST:PORT.
+        session: the :class:`ClusterSession`.
         cancelled: stops waiting when set (the running chunks are cancelled; their finished frames stay).
         chunks_per_worker: chunks per worker CPU.
-        num_cpus: CPUs of the local cluster (None: the machine's).
 
     Returns:
         :class:`ClusterRun`.
 
     Raises:
-        SolverInputError: Ray missing, or the address cannot be joined.
+        SolverInputError: the cluster could not be started or joined.
         OutputError: a chunk failed even after its retries.
     """
-    missing = ray_available()
-    if missing:
-        raise SolverInputError(missing)
     import ray
 
     t0 = time.perf_counter()
-    started_here = False
-    try:
-        if address == "local":
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
-            started_here = True
-        else:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
-    except (ConnectionError, RuntimeError, ValueError) as err:
-        raise SolverInputError(
-            f"--ray {address}: cannot join the cluster ({err}); start one with `ray start --head`"
-        ) from None
-    start_s = time.perf_counter() - t0
-    try:
-        cpus = float(ray.cluster_resources().get("CPU", 1.0))
-        workers = max(1, int(cpus))
-        threads = 0  # the scene's own thread count: fewer threads can change a pixel by one level
-        ranges = chunk_frames(frames, workers * chunks_per_worker)
-        labels = [f"{a}-{b}" for a, b in ranges]
-        # The workers cannot import this package by its name (Blender loads it as an add-on, or batch.py
-        # under the name "doasido"): the task's code travels with it, by value.
-        ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # type: ignore[no-untyped-call]
-        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=True)(_run_chunk)
-        refs = {task.remote(str(job_dir), label, threads): label for label in labels}
-        results: list[dict[str, Any]] = []
-        errors: list[str] = []
-        pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
-            if cancelled is not None and cancelled.is_set():
-                for ref in pending:
-                    ray.cancel(ref, force=True)
-                break
-            for ref in done:
-                try:
-                    results.append(ray.get(ref))
-                except Exception as err:  # the chunk failed MAX_RETRIES + 1 times
-                    errors.append(f"frames {refs[ref]}: {err}")
-        if errors:
-            raise OutputError(f"the render on {address} failed for {len(errors)} chunks; {errors[0]}")
-        per: dict[str, int] = {}
-        for res in results:
-            if res["rendered"]:
-                who = f"{res['host']}:{res['pid']}"
-                per[who] = per.get(who, 0) + len(res["rendered"])
-        retried = sum(1 for res in results if res["skipped"])
-        ray_address = str(ray.get_runtime_context().gcs_address)
-    finally:
-        if started_here:
-            ray.shutdown()
+    session.wait()
+    cpus = float(ray.cluster_resources().get("CPU", 1.0))
+    workers = max(1, int(cpus))
+    ranges = chunk_frames(frames, workers * chunks_per_worker)
+    labels = [f"{a}-{b}" for a, b in ranges]
+    # The workers cannot import this package by its name (Blender loads it as an add-on, or batch.py
+    # under the name "doasido"): the task's code travels with it, by value.
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # type: ignore[no-untyped-call]
+    task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=True)(_run_chunk)
+    refs = {task.remote(str(job_dir), label, 1): label for label in labels}
+    results: list[dict[str, Any]] = []
+    errors: list[str] = []
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
+        if cancelled is not None and cancelled.is_set():
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            break
+        for ref in done:
+            try:
+                results.append(ray.get(ref))
+            except Exception as err:  # the chunk failed MAX_RETRIES + 1 times
+                errors.append(f"frames {refs[ref]}: {err}")
+    if errors:
+        raise OutputError(f"the render on {session.address} failed for {len(errors)} chunks; {errors[0]}")
+    per: dict[str, int] = {}
+    for res in results:
+        if res["rendered"]:
+            who = f"{res['host']}:{res['pid']}"
+            per[who] = per.get(who, 0) + len(res["rendered"])
     return ClusterRun(
-        address=address, ray_address=ray_address, workers=tuple(sorted(per)), frames_per_worker=per,
-        chunks=tuple(labels), retried_chunks=retried, seconds=time.perf_counter() - t0, start_s=start_s,
-        cpus=cpus, errors=tuple(errors),
+        address=session.address, ray_address=str(ray.get_runtime_context().gcs_address),
+        workers=tuple(sorted(per)), frames_per_worker=per, chunks=tuple(labels),
+        retried_chunks=sum(1 for res in results if res["skipped"]), seconds=time.perf_counter() - t0,
+        start_s=session.start_s, cpus=cpus, errors=tuple(errors),
     )  # fmt: skip
 
 
@@ -225,6 +262,7 @@ __all__ = [
     "CHUNKS_PER_WORKER",
     "MAX_RETRIES",
     "ClusterRun",
+    "ClusterSession",
     "chunk_frames",
     "ray_available",
     "render_frames_command",

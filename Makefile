@@ -6,7 +6,7 @@ SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: venv test lint typecheck pytest demo demo-still extension assets models bench bench-fit clean distclean
+.PHONY: venv test lint typecheck pytest demo demo-still extension assets models bench bench-fit bench-pose clean distclean
 
 ## venv: create/refresh .venv from constraints.txt (a no-op when nothing changed)
 venv:
@@ -54,6 +54,15 @@ bench: venv assets
 ## bench-fit: eq. 1 window solvers compared (JSON)
 bench-fit: venv
 	PYTHONPATH=. $(PY) bench/bench_fit.py
+
+MP_VENV := .venv-mediapipe
+
+## bench-pose: our pose pass vs MediaPipe 0.10.21's Pose pipeline on the same frames, interleaved (JSON);
+## makes the MediaPipe reference venv (protobuf<5, never the add-on's) when missing. Needs ../shared/data
+bench-pose: venv models
+	@test -x $(MP_VENV)/bin/python || { python3.11 -m venv $(MP_VENV) && $(MP_VENV)/bin/pip install \
+		mediapipe==0.10.21 opencv-contrib-python-headless==4.11.0.86 numpy==1.26.4; }
+	PYTHONPATH=. $(PY) bench/bench_pose_speed.py --mp-python $(MP_VENV)/bin/python $(BENCH_POSE_ARGS)
 
 ## clean: build outputs and caches (keeps .venv, wheels/ and data/)
 clean:

@@ -45,6 +45,8 @@ DampingMode = Literal["identity", "marquardt", "shifted"]
 UpdateRule = Literal["nielsen", "fixed"]
 #: ``small_step(step, x)``: whether an accepted (n,) step from (n,) x counts as small.
 SmallStepTest = Callable[[FloatArray, FloatArray], bool]
+#: ``solve(a, rhs)``: (b, n) solutions of (b, n, n) damped systems with (b, n) right-hand sides.
+BatchSolve = Callable[[FloatArray, FloatArray], FloatArray]
 
 log = logging.getLogger(__name__)
 
@@ -357,19 +359,28 @@ class BatchResult:
 
 
 def batched_levenberg_marquardt(
-    model: BatchModel[StateT], x0: FloatArray, options: LMOptions, *, max_tries: int = 8
+    model: BatchModel[StateT],
+    x0: FloatArray,
+    options: LMOptions,
+    *,
+    max_tries: int = 8,
+    solve: BatchSolve | None = None,
 ) -> BatchResult:
     """Levenberg-Marquardt on B independent problems at once, each with its own damping.
 
     Every linearisation builds all unfinished problems' dense (n, n) normal equations together and
-    solves them in one batched ``numpy.linalg.solve``; each problem accepts or rejects its own step,
-    with up to ``max_tries`` damping increases per linearisation (all rejected problems together).
+    solves them in one batched ``numpy.linalg.solve`` (or the caller's structured ``solve``); each problem
+    accepts or rejects its own step, with up to ``max_tries`` damping increases per linearisation (all
+    rejected problems together).
 
     Args:
         model: the problems.
         x0: (B, n) float64 start (copied).
         options: as :func:`levenberg_marquardt` (a failed factorisation only raises the damping).
         max_tries: damped solves per linearisation.
+        solve: ``solve(a, rhs)``: the (b, n) solutions of the damped (b, n, n) systems with (b, n)
+            right-hand sides, raising numpy.linalg.LinAlgError when singular; None for
+            ``numpy.linalg.solve``.
 
     Returns:
         BatchResult.
@@ -403,7 +414,10 @@ def batched_levenberg_marquardt(
             a = hess[pending].copy()
             a[:, idx, idx] += lam[pending, None] * scale[pending]
             try:
-                h = np.linalg.solve(a, -g[pending][..., None])[..., 0]
+                if solve is None:
+                    h = np.linalg.solve(a, -g[pending][..., None])[..., 0]
+                else:
+                    h = solve(a, -g[pending])
             except np.linalg.LinAlgError:
                 lam[pending] *= nu[pending]
                 nu[pending] *= 2.0
@@ -412,7 +426,8 @@ def batched_levenberg_marquardt(
             x_new[pending] += h
             x_new = model.project(x_new)
             hh = (x_new - x)[pending]
-            cost_new = model.costs(model.state(x_new))
+            state_new = model.state(x_new)
+            cost_new = model.costs(state_new)
             pred = 0.5 * np.sum(hh * (lam[pending, None] * scale[pending] * hh - g[pending]), axis=1)
             gain = cost[pending] - cost_new[pending]
             rho = np.where(pred > 0, gain / np.where(pred > 0, pred, 1.0), -1.0)
@@ -436,5 +451,6 @@ def batched_levenberg_marquardt(
             done[rej] |= lam[rej] > options.max_damping
             pending = np.zeros(b, dtype=bool)
             pending[rej] = ~done[rej]
-            state = model.state(x) if acc.size else state
+            if acc.size:  # the trial state is x's when no step was rejected (and projection kept x)
+                state = state_new if np.array_equal(x, x_new) else model.state(x)
     return BatchResult(x, n_lin, done & ~stalled, stalled)

@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+
+import numpy as np
+import numpy.typing as npt
 
 from ..body.assets import cache_dir
 from ..io.cache_key import code_digest, file_digest, library_versions, stable_digest
 from ..source.blazepose import BlazePose, split_variant
 from ..source.pose_models import model_path
-from ..source.pose_video import PoseTrack, PoseVideoJob, load_pose_track, prefetch
+from ..source.pose_video import PoseTrack, PoseVideoJob, load_pose_track, read_ahead
 from ..source.tracking import Pin, as_pin, pin_tag
 from .jobs import read_frames
 
@@ -74,13 +77,55 @@ def pose_track(
     if track is not None:
         return track
     model = BlazePose.from_models(pose_model)
-    frames = prefetch(read_frames(frames_dir, n_frames, cancelled))
-    job = PoseVideoJob(frames, model, fps=fps, cache_key=key, pin=pinned)
+    frames = read_frames(frames_dir, n_frames, cancelled)
+    track = run_pose_pass(
+        frames,
+        model,
+        fps,
+        cache_key=key,
+        pin=pinned,
+        n_frames=n_frames,
+        progress=progress,
+        cancelled=cancelled,
+    )
+    if track is not None:
+        track.save(path)
+    return track
+
+
+def run_pose_pass(
+    frames: Iterable[npt.NDArray[np.uint8]],
+    model: BlazePose,
+    fps: float,
+    *,
+    cache_key: str = "",
+    pin: Pin | None = None,
+    n_frames: int | None = None,
+    progress: Callable[[float], None] | None = None,
+    cancelled: threading.Event | None = None,
+) -> PoseTrack | None:
+    """The pose pass proper, as :func:`pose_track` runs it on a cache miss (and the pose speed bench).
+
+    The frames are decoded and prepared ahead in a worker thread
+    (:func:`solvers.source.pose_video.read_ahead`) while this thread runs the models.
+
+    Args:
+        frames: (H, W, 3) uint8 BGR images, all the same size (e.g. the footage cache's JPEGs).
+        model: the BlazePose sessions.
+        fps: frame rate, frames per second.
+        cache_key: stored on the track.
+        pin: the person to follow, or None.
+        n_frames: frames expected, for ``progress`` (required with it).
+        progress: callable(fraction in [0, 1]) or None.
+        cancelled: set to stop; the function then returns None.
+
+    Returns:
+        The track, or None when cancelled.
+    """
+    job = PoseVideoJob(read_ahead(frames), model, fps=fps, cache_key=cache_key, pin=pin)
     for step in job.steps():
-        if progress is not None:
+        if progress is not None and n_frames:
             progress(step.frames_read / n_frames)
         if cancelled is not None and cancelled.is_set():
             return None
-    track = job.result()
-    track.save(path)
-    return track
+    return job.result()

@@ -443,13 +443,19 @@ def refine_from_heatmap(
     col = np.trunc(pts[:, 0] / LANDMARK_SIZE * cols).astype(np.int64)  # C++ static_cast<int>
     row = np.trunc(pts[:, 1] / LANDMARK_SIZE * rows).astype(np.int64)
     inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-    # Windows clipped to the map == windows on a map padded with zero confidence.
-    conf_map = np.zeros((rows + 2 * off, cols + 2 * off, n))
-    conf_map[off : off + rows, off : off + cols] = sigmoid(hm[:, :, :n])
+    # Windows clipped to the map == windows on a map padded with zero confidence. Only the n windows'
+    # logits go through the sigmoid (n * kernel^2 values, not the whole map).
     k = np.arange(kernel)
     rr = np.clip(row, 0, rows - 1)[:, None] + k  # (n, kernel) rows in the padded map
     cc = np.clip(col, 0, cols - 1)[:, None] + k
-    win = conf_map[rr[:, :, None], cc[:, None, :], np.arange(n)[:, None, None]]  # (n, kernel, kernel)
+    r_map, c_map = rr - off, cc - off  # the same in the map; outside it where < 0 or >= rows / cols
+    r_ok, c_ok = (r_map >= 0) & (r_map < rows), (c_map >= 0) & (c_map < cols)
+    logits = hm[
+        np.clip(r_map, 0, rows - 1)[:, :, None],
+        np.clip(c_map, 0, cols - 1)[:, None, :],
+        np.arange(n)[:, None, None],
+    ]  # (n, kernel, kernel)
+    win = np.where(r_ok[:, :, None] & c_ok[:, None, :], sigmoid(logits), 0.0)
     total = win.sum(axis=(1, 2))
     ok = inside & (win.max(axis=(1, 2)) >= min_confidence) & (total > 0.0)
     safe = np.where(total > 0.0, total, 1.0)
@@ -643,13 +649,15 @@ class BlazePose:
         self.refine = refine
 
     @classmethod
-    def from_models(cls, variant: str = "full", *, threads: int = 2, flip_average: bool = False) -> BlazePose:
+    def from_models(
+        cls, variant: str = "full", *, threads: int | None = None, flip_average: bool = False
+    ) -> BlazePose:
         """Load the converted ONNX models via ``solvers.source.pose_models`` (imports onnxruntime lazily).
 
         Args:
             variant: landmark model, one of :data:`VARIANTS` ("lite", "full", "heavy", each also with
                 "_flip": flip averaging on).
-            threads: onnxruntime intra-op threads per session.
+            threads: onnxruntime intra-op threads per session (None: ``pose_models.DEFAULT_THREADS``).
             flip_average: see the class (on also when the variant ends in "_flip").
 
         Raises:
@@ -659,9 +667,10 @@ class BlazePose:
         base, flip = split_variant(variant)
         from . import pose_models  # lazy: pulls in onnxruntime
 
+        n = pose_models.DEFAULT_THREADS if threads is None else threads
         return cls(
-            pose_models.load_session("pose_detection", threads=threads),
-            pose_models.load_session(f"pose_landmark_{base}", threads=threads),
+            pose_models.load_session("pose_detection", threads=n),
+            pose_models.load_session(f"pose_landmark_{base}", threads=n),
             flip_average=flip_average or flip,
         )
 

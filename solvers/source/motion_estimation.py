@@ -28,6 +28,7 @@ from ..body.landmarks import LANDMARK_NAMES, Correspondence
 from ..body.poses import relaxed_pose
 from ..body.skeleton import END_EFFECTORS, JOINT_NAMES, N_JOINTS, PARENTS, joint_index, pose_bounds
 from ..errors import SolverInputError, TrackingError
+from ..optim.linalg import block_groups, solve_frames
 from ..optim.windows import stitch
 from .motion_fit import LMSettings, WindowResult, fit_frames, fit_window, initial_translation
 from .motion_problem import FitWeights, WindowProblem
@@ -365,18 +366,19 @@ def _facing_init(obs: Observations, s: int, e: int) -> FloatArray:
     w = obs.world[s:e]
     out = np.zeros((e - s, 3))
     r_bc = R_CAM_FROM_BODY.T
-    for i in range(e - s):
-        left = r_bc @ (0.5 * (w[i, 23] + w[i, 11]))
-        right = r_bc @ (0.5 * (w[i, 24] + w[i, 12]))
-        up = r_bc @ (0.5 * (w[i, 11] + w[i, 12]) - 0.5 * (w[i, 23] + w[i, 24]))
-        x = left - right
-        if np.linalg.norm(x) < 1e-6 or np.linalg.norm(up) < 1e-6:
-            continue
-        x /= np.linalg.norm(x)
-        y = up - x * (x @ up)
-        y /= np.linalg.norm(y)
-        z = np.cross(x, y)
-        out[i] = Rotation.from_matrix(np.stack([x, y, z], axis=1)).as_rotvec()
+    left = (0.5 * (w[:, 23] + w[:, 11])) @ r_bc.T
+    right = (0.5 * (w[:, 24] + w[:, 12])) @ r_bc.T
+    up = (0.5 * (w[:, 11] + w[:, 12]) - 0.5 * (w[:, 23] + w[:, 24])) @ r_bc.T
+    x = left - right
+    ok = (np.linalg.norm(x, axis=1) >= 1e-6) & (np.linalg.norm(up, axis=1) >= 1e-6)
+    if not ok.any():
+        return out
+    x, up = x[ok], up[ok]
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    y = up - x * np.sum(x * up, axis=1, keepdims=True)
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    z = np.cross(x, y)
+    out[ok] = Rotation.from_matrix(np.stack([x, y, z], axis=2)).as_rotvec()
     return out
 
 
@@ -593,8 +595,9 @@ def smooth_motion(
     if np.isin(ee, PARENTS).any():  # the closed form below needs leaves
         raise SolverInputError("smooth_motion needs the end effectors to be leaves of the skeleton")
     q = Rotation.from_matrix(fk.rotations[:, ee].reshape(-1, 3, 3)).as_quat().reshape(n, len(ee), 4)
-    for k in range(1, n):
-        q[k] *= np.sign(np.sum(q[k] * q[k - 1], axis=-1, keepdims=True) + 1e-12)
+    if n > 1:  # each frame's quaternion into the hemisphere of the previous (sign-aligned) one's
+        flips = np.cumprod(np.sign(np.sum(q[1:] * q[:-1], axis=-1, keepdims=True) + 1e-12), axis=0)
+        q[1:] *= flips
     q = gaussian_filter1d(q, sigma_frames, axis=0, mode="nearest")
     target_r = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(n, len(ee), 3, 3)
     others = [j for j in range(N_JOINTS) if j not in ee]
@@ -610,8 +613,10 @@ def smooth_motion(
         jac = point_jacobian(PARENTS, p, fk, pts).reshape(n, -1, d)[..., cols]  # (F, R, D')
         jt = jac.transpose(0, 2, 1)
         jtj = jt @ jac + 1e-6 * np.eye(jac.shape[-1])
+        # the legs, arms and spine are uncoupled given the root: exact zeros in every frame
+        groups = block_groups(np.any(jtj[:, 6:, 6:] != 0.0, axis=0))
         step = np.zeros((n, d))
-        step[:, cols] = np.linalg.solve(jtj, -(jt @ r[..., None]))[..., 0]
+        step[:, cols] = solve_frames(jtj, -(jt @ r[..., None])[..., 0], 6, groups)
         t += step[:, :3]
         p += step[:, 3:].reshape(n, N_JOINTS, 3)
     fk = forward_kinematics(PARENTS, rest.joints, p, t)

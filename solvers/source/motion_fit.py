@@ -6,9 +6,14 @@ module forms its Gauss-Newton normal equations directly from dense per-frame blo
 Because only the global parameters are coupled in time, the normal equations are block diagonal in the 69
 local parameters of each frame and pentadiagonal in the 6 global ones: the Levenberg-Marquardt core
 (:func:`solvers.optim.lm.levenberg_marquardt`) solves each damped system by eliminating the local
-parameters frame by frame (batched) and solving the small 6F × 6F system that remains
+parameters frame by frame (batched) and solving the small 6F × 6F banded system that remains
 (:func:`solvers.optim.linalg.solve_schur`). Without the temporal term every frame is independent and the
 batched core (:func:`solvers.optim.lm.batched_levenberg_marquardt`) solves all frames at once.
+
+Given the global parameters, no residual couples the legs with the upper body (a joint's rotation does not
+move a point sitting at that joint's centre), so each frame's local block splits into independent groups
+(:func:`solvers.optim.linalg.block_groups`, found once per window from the points' ancestors and the
+direction pairs), each eliminated on its own.
 """
 
 from __future__ import annotations
@@ -22,11 +27,11 @@ from scipy.optimize import least_squares
 
 from ..arrays import FloatArray
 from ..body.camera import R_CAM_FROM_BODY, project, project_jacobian
-from ..body.kinematic_jacobian import ancestors, attached_positions, skew, so3_left_jacobian
+from ..body.kinematic_jacobian import AttachedPoints, ancestors, attached_positions, skew, so3_left_jacobian
 from ..body.kinematics import FKResult, forward_kinematics
 from ..body.skeleton import N_JOINTS, PARENTS
 from ..errors import SolverInputError
-from ..optim.linalg import BlockLinearisation, solve_schur
+from ..optim.linalg import BlockGroups, BlockLinearisation, block_groups, solve_frames, solve_schur
 from ..optim.lm import (
     BatchResult,
     LMOptions,
@@ -111,15 +116,52 @@ class _Structure:
     s_pri: float
     base_rep: FloatArray  # (F, P): sqrt(w_kp λ) / σ_px · sqrt(robust), before robust Cauchy weights
     inv_len: FloatArray  # (B,)
-    pair_point: npt.NDArray[np.int64]  # (N,) attached point of each (point, ancestor joint) pair
+    pair_point: npt.NDArray[np.int64]  # (N,) attached point of each (point, moving ancestor joint) pair
     pair_joint: npt.NDArray[np.int64]  # (N,) the ancestor joint
     acc_coef: tuple[FloatArray, FloatArray]  # (F,), (F - 1,) smoothness coefficients of H[k, k], H[k, k+1]
+    local_groups: BlockGroups  # independent groups of a frame's 69 local parameters (indices from 0)
+
+
+def moving_pairs(points: AttachedPoints) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The (point, joint) pairs where the joint's rotation moves the point.
+
+    Every ancestor of the point's joint, and that joint itself unless the point sits at its centre (zero
+    offset: its own rotation leaves it in place, the derivative is exactly zero).
+
+    Args:
+        points: P attached points.
+
+    Returns:
+        (N,) int64 point indices and (N,) int64 joint indices.
+    """
+    anc = ancestors(PARENTS)[points.joints].copy()  # (P, J)
+    at_centre = np.all(points.offsets == 0.0, axis=1)
+    anc[np.arange(points.joints.size)[at_centre], points.joints[at_centre]] = False
+    pp, aa = np.nonzero(anc)
+    return pp.astype(np.int64), aa.astype(np.int64)
+
+
+def local_pattern(problem: WindowProblem) -> npt.NDArray[np.bool_]:
+    """(69, 69) bool: where a frame's normal equations may be nonzero among its local parameters.
+
+    From the residuals' dependencies: a point's reprojection on the joints of :func:`moving_pairs`, a
+    direction pair's on both its points' joints; the prior adds the diagonal; the smoothness term touches
+    only the global parameters.
+    """
+    pp, aa = moving_pairs(problem.points)
+    dep = np.zeros((problem.points.joints.size, N_JOINTS), dtype=bool)
+    dep[pp, aa] = True
+    rows = np.concatenate([dep, dep[problem.bones[:, 0]] | dep[problem.bones[:, 1]]])  # (P + B, J)
+    joints = (rows.T.astype(np.int64) @ rows.astype(np.int64)) > 0  # (J, J)
+    full = np.kron(joints, np.ones((3, 3), dtype=bool)) | np.eye(3 * N_JOINTS, dtype=bool)
+    local: npt.NDArray[np.bool_] = full[3:, 3:]  # drop ω_0 (global)
+    return local
 
 
 def _structure(problem: WindowProblem) -> _Structure:
     s_rep, s_dir, s_acc, s_pri = term_scales(problem)
-    anc = ancestors(PARENTS)[problem.points.joints]  # (P, J)
-    pp, aa = np.nonzero(anc)
+    pp, aa = moving_pairs(problem.points)
+    groups = block_groups(local_pattern(problem))
     f = problem.n_frames
     c = np.array([1.0, -2.0, 1.0])
     a0 = np.zeros(f)
@@ -133,9 +175,10 @@ def _structure(problem: WindowProblem) -> _Structure:
         s_pri=s_pri,
         base_rep=s_rep,
         inv_len=1.0 / bone_lengths(problem),
-        pair_point=pp.astype(np.int64),
-        pair_joint=aa.astype(np.int64),
+        pair_point=pp,
+        pair_joint=aa,
         acc_coef=(a0, a1),
+        local_groups=groups,
     )
 
 
@@ -186,30 +229,32 @@ def _cost(state: _State, st: _Structure, scale_px: float | None) -> float:
     return 0.5 * (rep + rest)
 
 
-def _point_jacobian_cam(state: _State, st: _Structure) -> tuple[FloatArray, FloatArray]:
-    """Body-space point derivatives (F, P, 3, D) and the same in the camera frame.
+def _point_jacobian_cam(state: _State, st: _Structure) -> FloatArray:
+    """(F, P, 3, D) derivatives of the camera-frame points by each frame's parameters.
 
-    Same values as :func:`point_jacobian`, computed only for the (point, ancestor) pairs.
+    ``R_CAM_FROM_BODY`` times :func:`point_jacobian`'s values, computed in the camera frame (a rotation
+    keeps cross products: ``R (u × d) = (R u) × (R d)``) and only for the (point, moving joint) pairs.
     """
     f, n_p = state.pts.shape[:2]
     rot = state.fk.rotations
     parent_rot = np.concatenate([np.broadcast_to(np.eye(3), (f, 1, 3, 3)), rot[:, PARENTS[1:]]], axis=1)
-    axes = parent_rot @ so3_left_jacobian(state.pose)  # (F, J, 3, 3): column i is ω_a,i's world axis
     pp, aa = st.pair_point, st.pair_joint
+    joints = np.unique(aa)
+    # column i of axes[a] is ω_a,i's axis in the camera frame
+    axes = np.zeros((f, N_JOINTS, 3, 3))
+    axes[:, joints] = R_CAM_FROM_BODY @ (parent_rot[:, joints] @ so3_left_jacobian(state.pose[:, joints]))
     u = axes[:, aa]  # (F, N, 3, 3)
-    d = state.pts[:, pp] - state.fk.joints[:, aa]  # (F, N, 3) lever
+    d = state.cam[:, pp] - (state.fk.joints[:, aa] @ R_CAM_FROM_BODY.T)  # (F, N, 3) lever, camera frame
     # u_i × d for each column i, as (F, N, 3 xyz, 3 i)
     cr = np.empty_like(u)
     cr[:, :, 0] = u[:, :, 1] * d[:, :, 2, None] - u[:, :, 2] * d[:, :, 1, None]
     cr[:, :, 1] = u[:, :, 2] * d[:, :, 0, None] - u[:, :, 0] * d[:, :, 2, None]
     cr[:, :, 2] = u[:, :, 0] * d[:, :, 1, None] - u[:, :, 1] * d[:, :, 0, None]
-    full = np.zeros((f, n_p, N_JOINTS, 3, 3))  # (F, P, J, xyz, i)
-    full[:, pp, aa] = cr
-    dpts = np.empty((f, n_p, 3, D))
-    dpts[..., :3] = np.eye(3)
-    dpts[..., 3:] = full.transpose(0, 1, 3, 2, 4).reshape(f, n_p, 3, 3 * N_JOINTS)
-    dcam: FloatArray = R_CAM_FROM_BODY @ dpts
-    return dpts, dcam
+    dcam = np.zeros((f, n_p, 3, D))
+    dcam[..., :3] = R_CAM_FROM_BODY
+    rot_cols = dcam[..., 3:].reshape(f, n_p, 3, N_JOINTS, 3)  # a view: (F, P, xyz, J, i)
+    rot_cols[:, pp, :, aa, :] = cr.transpose(1, 0, 2, 3)
+    return dcam
 
 
 def _root_point_jacobian(state: _State) -> FloatArray:
@@ -230,13 +275,15 @@ def _normal_equations(
 ) -> NormalEquations:
     f = problem.n_frames
     n_p = problem.points.joints.size
-    _, dcam = _point_jacobian_cam(state, st)
+    dcam = _point_jacobian_cam(state, st)
     s_rep = st.base_rep * np.sqrt(w)  # (F, P)
     pj = project_jacobian(problem.k_matrix, state.cam) * s_rep[..., None, None]  # (F, P, 2, 3)
-    j_rep = (pj @ dcam).reshape(f, 2 * n_p, D)
     a, b = problem.bones[:, 0], problem.bones[:, 1]
-    j_dir = (dcam[:, b] - dcam[:, a]) * (st.inv_len[None, :, None, None] * st.s_dir[..., None, None])
-    jac = np.concatenate([j_rep, j_dir.reshape(f, -1, D)], axis=1)  # (F, R_k, D)
+    n_b = a.size
+    jac = np.empty((f, 2 * n_p + 3 * n_b, D))  # (F, R_k, D)
+    np.matmul(pj, dcam, out=jac[:, : 2 * n_p].reshape(f, n_p, 2, D))
+    j_dir = jac[:, 2 * n_p :].reshape(f, n_b, 3, D)  # a view
+    np.multiply(dcam[:, b] - dcam[:, a], (st.inv_len[None, :] * st.s_dir)[..., None, None], out=j_dir)
     res = np.concatenate(
         [(state.err_px * s_rep[..., None]).reshape(f, -1), state.r_dir.reshape(f, -1)], axis=1
     )
@@ -365,12 +412,15 @@ def _options(settings: LMSettings) -> LMOptions:
 class _WindowLinearisation(BlockLinearisation):
     """One window's normal equations for the LM core; damped systems solved by :func:`solve_schur`."""
 
-    def __init__(self, eq: NormalEquations) -> None:
+    def __init__(self, eq: NormalEquations, groups: BlockGroups | None = None) -> None:
         super().__init__(eq.diag, eq.gradient)
         self.eq = eq
+        self.groups = groups
 
     def solve(self, damping: FloatArray | float) -> FloatArray:
-        return solve_schur(self.damped_blocks(damping), self.eq.off1, self.eq.off2, -self.gradient, G)
+        return solve_schur(
+            self.damped_blocks(damping), self.eq.off1, self.eq.off2, -self.gradient, G, self.groups
+        )
 
     def predicted_decrease(self, step: FloatArray, damping: FloatArray | float) -> float:
         return 0.5 * float(step @ (damping * step - self.gradient))
@@ -395,7 +445,7 @@ class _WindowModel(_Fit):
 
     def linearise(self, x: FloatArray, state: _State) -> _WindowLinearisation:
         w = _cauchy_weights(state, self.scale_px)
-        return _WindowLinearisation(_normal_equations(state, self.problem, self.st, w))
+        return _WindowLinearisation(_normal_equations(state, self.problem, self.st, w), self.st.local_groups)
 
     def apply(self, x: FloatArray, step: FloatArray) -> tuple[FloatArray, FloatArray]:
         x_new = x + step
@@ -436,7 +486,13 @@ def _solve_frames(
 ) -> BatchResult:
     """Every frame's 75 parameters by the batched LM (no smoothness term: the frames are independent)."""
     model = _FramesModel(problem, st, scale_px, bounds)
-    return batched_levenberg_marquardt(model, x0.reshape(problem.n_frames, D), _options(settings))
+
+    def solve(a: FloatArray, rhs: FloatArray) -> FloatArray:
+        return solve_frames(a, rhs, G, st.local_groups)
+
+    return batched_levenberg_marquardt(
+        model, x0.reshape(problem.n_frames, D), _options(settings), solve=solve
+    )
 
 
 def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArray:
@@ -458,20 +514,22 @@ def initial_translation(problem: WindowProblem, pose: npt.ArrayLike) -> FloatArr
     cam0 = attached_positions(fk, problem.points) @ R_CAM_FROM_BODY.T  # q with t = 0
     out = np.full((f, 3), np.nan)
     rc = R_CAM_FROM_BODY
-    for i in range(f):
-        w = problem.keypoint_weights[i]
-        ok = w > 0
-        if ok.sum() < 2:
-            continue
-        u = (problem.keypoints[i, ok, 0] - k[0, 2]) / k[0, 0]
-        v = (problem.keypoints[i, ok, 1] - k[1, 2]) / k[1, 1]
-        q = cam0[i, ok]
-        # (q + R t)_x - u (q + R t)_z = 0 ;  (q + R t)_y - v (q + R t)_z = 0
-        a_x = rc[0][None, :] - u[:, None] * rc[2][None, :]
-        a_y = rc[1][None, :] - v[:, None] * rc[2][None, :]
-        rhs = np.concatenate([u * q[:, 2] - q[:, 0], v * q[:, 2] - q[:, 1]])
-        sw = np.sqrt(np.concatenate([w[ok], w[ok]]))
-        out[i] = np.linalg.lstsq(np.concatenate([a_x, a_y]) * sw[:, None], rhs * sw, rcond=None)[0]
+    w = problem.keypoint_weights
+    good = np.count_nonzero(w > 0, axis=1) >= 2
+    kp = np.where((w > 0)[..., None], problem.keypoints, 0.0)  # unweighted keypoints may be anything
+    u = (kp[..., 0] - k[0, 2]) / k[0, 0]  # (F, P)
+    v = (kp[..., 1] - k[1, 2]) / k[1, 1]
+    # (q + R t)_x - u (q + R t)_z = 0 ;  (q + R t)_y - v (q + R t)_z = 0, weighted least squares per frame
+    a = np.stack([rc[0] - u[..., None] * rc[2], rc[1] - v[..., None] * rc[2]], axis=2)  # (F, P, 2, 3)
+    rhs = np.stack([u * cam0[..., 2] - cam0[..., 0], v * cam0[..., 2] - cam0[..., 1]], axis=2)  # (F, P, 2)
+    aw = a * w[..., None, None]
+    ata = np.einsum("fpri,fprj->fij", aw, a)[good]
+    atb = np.einsum("fpri,fpr->fi", aw, rhs)[good]
+    cond_ok = np.linalg.cond(ata) < 1e10 if ata.size else np.ones(0, dtype=bool)
+    if np.all(cond_ok):
+        out[good] = np.linalg.solve(ata, atb[..., None])[..., 0]
+    else:  # a nearly degenerate frame: the minimum-norm least-squares solution of each frame
+        out[good] = np.einsum("fij,fj->fi", np.linalg.pinv(ata), atb)
     bad = np.isnan(out[:, 0])
     if bad.all():
         raise SolverInputError("no frame of the window has two or more weighted keypoints")

@@ -77,8 +77,51 @@ def model_path(name: str) -> Path:
     )
 
 
-def load_session(name: str, threads: int = 2) -> Any:
-    """Open an onnxruntime ``InferenceSession`` on a pose model, on the CPU.
+#: Intra-op threads of a pose session by default: one, so that decoding, resizing and the mask work of
+#: the video pass (their own threads) keep the second core of a 2-core machine (BENCHMARKS.md, issue #17).
+DEFAULT_THREADS = 1
+
+
+def session_options(threads: int = DEFAULT_THREADS) -> Any:
+    """The ``onnxruntime.SessionOptions`` of every pose session.
+
+    All graph optimisations (constant folding, Conv+activation fusion, NCHWc layout), sequential
+    execution, ``threads`` intra-op threads and one inter-op thread, and no spin-waiting: an idle worker
+    thread sleeps instead of busy-polling between the many small kernels; on 2 cores shared with decoding
+    and other processes the polling about doubled the video pass's time (BENCHMARKS.md, issue #17). The
+    outputs do not depend on these settings (the same numbers for 1 and 2 threads, polling or not).
+
+    Args:
+        threads: intra-op threads (>= 1).
+
+    Raises:
+        ModelFileError: ``threads`` < 1, or onnxruntime is not installed.
+    """
+    if threads < 1:
+        raise ModelFileError(f"threads must be >= 1, got {threads}")
+    ort = _onnxruntime()
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.intra_op_num_threads = int(threads)
+    opts.inter_op_num_threads = 1
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    return opts
+
+
+def _onnxruntime() -> Any:
+    try:
+        return importlib.import_module("onnxruntime")
+    except ImportError as err:
+        raise ModelFileError(
+            "onnxruntime is not installed: reinstall the doasido extension zip (it bundles it), "
+            "or run 'make venv'"
+        ) from err
+
+
+def load_session(name: str, threads: int = DEFAULT_THREADS) -> Any:
+    """Open an onnxruntime ``InferenceSession`` on a pose model, on the CPU (:func:`session_options`).
 
     Args:
         name: one of :data:`MODEL_NAMES`.
@@ -94,16 +137,8 @@ def load_session(name: str, threads: int = 2) -> Any:
     if threads < 1:
         raise ModelFileError(f"threads must be >= 1, got {threads}")
     path = model_path(name)
-    try:
-        ort = importlib.import_module("onnxruntime")
-    except ImportError as err:
-        raise ModelFileError(
-            "onnxruntime is not installed: reinstall the doasido extension zip (it bundles it), "
-            "or run 'make venv'"
-        ) from err
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = int(threads)
-    opts.inter_op_num_threads = 1
+    opts = session_options(threads)
+    ort = _onnxruntime()
     try:
         return ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
     except Exception as err:  # onnxruntime raises its own (non-exported) exception types

@@ -17,6 +17,10 @@ How the person is found and followed:
        recovery ROIs when needed, identity gates).
     3. Lost frames are filled by linear interpolation and flagged.
 
+Work done once: the start-up frames' model work (detections, landmark runs per ROI) is kept for the
+tracking passes through the buffer, and :func:`read_ahead` decodes and checks frames in a worker thread
+while the caller's thread runs the models (``solvers.pipeline.pose_pass`` uses it).
+
 Outputs and frames:
     * ``keypoints_2d``: image pixels, x right, y down, origin at the top-left corner.
     * ``world``: metres, hip-centred, BlazePose's camera-like frame (x right, y down, z forward, away
@@ -32,6 +36,7 @@ import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar, cast
 
 import cv2
 import numpy as np
@@ -47,7 +52,7 @@ from .blazepose import (
     check_image,
     detection_roi,
 )
-from .pose_frame import FrameWork, dedupe
+from .pose_frame import FrameWork, box_factor, dedupe, frame_hsv
 from .tracking import (
     Candidate,
     PersonTracker,
@@ -63,6 +68,8 @@ from .tracking import (
 )
 
 log = logging.getLogger(__name__)
+
+_T = TypeVar("_T")
 
 
 FORMAT_VERSION = 1
@@ -322,7 +329,9 @@ class PoseVideoJob:
     """Pose estimation + one-person tracking over a clip, as a generator of steps.
 
     Args:
-        frames: iterable of (H, W, 3) uint8 BGR frames, all the same size.
+        frames: iterable of (H, W, 3) uint8 BGR frames, all the same size, or of :class:`PreparedFrame`
+            (:func:`read_ahead`: decoded and downscaled ahead in a worker thread). Consumed in the
+            calling thread.
         model: the BlazePose sessions (:meth:`solvers.source.blazepose.BlazePose.from_models`).
         fps: frames per second of the clip.
         cache_key: stored on the result (see :func:`load_pose_track`).
@@ -333,7 +342,7 @@ class PoseVideoJob:
 
     def __init__(
         self,
-        frames: Iterable[npt.NDArray[np.uint8]],
+        frames: Iterable[npt.NDArray[np.uint8] | PreparedFrame],
         model: BlazePose,
         *,
         fps: float,
@@ -362,12 +371,13 @@ class PoseVideoJob:
 
     # -- frame input ------------------------------------------------------------------------------
 
-    def _read(self) -> UInt8Array | None:
+    def _read(self) -> FrameWork | None:
         try:
             raw = next(self._frames)
         except StopIteration:
             return None
-        img = check_image(raw)
+        prepared = raw if isinstance(raw, PreparedFrame) else None
+        img = check_image(raw.image if isinstance(raw, PreparedFrame) else raw)
         h, w = img.shape[:2]
         if self._image_size is None:
             self._image_size = (w, h)
@@ -378,10 +388,8 @@ class PoseVideoJob:
                 f"{self._image_size[0]}x{self._image_size[1]}; all frames must have the same size"
             )
         self._n_read += 1
-        return img
-
-    def _work(self, frame: UInt8Array) -> FrameWork:
-        return FrameWork(self.model, frame, self._mask_scale)
+        hsv = prepared.hsv_small if prepared is not None and prepared.mask_scale == self._mask_scale else None
+        return FrameWork(self.model, img, self._mask_scale, hsv)
 
     def _record(self, index: int, work: FrameWork, cand: Candidate | None, status: StepStatus) -> None:
         rec = self._records.get(index)
@@ -389,10 +397,11 @@ class PoseVideoJob:
             rec = _FrameRecord(cand, status)
             self._records[index] = rec
         rec.candidate, rec.status = cand, status
-        rec.detector_ms += work.detector_ms
-        rec.landmark_ms += work.landmark_ms
-        rec.post_ms += work.post_ms
-        rec.landmark_calls += work.landmark_calls
+        detector_ms, landmark_ms, post_ms, calls = work.take_timings()
+        rec.detector_ms += detector_ms
+        rec.landmark_ms += landmark_ms
+        rec.post_ms += post_ms
+        rec.landmark_calls += calls
 
     # -- phases -----------------------------------------------------------------------------------
 
@@ -405,7 +414,9 @@ class PoseVideoJob:
         """
         opt = self.options
         params = opt.tracker
-        buffer: list[tuple[int, UInt8Array]] = []
+        # The start-up frames' work (frame, detections, landmark runs per ROI) is kept for the tracking
+        # passes through the buffer, so a ROI met again there is not run twice.
+        buffer: list[tuple[int, FrameWork]] = []
         scan: list[tuple[int, list[Candidate]]] = []
         first_found = -1
         grid_done = False
@@ -414,15 +425,14 @@ class PoseVideoJob:
             scanned_enough = first_found >= 0 and self._n_read - first_found >= opt.init_frames
             if scanned_enough and (self.pin is None or self._n_read > self.pin.frame):
                 break
-            frame = self._read()
-            if frame is None:
+            work = self._read()
+            if work is None:
                 break
             index = self._n_read - 1
             if len(buffer) >= opt.max_buffer:
                 dropped, _ = buffer.pop(0)
                 scan = [s for s in scan if s[0] != dropped]
-            buffer.append((index, frame))
-            work = self._work(frame)
+            buffer.append((index, work))
             cands = work.detection_candidates(opt.max_detections)
             if scan:
                 prev = [c for c in scan[-1][1] if check_plausible(c, params).ok]
@@ -467,18 +477,18 @@ class PoseVideoJob:
         # 2b. forward through the buffer, then the rest of the stream
         tracker = PersonTracker(params)
         tracker.start(target.frame, target.candidate)
-        for index, frame in buffer:
+        for index, work in buffer:
             if index > target.frame:
-                step = self._track_frame(tracker, index, frame)
+                step = self._track_frame(tracker, index, work)
                 yield PoseStep("forward", index, self._n_read, step.status.value)
         buffer.clear()
         by_index.clear()
         while True:
-            frame = self._read()
-            if frame is None:
+            work = self._read()
+            if work is None:
                 break
             index = self._n_read - 1
-            step = self._track_frame(tracker, index, frame)
+            step = self._track_frame(tracker, index, work)
             yield PoseStep("forward", index, self._n_read, step.status.value)
         self._done = True
 
@@ -493,8 +503,7 @@ class PoseVideoJob:
             rois = [Roi(0.5 * (x0 + x1), 0.5 * (y0 + y1), 1.4 * max(x1 - x0, y1 - y0), 0.0)]
         return [work.candidate(r, Source.PROPOSAL, refine=self.options.grid_refine) for r in rois]
 
-    def _track_frame(self, tracker: PersonTracker, index: int, frame: UInt8Array) -> TrackStep:
-        work = self._work(frame)
+    def _track_frame(self, tracker: PersonTracker, index: int, work: FrameWork) -> TrackStep:
         cands: list[Candidate] = []
         roi = tracker.tracking_roi()
         if roi is not None:
@@ -638,6 +647,65 @@ def prefetch(frames: Iterable[UInt8Array], depth: int = 4) -> Iterator[UInt8Arra
         The same frames, in order. Exceptions of the source are re-raised here. Closing the generator
         early (a cancelled job) stops the worker within a fraction of a second.
     """
+    for f in _ahead(frames, depth):
+        yield np.asarray(f, dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    """A frame with the per-frame work that needs no model done ahead (:func:`read_ahead`).
+
+    Attributes:
+        image: (H, W, 3) uint8 BGR, C-contiguous.
+        mask_scale: mask pixels per image pixel it was prepared for.
+        hsv_small: (h, w, 3) uint8 HSV of the frame at ``mask_scale``
+            (:func:`solvers.source.pose_frame.frame_hsv`), or None where the job makes only the windows
+            its descriptors read (:func:`solvers.source.pose_frame.box_factor`).
+    """
+
+    image: UInt8Array
+    mask_scale: float
+    hsv_small: UInt8Array | None
+
+
+def prepare_frame(frame: npt.ArrayLike, mask_max_side: int = PoseVideoOptions.mask_max_side) -> PreparedFrame:
+    """Check a frame and make its mask-resolution HSV copy, as :class:`PoseVideoJob` would.
+
+    Args:
+        frame: (H, W, 3) uint8 BGR image.
+        mask_max_side: the job's ``options.mask_max_side``, pixels.
+
+    Raises:
+        SolverInputError: not an (H, W, 3) uint8 array.
+    """
+    img = check_image(frame)
+    h, w = img.shape[:2]
+    scale = min(1.0, mask_max_side / max(w, h))
+    return PreparedFrame(img, scale, None if box_factor((w, h), scale) is not None else frame_hsv(img, scale))
+
+
+def read_ahead(
+    frames: Iterable[npt.ArrayLike], depth: int = 4, mask_max_side: int = PoseVideoOptions.mask_max_side
+) -> Iterator[PreparedFrame]:
+    """Decode and prepare frames (:func:`prepare_frame`) ahead in a worker thread, for :class:`PoseVideoJob`.
+
+    The worker decodes (``frames`` is iterated there), checks and, where the job needs the whole HSV frame,
+    downscales, while the calling thread runs the models.
+
+    Args:
+        frames: the frame source, (H, W, 3) uint8 BGR images; iterated in the worker thread.
+        depth: frames held ahead.
+        mask_max_side: the job's ``options.mask_max_side``, pixels.
+
+    Yields:
+        The prepared frames, in order. Exceptions (of the source, or a bad frame's SolverInputError) are
+        re-raised here; closing the generator early stops the worker within a fraction of a second.
+    """
+    yield from _ahead((prepare_frame(f, mask_max_side) for f in frames), depth)
+
+
+def _ahead(items: Iterable[_T], depth: int) -> Iterator[_T]:
+    """Iterate ``items`` in a worker thread, ``depth`` items ahead (see :func:`prefetch`)."""
     import queue
     import threading
 
@@ -646,7 +714,7 @@ def prefetch(frames: Iterable[UInt8Array], depth: int = 4) -> Iterator[UInt8Arra
 
     def work() -> None:
         try:
-            for f in frames:
+            for f in items:
                 while not stop.is_set():
                     try:
                         q.put(("frame", f), timeout=0.1)
@@ -675,6 +743,6 @@ def prefetch(frames: Iterable[UInt8Array], depth: int = 4) -> Iterator[UInt8Arra
             if kind == "error":
                 assert isinstance(value, BaseException)
                 raise value
-            yield np.asarray(value, dtype=np.uint8)
+            yield cast(_T, value)
     finally:
         stop.set()

@@ -225,6 +225,38 @@ def test_refine_matches_the_reference_loop():
     np.testing.assert_allclose(bp.refine_from_heatmap(pts, heat), _refine_loop(pts, heat), atol=1e-9)
 
 
+def _refine_full_map(pts, heatmap_logits, kernel=7, min_confidence=0.5):
+    """The refinement as it was before #17: the sigmoid of the whole map, zero-padded, then the windows."""
+    pts = np.array(pts, dtype=np.float64).reshape(-1, 2)
+    hm = np.asarray(heatmap_logits, dtype=np.float64).reshape(64, 64, -1)
+    n, off = pts.shape[0], (kernel - 1) // 2
+    col = np.trunc(pts[:, 0] / 256 * 64).astype(np.int64)
+    row = np.trunc(pts[:, 1] / 256 * 64).astype(np.int64)
+    inside = (col >= 0) & (col < 64) & (row >= 0) & (row < 64)
+    conf_map = np.zeros((64 + 2 * off, 64 + 2 * off, n))
+    conf_map[off : off + 64, off : off + 64] = bp.sigmoid(hm[:, :, :n])
+    k = np.arange(kernel)
+    rr = np.clip(row, 0, 63)[:, None] + k
+    cc = np.clip(col, 0, 63)[:, None] + k
+    win = conf_map[rr[:, :, None], cc[:, None, :], np.arange(n)[:, None, None]]
+    total = win.sum(axis=(1, 2))
+    ok = inside & (win.max(axis=(1, 2)) >= min_confidence) & (total > 0.0)
+    safe = np.where(total > 0.0, total, 1.0)
+    pts[ok, 0] = (np.einsum("nij,nj->n", win, cc - off) / safe)[ok] / 64 * 256
+    pts[ok, 1] = (np.einsum("nij,ni->n", win, rr - off) / safe)[ok] / 64 * 256
+    return pts
+
+
+def test_refine_windows_only_equals_the_full_map_bit_for_bit():
+    """Regression for #17: the sigmoid on the windows only gives exactly the numbers of the whole map's."""
+    rng = np.random.default_rng(17)
+    for trial in range(200):
+        heat = rng.normal(rng.uniform(-6.0, 2.0), 3.0, size=(1, 64, 64, 39)).astype(np.float32)
+        pts = rng.uniform(-20, 276, size=(33, 2)) if trial % 2 else rng.uniform(0, 256, size=(33, 2))
+        pts[0], pts[1], pts[2] = (0.5, 0.5), (255.9, 255.9), (3.0, 250.0)  # windows clipped at the corners
+        np.testing.assert_array_equal(bp.refine_from_heatmap(pts, heat), _refine_full_map(pts, heat))
+
+
 def test_flip_average_of_an_exact_mirror_gives_the_outputs_back():
     """Known answer: a mirrored run that is the exact mirror image of the first averages to the first."""
     rng = np.random.default_rng(5)

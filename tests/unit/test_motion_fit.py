@@ -10,16 +10,19 @@ from solvers.body.kinematic_jacobian import AttachedPoints, attached_positions
 from solvers.body.kinematics import forward_kinematics
 from solvers.body.skeleton import JOINT_NAMES, PARENTS
 from solvers.errors import SolverInputError
-from solvers.optim.linalg import solve_schur
+from solvers.optim.linalg import block_groups, solve_frames, solve_schur
 from solvers.source.motion_fit import (
     fit_frames,
     fit_window,
     initial_translation,
+    local_pattern,
+    moving_pairs,
     normal_equations,
     normal_matrix,
     robust_cost,
 )
 from solvers.source.motion_problem import (
+    D,
     FitWeights,
     G,
     WindowProblem,
@@ -156,6 +159,39 @@ def test_schur_solve_matches_dense(n_frames):
     rhs = np.random.default_rng(0).normal(size=h.shape[0])
     got = solve_schur(eq.diag + damp, eq.off1, eq.off2, rhs, G)
     np.testing.assert_allclose(got, np.linalg.solve(h, rhs), atol=1e-9 * np.abs(got).max())
+
+
+@pytest.mark.parametrize("n_frames", [1, 2, 6])
+def test_local_groups_hold_every_nonzero_and_solve_as_dense(n_frames):
+    """Regression for #17: H's local nonzeros lie in local_pattern, so the grouped solves are exact."""
+    problem, pose, trans, _ = _scene(n_frames=n_frames, seed=2)
+    rng = np.random.default_rng(7)
+    x = pack(pose + rng.normal(0, 0.1, pose.shape), trans)
+    eq = normal_equations(x, problem)
+    pattern = local_pattern(problem)
+    assert not np.any(np.any(eq.diag[:, G:, G:] != 0.0, axis=0) & ~pattern)
+    groups = block_groups(pattern)
+    sizes = sorted(s for idx in groups for s in [idx.shape[1]] * idx.shape[0])
+    # joint centres: a leaf's rotation (feet, hands, head) moves no point; hip, knee, ankle per leg; the
+    # upper body (spine, neck, collars, arms) coupled through the spine
+    assert sizes == [1] * 15 + [9, 9, 36]
+    damp = 1e-2 * np.eye(D)
+    h = normal_matrix(eq._replace(diag=eq.diag + damp))
+    rhs = rng.normal(size=h.shape[0])
+    got = solve_schur(eq.diag + damp, eq.off1, eq.off2, rhs, G, groups)
+    np.testing.assert_allclose(got, np.linalg.solve(h, rhs), atol=1e-9 * np.abs(got).max())
+    per_frame = np.linalg.solve(eq.diag + damp, rhs.reshape(n_frames, D)[..., None])[..., 0]
+    got = solve_frames(eq.diag + damp, rhs.reshape(n_frames, D), G, groups)
+    np.testing.assert_allclose(got, per_frame, atol=1e-9 * np.abs(per_frame).max())
+
+
+def test_moving_pairs_skip_a_point_at_its_own_joint_centre():
+    points = AttachedPoints(
+        joints=np.array([4, 4]), offsets=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.05]]), names=("a", "b")
+    )
+    pp, aa = moving_pairs(points)
+    assert aa[pp == 0].tolist() == [0, 1]  # pelvis, left hip: not the left knee it sits on
+    assert aa[pp == 1].tolist() == [0, 1, 4]
 
 
 def test_per_frame_fit_recovers_the_frames_and_lowers_the_cost():

@@ -5,7 +5,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from solvers.optim.linalg import solve_block_tridiagonal, solve_schur
+from solvers.optim.linalg import (
+    block_groups,
+    solve_block_pentadiagonal,
+    solve_block_tridiagonal,
+    solve_blocks,
+    solve_schur,
+)
 from solvers.optim.lm import (
     LMOptions,
     SolveStatus,
@@ -243,3 +249,50 @@ def test_window_starts_and_stitch():
     rot = np.tile([0.0, 0.0, 2.0], (6, 4, 1))
     (r,) = stitch([(0, (rot,)), (3, (rot[:5],))], 8, "linear", rotations=(True,))
     np.testing.assert_allclose(r, np.tile([0.0, 0.0, 2.0], (8, 4, 1)), atol=1e-12)
+
+
+def test_block_groups_and_grouped_solves_match_dense():
+    """Regression for #17: uncoupled blocks are found from the pattern and solved alone."""
+    pattern = np.eye(7, dtype=bool)
+    pattern[0, 3] = pattern[5, 1] = pattern[5, 6] = True
+    groups = block_groups(pattern)
+    assert [g.tolist() for g in groups] == [[[2], [4]], [[0, 3]], [[1, 5, 6]]]
+    rng = np.random.default_rng(3)
+    a = np.stack([_spd(rng, 7) for _ in range(4)]) * (pattern | pattern.T)
+    rhs = rng.normal(size=(4, 7, 2))
+    np.testing.assert_allclose(solve_blocks(a, rhs, groups), np.linalg.solve(a, rhs), atol=1e-12)
+    np.testing.assert_allclose(solve_blocks(a, rhs, None), np.linalg.solve(a, rhs), atol=1e-12)
+
+
+@pytest.mark.parametrize("f", [1, 2, 3, 4, 7])
+def test_block_pentadiagonal_solve_matches_dense(f):
+    rng = np.random.default_rng(f)
+    m = 3
+    h = _spd(rng, f * m) * np.kron(
+        np.abs(np.subtract.outer(np.arange(f), np.arange(f))) <= 2, np.ones((m, m))
+    )
+    h += f * m * np.eye(f * m)
+    blk = [[h[i * m : (i + 1) * m, j * m : (j + 1) * m] for j in range(f)] for i in range(f)]
+    diag = np.stack([blk[k][k] for k in range(f)])
+    off1 = np.stack([blk[k][k + 1] for k in range(f - 1)]) if f > 1 else np.zeros((0, m, m))
+    off2 = np.stack([blk[k][k + 2] for k in range(f - 2)]) if f > 2 else np.zeros((0, m, m))
+    rhs = rng.normal(size=f * m)
+    np.testing.assert_allclose(
+        solve_block_pentadiagonal(diag, off1, off2, rhs), np.linalg.solve(h, rhs), atol=1e-10
+    )
+
+
+def test_batched_lm_with_a_structured_solve_takes_the_same_steps():
+    truth = np.array([TRUTH, [1.0, 0.7, -0.2], [3.0, 2.0, 1.0]])
+    x0 = np.tile([1.0, 0.5, 0.0], (3, 1))
+    calls = []
+
+    def solve(a, rhs):
+        calls.append(a.shape[0])
+        return np.linalg.solve(a, rhs[..., None])[..., 0]
+
+    opts = LMOptions(max_iterations=200)
+    plain = batched_levenberg_marquardt(_Batch(truth, np.zeros(3, bool)), x0, opts)
+    mine = batched_levenberg_marquardt(_Batch(truth, np.zeros(3, bool)), x0, opts, solve=solve)
+    assert calls and mine.n_linearisations == plain.n_linearisations
+    np.testing.assert_array_equal(mine.x, plain.x)

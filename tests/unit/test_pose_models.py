@@ -171,6 +171,21 @@ def test_model_path_search_order(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     assert pose_models.model_path("pose_detection") == tmp_path / "cache/models/pose_detection.onnx"
 
 
+def test_session_options_one_thread_no_spinning_all_optimisations() -> None:
+    """Regression for #17: spin-waiting worker threads about doubled the pass on 2 shared cores."""
+    ort = pytest.importorskip("onnxruntime")
+    opts = pose_models.session_options()
+    assert opts.intra_op_num_threads == pose_models.DEFAULT_THREADS == 1
+    assert opts.inter_op_num_threads == 1
+    assert opts.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    assert opts.execution_mode == ort.ExecutionMode.ORT_SEQUENTIAL
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert opts.get_session_config_entry("session.inter_op.allow_spinning") == "0"
+    assert pose_models.session_options(3).intra_op_num_threads == 3
+    with pytest.raises(ModelFileError, match="threads must be >= 1"):
+        pose_models.session_options(0)
+
+
 # --------------------------------------------------------------------------------------------------
 # (b) ONNX vs LiteRT
 

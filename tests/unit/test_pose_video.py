@@ -298,3 +298,210 @@ def test_prefetch_keeps_order_errors_and_stops_early():
     gen.close()
     _time.sleep(0.3)
     assert not [t for t in threading.enumerate() if t.name == "doasido-prefetch"]
+
+
+# ---------------------------------------------------------------------------------------------------
+# The faster pass (regression for #17): the same track, less work
+
+
+def _tracks_equal(a, b):
+    for name in (
+        "keypoints_2d",
+        "visibility",
+        "presence",
+        "world",
+        "masks",
+        "roi",
+        "detected",
+        "tracked",
+        "lost",
+    ):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+class CountingLandmarks(FakeLandmarks):
+    def __init__(self):
+        self.crops = []
+
+    def run(self, output_names, feed):
+        self.crops.append(feed["input_1"].copy())
+        return super().run(output_names, feed)
+
+
+def test_frame_work_runs_each_roi_once_and_hands_its_timings_over_once():
+    from solvers.source.pose_frame import FrameWork
+    from solvers.source.tracking import Source
+
+    frames, centres = clip(1)
+    lms = CountingLandmarks()
+    work = FrameWork(bp.BlazePose(FakeDetector(), lms), frames[0], 1.0)
+    roi = bp.Roi(float(centres[0, 0]), float(centres[0, 1]), 200.0, 0.0)
+    first = work.landmarks(roi)
+    assert work.landmarks(bp.Roi(roi.cx, roi.cy, roi.side, roi.rotation)) is first  # an equal ROI
+    c1 = work.candidate(roi, Source.TRACKED)
+    assert work.candidate(roi, Source.TRACKED) is c1
+    c2 = work.candidate(roi, Source.DETECTED)  # another source: its own candidate, no new model run
+    assert c2 is not c1 and c2.source is Source.DETECTED
+    np.testing.assert_array_equal(c2.keypoints, c1.keypoints)
+    assert len(lms.crops) == 1
+    work.landmarks(bp.Roi(roi.cx + 1.0, roi.cy, roi.side, roi.rotation))
+    assert len(lms.crops) == 2
+    det_ms, lm_ms, _, calls = work.take_timings()
+    assert calls == 2 and lm_ms > 0.0 and det_ms == 0.0
+    assert work.take_timings() == (0.0, 0.0, 0.0, 0)
+
+
+def test_prepared_frames_give_the_same_track_as_raw_frames():
+    from solvers.pipeline.pose_pass import run_pose_pass
+    from solvers.source.pose_frame import frame_hsv
+    from solvers.source.pose_video import prepare_frame, read_ahead
+
+    frames, _ = clip(30, gap=range(12, 16), w=640, h=360)  # mask_scale 0.75: a real downscale
+    raw = PoseVideoJob(iter(frames), fake_model(), fps=30.0).run()
+    ahead = PoseVideoJob(read_ahead(iter(frames), depth=3), fake_model(), fps=30.0).run()
+    passed = run_pose_pass(iter(frames), fake_model(), 30.0)
+    _tracks_equal(raw, ahead)
+    _tracks_equal(raw, passed)
+    assert raw.mask_scale == 0.75 and raw.masks.shape == (30, 270, 480)
+    np.testing.assert_array_equal(raw.timings.landmark_calls, passed.timings.landmark_calls)
+    p = prepare_frame(frames[3])
+    assert p.mask_scale == 0.75 and p.image is not None
+    np.testing.assert_array_equal(p.hsv_small, frame_hsv(frames[3], 0.75))
+    # prepared for another mask size: the job makes its own
+    other = [prepare_frame(f, mask_max_side=320) for f in frames]
+    _tracks_equal(raw, PoseVideoJob(iter(other), fake_model(), fps=30.0).run())
+
+
+def test_read_ahead_reraises_a_bad_frame_and_stops_early():
+    import threading
+    import time as _time
+
+    from solvers.errors import SolverInputError
+    from solvers.source.pose_video import read_ahead
+
+    frames, _ = clip(3)
+    bad = [frames[0], frames[1].astype(np.float32)]
+    with pytest.raises(SolverInputError, match="uint8 BGR"):
+        PoseVideoJob(read_ahead(iter(bad)), fake_model(), fps=30.0).run()
+    gen = read_ahead(iter(frames * 100), depth=2)
+    next(gen)
+    gen.close()
+    _time.sleep(0.3)
+    assert not [t for t in threading.enumerate() if t.name == "doasido-prefetch"]
+
+
+def test_the_start_up_scan_work_is_reused_by_the_tracking_pass(monkeypatch):
+    """Pinned at frame 0: the forward pass through the buffered scan frames meets the scan's ROIs again."""
+    import hashlib
+
+    from solvers.source import pose_frame
+
+    runs = []
+    crop = pose_frame.crop_roi
+
+    def recorded(image, roi):
+        runs.append((hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest(), roi))
+        return crop(image, roi)
+
+    monkeypatch.setattr(pose_frame, "crop_roi", recorded)
+    frames, centres = clip(20)
+    tr = PoseVideoJob(iter(frames), fake_model(), fps=30.0, pin=Pin(0, point=tuple(centres[0]))).run()
+    assert int(tr.timings.landmark_calls.sum()) == len(runs)
+    assert len(set(runs)) == len(runs)  # no (frame, ROI) went through the landmark model twice
+    np.testing.assert_allclose(tr.hip_centre, centres, atol=2.5)
+
+
+@needs_models
+@pytest.mark.slow
+def test_pose2sim_cam01_same_track_with_one_thread_read_ahead_and_two_threads(real_model):
+    """Regression for #17: the faster pass (1 thread, no spinning, read-ahead, memo) changes no number."""
+    from solvers.pipeline.pose_pass import run_pose_pass
+
+    path = _real_clip("pose2sim_single_person/cam01.mp4")
+    fast = run_pose_pass(read_video(path, max_frames=40), bp.BlazePose.from_models("full"), 30.0)
+    plain = PoseVideoJob(read_video(path, max_frames=40), real_model, fps=30.0).run()  # 2 threads
+    _tracks_equal(fast, plain)
+
+
+def test_pose_track_from_the_footage_cache_then_from_the_pose_cache(monkeypatch, tmp_path):
+    import threading
+
+    import cv2
+
+    from solvers.io.video import frame_name
+    from solvers.pipeline import pose_pass
+    from solvers.pipeline.jobs import read_frames
+
+    frames, centres = clip(16)
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / frame_name(i + 1)), f, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    monkeypatch.setattr(pose_pass, "cache_dir", lambda: tmp_path / "cache")
+    monkeypatch.setattr(pose_pass, "pose_cache_key", lambda h, m, p=None: f"{h}:{m}:test")
+    monkeypatch.setattr(pose_pass.BlazePose, "from_models", staticmethod(lambda variant: fake_model()))
+    seen = []
+    tr = pose_pass.pose_track(tmp_path, 16, "abc", 30.0, progress=seen.append)
+    assert tr is not None and seen[-1] == 1.0
+    _tracks_equal(tr, PoseVideoJob(read_frames(tmp_path, 16), fake_model(), fps=30.0).run())
+    np.testing.assert_allclose(tr.hip_centre, centres, atol=3.0)
+    assert len(list((tmp_path / "cache" / "pose").glob("*.npz"))) == 1
+    monkeypatch.setattr(pose_pass, "run_pose_pass", lambda *a, **k: pytest.fail("not read from the cache"))
+    _tracks_equal(pose_pass.pose_track(tmp_path, 16, "abc", 30.0), tr)
+    monkeypatch.undo()
+    monkeypatch.setattr(pose_pass, "cache_dir", lambda: tmp_path / "cache2")
+    monkeypatch.setattr(pose_pass, "pose_cache_key", lambda h, m, p=None: "k")
+    monkeypatch.setattr(pose_pass.BlazePose, "from_models", staticmethod(lambda variant: fake_model()))
+    stop = threading.Event()
+    assert (
+        pose_pass.pose_track(tmp_path, 16, "abc", 30.0, progress=lambda f: stop.set(), cancelled=stop) is None
+    )
+    assert not list((tmp_path / "cache2").glob("**/*.npz"))
+
+
+def test_box_factor_known_answers():
+    from solvers.source.pose_frame import box_factor
+
+    assert box_factor((1080, 1920), 0.25) == 4  # Pose2Sim at the default mask_max_side 480
+    assert box_factor((960, 540), 0.5) == 2
+    assert box_factor((320, 240), 1.0) == 1
+    assert box_factor((1768, 994), 480 / 1768) is None  # Sports2D: 3x box, then bilinear
+    assert box_factor((1000, 563), 0.48) is None
+    assert box_factor((640, 360), 0.75) is None
+
+
+@pytest.mark.parametrize(("w", "h", "scale"), [(1080, 1920, 0.25), (960, 540, 0.5), (320, 240, 1.0)])
+def test_window_descriptors_equal_the_whole_frame_ones(w, h, scale):
+    """Regression for #17: the descriptor from its window alone is the whole HSV frame's, bit for bit."""
+    from solvers.source.pose_frame import FrameWork, frame_hsv, hsv_descriptor, mask_size
+
+    rng = np.random.default_rng(w)
+    frame = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    frame[h // 3 :, : w // 2] //= 3  # some structure, not only noise
+    work = FrameWork(fake_model(), frame, scale)
+    assert work.hsv_small is None  # made per window
+    full = frame_hsv(frame, scale)
+    mw, mh = mask_size((w, h), scale)
+    assert full.shape == (mh, mw, 3)
+    n_some = 0
+    for _ in range(60):
+        mask = (rng.random((mh, mw)) < rng.uniform(0.2, 1.0)).astype(np.uint8) * 255
+        x0, y0 = rng.uniform(-20, mw), rng.uniform(-20, mh)
+        box = np.array([x0, y0, x0 + rng.uniform(0, mw), y0 + rng.uniform(0, mh)])
+        want = hsv_descriptor(full, mask, box)
+        got = work.descriptor(mask, box)
+        if want is None:
+            assert got is None
+        else:
+            n_some += 1
+            np.testing.assert_array_equal(got, want)
+    assert n_some > 20
+
+
+def test_window_and_whole_frame_hsv_give_the_same_track():
+    from solvers.source.pose_frame import frame_hsv
+    from solvers.source.pose_video import PreparedFrame
+
+    frames, centres = clip(20, w=960, h=540, x0=200.0)  # mask scale 0.5: the window path
+    windows = PoseVideoJob(iter(frames), fake_model(), fps=30.0).run()
+    whole = [PreparedFrame(f, 0.5, frame_hsv(f, 0.5)) for f in frames]
+    _tracks_equal(windows, PoseVideoJob(iter(whole), fake_model(), fps=30.0).run())
+    np.testing.assert_allclose(windows.hip_centre, centres, atol=2.5)

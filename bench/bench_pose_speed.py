@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import runpy
 import statistics
 import subprocess
 import sys
@@ -52,6 +52,10 @@ CLIP = ROOT.parent / "shared" / "data" / "video" / "pose2sim_single_person" / "c
 MP_PYTHON = ROOT / ".venv-mediapipe" / "bin" / "python"
 OUR_PYTHON = Path(sys.executable)
 WORKER = " [read-ahead thread]"
+
+
+#: bench/bench_common.py, taken by path (the benches load as single files).
+_COMMON = runpy.run_path(str(Path(__file__).with_name("bench_common.py")))
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -347,16 +351,6 @@ def _load_avg() -> list[float] | None:
         return None
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
-
 def _summary(runs: list[dict[str, Any]], key: str) -> dict[str, Any]:
     vals = [float(r[key]) for r in runs]
     return {"median": round(statistics.median(vals), 3), "all": [round(v, 3) for v in vals]}
@@ -412,7 +406,7 @@ def drive(args: argparse.Namespace) -> dict[str, Any]:
         "load_average_before": load_before,
         "load_average_after": _load_avg(),
         "cpu_cores": os.cpu_count(),
-        "cpu": _cpu_name(),
+        "cpu": _COMMON["cpu_name"](),
     }
     kp_a = np.asarray(ours[0].pop("_keypoints"))
     kp_b = np.asarray(theirs[0].pop("_keypoints"))

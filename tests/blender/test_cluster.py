@@ -24,11 +24,13 @@ ray = pytest.importorskip("ray")
 cv2 = pytest.importorskip("cv2")
 
 FRAMES, HEIGHT = 6, 120
+#: Not test_transfer.py's samples: these tests' renders must not fill its render cache (keys differ).
+SAMPLES = 2
 
 
 def _settings(tf, **kw):
     return tf.TransferSettings(
-        **{"render_height": HEIGHT, "samples": 1, "denoise": False, "frames": FRAMES, "quality": False,
+        **{"render_height": HEIGHT, "samples": SAMPLES, "denoise": False, "frames": FRAMES, "quality": False,
            "texture_size": 512, **kw}
     )  # fmt: skip
 
@@ -157,7 +159,7 @@ def test_transfer_batch_runs_every_shot_and_sums_them_up(doasido, clips, tmp_pat
 
     source, target = clips
     good = {"source": str(source), "target": [str(target)], "out": str(tmp_path / "a.mp4"),
-            "report": str(tmp_path / "a.json"), "frames": 2, "height": HEIGHT, "samples": 1,
+            "report": str(tmp_path / "a.json"), "frames": 2, "height": HEIGHT, "samples": SAMPLES,
             "no_denoise": True, "no_quality": True}  # fmt: skip
     bad = {**good, "source": str(tmp_path / "missing.mp4"), "out": str(tmp_path / "b.mp4"),
            "report": str(tmp_path / "b.json")}  # fmt: skip

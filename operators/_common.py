@@ -12,6 +12,16 @@ def poll_object_mode(cls, context, message="Switch to Object Mode"):
     return True
 
 
+def poll_check(cls, check):
+    """Needs ``check()`` to pass; its DoAsIDoError's message is the greyed-out button's reason."""
+    try:
+        check()
+    except DoAsIDoError as err:
+        cls.poll_message_set(str(err))
+        return False
+    return True
+
+
 def poll_active_body(cls, context):
     """Needs a body as the active object, in Object or Pose Mode."""
     if body.body_of(context.active_object) is None:

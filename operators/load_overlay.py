@@ -8,8 +8,7 @@ and every open Movie Clip editor is switched to it.
 import bpy
 
 from .. import ids
-from ..solvers.errors import OutputError, SceneError
-from ._common import ReportedOperator
+from ._common import ReportedOperator, poll_check
 from .open_report import existing_file, last_report_files
 
 #: Name of the overlay's MovieClip datablock.
@@ -78,12 +77,7 @@ class DOASIDO_OT_load_overlay(ReportedOperator, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         """Needs the overlay video of a Run All on disk."""
-        try:
-            overlay_path(context.scene)
-        except (SceneError, OutputError) as err:
-            cls.poll_message_set(str(err))
-            return False
-        return True
+        return poll_check(cls, lambda: overlay_path(context.scene))
 
     def run(self, context):
         """Load (or reuse) the clip, show it; its frames, size and rate."""

@@ -11,7 +11,7 @@ import bpy
 from .. import ids
 from ..solvers.errors import OutputError, SceneError
 from ..solvers.pipeline.report import ReportFiles, report_files
-from ._common import ReportedOperator
+from ._common import ReportedOperator, poll_check
 
 #: Why the report buttons are greyed out before the first Run All.
 NO_REPORT = "Run All first: no report yet"
@@ -75,12 +75,7 @@ class DOASIDO_OT_open_report(ReportedOperator, bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         """Needs the report page of a Run All on disk."""
-        try:
-            report_page_url(context.scene)
-        except (SceneError, OutputError) as err:
-            cls.poll_message_set(str(err))
-            return False
-        return True
+        return poll_check(cls, lambda: report_page_url(context.scene))
 
     def run(self, context):
         """Open the page; the path and its size."""

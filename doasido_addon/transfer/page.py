@@ -56,11 +56,10 @@ def _write(state, report, files):
 
     pf = report["per_frame"]
     n = len(state.frame_pngs)
-    limb_deg = np.array(
-        [[np.nan if v is None else v for v in pf["limb_deg"][name]] for name in LIMB_NAMES], dtype=np.float64
-    ).T.reshape(n, len(LIMB_NAMES))
+    # JSON's None (not compared) reads as NaN.
+    limb_deg = np.array([pf["limb_deg"][name] for name in LIMB_NAMES], dtype=np.float64).T.reshape(n, -1)
     marks = frame_marks(limb_deg, pf["source_lost"], pf["output_found"])
-    picks = pick_thumbnails(np.array([np.nan if v is None else v for v in pf["limb_max_deg"]]))
+    picks = pick_thumbnails(np.array(pf["limb_max_deg"], dtype=np.float64))
     track, poses = state.track, state.output_poses
     with temporary_folder_beside(files.overlay) as tmp:
 

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +49,6 @@ class ClusterRun:
         seconds: wall time of the dispatch, s (cluster start or join included).
         start_s: time the cluster took to start or join, s.
         cpus: the cluster's CPUs (one chunk runs per CPU at a time).
-        errors: chunks that failed for good (empty when the run returned).
     """
 
     address: str
@@ -61,7 +60,6 @@ class ClusterRun:
     seconds: float
     start_s: float
     cpus: float = 0.0
-    errors: tuple[str, ...] = field(default_factory=tuple)
 
     def as_report(self) -> dict[str, Any]:
         """JSON-able, for ``report.json``."""
@@ -254,7 +252,7 @@ def run_render_job(
         address=session.address, ray_address=str(ray.get_runtime_context().gcs_address),
         workers=tuple(sorted(per)), frames_per_worker=per, chunks=tuple(labels),
         retried_chunks=sum(1 for res in results if res["skipped"]), seconds=time.perf_counter() - t0,
-        start_s=session.start_s, cpus=cpus, errors=tuple(errors),
+        start_s=session.start_s, cpus=cpus,
     )  # fmt: skip
 
 

@@ -37,6 +37,7 @@ import numpy.typing as npt
 
 from ..errors import SolverInputError
 from ..io.atomic import write_atomically
+from ..quality.limbs import LIMB_OFF_DEG
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -51,7 +52,6 @@ DPI = 100
 #: The luminance ratio and chroma goals drawn on fig-appearance (issue #15).
 LUMINANCE_BAND = (0.9, 1.1)
 CHROMA_GOAL = 5.0
-LIMB_OFF_DEG = 45.0
 _LIMB_COLOURS = {"upper_arm": "#1f77b4", "forearm": "#2ca02c", "thigh": "#d62728", "shank": "#9467bd"}
 
 

@@ -164,18 +164,7 @@ def test_save_load_roundtrip_and_stale_key(tmp_path):
     path = tr.save(tmp_path / "pose.npz")
     back = load_pose_track(path, "footage-abc|full")
     assert isinstance(back, PoseTrack)
-    for name in (
-        "keypoints_2d",
-        "visibility",
-        "presence",
-        "world",
-        "masks",
-        "roi",
-        "detected",
-        "tracked",
-        "lost",
-    ):
-        np.testing.assert_array_equal(getattr(back, name), getattr(tr, name))
+    _tracks_equal(back, tr)
     assert back.image_size == tr.image_size and back.fps == tr.fps and back.mask_scale == tr.mask_scale
     np.testing.assert_array_equal(back.timings.landmark_ms, tr.timings.landmark_ms)
     assert load_pose_track(path, "another-key") is None
